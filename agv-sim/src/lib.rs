@@ -1,1 +1,19 @@
+//! HiRAD fleet simulator core (paper, "High-Resolution Spatiotemporal
+//! Modeling" and "Micro Velocity-Control Layer"; lifelong warehouse tasks
+//! of "Warehouse Lifelong Task Testing").
+//!
+//! - [`vehicle`]: the vehicle integrator, one AGV advancing one HR-step under
+//!   its own physics, watchdog and claim limit.
+//! - [`monitor`]: the safety monitor, checking every HR-step transition of the
+//!   whole fleet for collisions (including swaps within a step), obstacle and
+//!   map-boundary violations, and kinematic violations.
+//! - [`tasks`]: task sources, one-shot (start, goal) scenarios and the
+//!   lifelong pick-up -> drop-off stream with an auditable ledger.
+#![warn(missing_docs)]
 
+pub mod cli;
+pub mod monitor;
+pub mod runner;
+pub mod scenario;
+pub mod tasks;
+pub mod vehicle;

@@ -5,5 +5,13 @@
 //! worlds ([`random`]) and Warehouse Layout-A ([`warehouse`]).
 
 mod grid;
+pub mod movingai;
+pub mod random;
+pub mod spec;
+pub mod warehouse;
 
 pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
+pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
+pub use random::{random_map, random_start_goals};
+pub use spec::{MapSpec, MapSpecError};
+pub use warehouse::{WarehouseLayout, WarehouseSize, warehouse_a};

@@ -1,0 +1,182 @@
+//! Command line of `agv-sim`.
+
+use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
+use crate::scenario;
+use clap::{Args, Parser, Subcommand};
+use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::map::spec::MapSpec;
+use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// HiRAD fleet simulator.
+#[derive(Parser, Debug)]
+#[command(name = "agv-sim", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run one episode in process (controller + simulated vehicles, lockstep).
+    Eval(EvalArgs),
+}
+
+/// Options of `agv-sim eval`.
+#[derive(Args, Debug, Clone)]
+pub struct EvalArgs {
+    /// random:SIZE:DENSITY, warehouse-a:g1, warehouse-a:g2, or a .map file.
+    #[arg(long, default_value = "random:40:0.1")]
+    pub map: MapSpec,
+    /// Scenario for a .map file.
+    #[arg(long)]
+    pub scen: Option<PathBuf>,
+    /// Fleet size.
+    #[arg(long, default_value_t = 64)]
+    pub agents: usize,
+    /// Seed of map, starts, goals and tasks.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// asy (Asy-DVC) or alt (Alt-DVC).
+    #[arg(long, default_value = "asy")]
+    pub mode: Scheduler,
+    /// Macro policy: greedy (heuristic baseline).
+    #[arg(long, default_value = "greedy")]
+    pub policy: PolicyName,
+    /// Lifelong tasks to complete (warehouse maps).
+    #[arg(long, default_value_t = 15_000)]
+    pub tasks: u32,
+    /// Hard cap on HR-steps.
+    #[arg(long, default_value_t = 200_000)]
+    pub max_steps: u64,
+    /// Endurance limit in HR-steps without a new arrival.
+    #[arg(long, default_value_t = 3_000)]
+    pub endurance: u64,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Selectable macro policies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyName {
+    /// Greedy descent of the shortest-path field (heuristic baseline).
+    Greedy,
+}
+
+impl PolicyName {
+    fn make(self, _agents: usize) -> Box<dyn MacroPolicy> {
+        match self {
+            PolicyName::Greedy => Box::new(GreedyGuidancePolicy::new()),
+        }
+    }
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> ExitCode {
+    let result = match cli.command {
+        Command::Eval(a) => eval(&a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Runs one episode and returns its report.
+pub fn run_eval(a: &EvalArgs) -> Result<EpisodeReport, Box<dyn std::error::Error>> {
+    let mut sc = scenario::build(&a.map, a.scen.as_deref(), a.agents, a.seed, a.tasks)?;
+    let config = ControllerConfig {
+        scheduler: a.mode,
+        ..ControllerConfig::default()
+    };
+    let ctl = Controller::builder(sc.map.clone(), a.agents)
+        .config(config)
+        .policy(a.policy.make(a.agents))
+        .build()?;
+    let one_shot = sc.workload.is_one_shot();
+    let episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
+    let limits = EpisodeLimits {
+        max_steps: a.max_steps,
+        endurance_steps: a.endurance,
+    };
+    Ok(episode.run(limits)?)
+}
+
+fn eval(a: &EvalArgs) -> Result<ExitCode, Box<dyn std::error::Error>> {
+    let r = run_eval(a)?;
+    let mode = match a.mode {
+        Scheduler::Alt => "alt",
+        Scheduler::Asy => "asy",
+    };
+    let map = map_label(&a.map);
+    println!(
+        "map {map}  agents {}  mode {mode}  seed {}  policy {:?}",
+        r.agents, a.seed, a.policy
+    );
+    println!(
+        "MS {} HR-steps  FP {} grids  FT {} HR-steps  SN {}/{}  tasks {}  finished {}",
+        r.makespan_steps,
+        r.flowpath_grids,
+        r.flowtime_steps,
+        r.success,
+        r.agents,
+        r.tasks_completed,
+        r.finished
+    );
+    println!(
+        "CA {}  kinematic {}  obstacle {}  off-map {}  RT {:.2} s  step p50/p99/max {}/{}/{} us",
+        r.safety.collisions,
+        r.safety.kinematic_violations,
+        r.safety.obstacle_hits,
+        r.safety.off_map,
+        r.runtime_s,
+        r.step_p50_us,
+        r.step_p99_us,
+        r.step_max_us
+    );
+    if a.json {
+        let j = serde_json::json!({
+            "map": map,
+            "agents": r.agents,
+            "mode": mode,
+            "seed": a.seed,
+            "policy": format!("{:?}", a.policy).to_lowercase(),
+            "steps": r.steps,
+            "makespan_steps": r.makespan_steps,
+            "flowpath_grids": r.flowpath_grids,
+            "flowtime_steps": r.flowtime_steps,
+            "success": r.success,
+            "tasks_completed": r.tasks_completed,
+            "finished": r.finished,
+            "collisions": r.safety.collisions,
+            "kinematic_violations": r.safety.kinematic_violations,
+            "obstacle_hits": r.safety.obstacle_hits,
+            "off_map": r.safety.off_map,
+            "runtime_s": r.runtime_s,
+            "step_p50_us": r.step_p50_us,
+            "step_p99_us": r.step_p99_us,
+            "step_max_us": r.step_max_us,
+            "inferences": r.inferences,
+        });
+        println!("{j}");
+    }
+    let safe = r.safety.collisions == 0 && r.safety.kinematic_violations == 0;
+    Ok(if safe {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}
+
+fn map_label(spec: &MapSpec) -> String {
+    match spec {
+        MapSpec::Random { size, density } => format!("random:{size}:{density}"),
+        MapSpec::WarehouseA(s) => format!("warehouse-a:{}", s.label()),
+        MapSpec::File(p) => p.display().to_string(),
+    }
+}

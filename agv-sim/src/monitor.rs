@@ -1,0 +1,552 @@
+//! Safety monitor: checks every HR-step transition of the whole fleet
+//! against the rules of the paper's HR model ("High-Resolution
+//! Spatiotemporal Modeling": AGVs occupy one grid, velocity = cells per
+//! HR-step with |dv| <= 1; "Micro Velocity-Control Layer": v <= 5, rest and
+//! turns only on grid centers).
+//!
+//! AGVs are discs one grid (c = 10 cells) across. During a step each center
+//! moves linearly from its previous to its next position, so collisions and
+//! obstacle or map-boundary violations are judged over the whole motion
+//! t in [0, 1], not only at the end points: two AGVs passing through each
+//! other within one step are caught.
+//!
+//! Pairs are found through per-grid buckets (intrusive linked lists over a
+//! flat per-grid head array, reset in O(fleet) after each step), so a check
+//! costs O(fleet) for any map size; only implausible motions (off the map,
+//! or more than [`MAX_VELOCITY`] cells along an axis) fall back to testing
+//! against the whole fleet.
+
+use controller::map::{CoarseMap, Dir};
+use shm_types::{AgvState, HR_RESOLUTION, MAX_VELOCITY, NONE_ID};
+
+/// Violation records kept per step; counts are exact beyond that.
+pub const MAX_RECORDED: usize = 16;
+
+/// Two centers strictly closer than this (one disc diameter) collide.
+const DIAMETER: i64 = HR_RESOLUTION as i64;
+
+/// Bucket neighbourhood radius in grids. A legal motion moves a center at
+/// most `MAX_VELOCITY` = 5 cells along each axis, so during the step each
+/// center stays within L-inf distance 5 of where it started. A collision
+/// needs Euclidean (hence L-inf) distance < 10 at some t, so the start
+/// points are < 10 + 5 + 5 = 20 cells apart on each axis, i.e. at most
+/// 19 cells, which spans at most 2 grid boundaries: start grids differ by
+/// <= 2 in row and column. Motions breaking the 5-cell bound are "strays"
+/// and are tested against everyone instead.
+const NEIGHBOURHOOD: i32 = 2;
+
+/// Bound on the samples walked along one implausibly long motion; a legal
+/// one has at most `MAX_VELOCITY` + 1.
+const MAX_PATH_SAMPLES: i64 = 1024;
+
+/// What went wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ViolationKind {
+    /// Two discs closer than one grid at some time in the step (counted
+    /// for every step they overlap).
+    Collision,
+    /// A disc center inside a static obstacle grid.
+    ObstacleHit,
+    /// A disc center outside the map.
+    OffMap,
+    /// v > [`MAX_VELOCITY`].
+    OverSpeed,
+    /// |v(t+1) - v(t)| > 1.
+    Acceleration,
+    /// Displacement along the heading differs from the reported velocity.
+    DisplacementMismatch,
+    /// Motion with a component across the heading axis (or no valid heading).
+    OffAxisMotion,
+    /// Heading changed although the AGV was not at rest on a grid center.
+    TurnWhileMoving,
+    /// Came to rest (v = 0) off a grid center; counted on arrival at rest,
+    /// not again for each step spent standing there.
+    StopOffCenter,
+    /// The two state slices do not describe the same AGVs.
+    InputMismatch,
+}
+
+impl ViolationKind {
+    /// True for the kinds counted as kinematic violations.
+    pub fn is_kinematic(self) -> bool {
+        use ViolationKind::*;
+        matches!(
+            self,
+            OverSpeed
+                | Acceleration
+                | DisplacementMismatch
+                | OffAxisMotion
+                | TurnWhileMoving
+                | StopOffCenter
+        )
+    }
+}
+
+/// One detected violation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Violation {
+    /// HR-step of the transition's end state.
+    pub step: u64,
+    /// What went wrong.
+    pub kind: ViolationKind,
+    /// The AGV (the lower-indexed one of a collision pair).
+    pub agv: u32,
+    /// The other AGV of a collision, otherwise [`NONE_ID`].
+    pub other: u32,
+}
+
+impl Violation {
+    const EMPTY: Violation = Violation {
+        step: 0,
+        kind: ViolationKind::InputMismatch,
+        agv: NONE_ID,
+        other: NONE_ID,
+    };
+}
+
+/// Violation counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    /// Colliding pairs, each pair once per step.
+    pub collisions: u64,
+    /// AGV-steps with the center inside an obstacle grid.
+    pub obstacle_hits: u64,
+    /// AGV-steps with the center outside the map.
+    pub off_map: u64,
+    /// (AGV, kinematic rule) pairs broken.
+    pub kinematic_violations: u64,
+    /// Slice length or AGV order mismatches between prev and next.
+    pub input_errors: u64,
+}
+
+impl Counts {
+    /// Sum of all counts.
+    pub fn total(&self) -> u64 {
+        self.collisions
+            + self.obstacle_hits
+            + self.off_map
+            + self.kinematic_violations
+            + self.input_errors
+    }
+    /// True when nothing was counted.
+    pub fn is_clean(&self) -> bool {
+        self.total() == 0
+    }
+    fn add(&mut self, o: &Counts) {
+        self.collisions += o.collisions;
+        self.obstacle_hits += o.obstacle_hits;
+        self.off_map += o.off_map;
+        self.kinematic_violations += o.kinematic_violations;
+        self.input_errors += o.input_errors;
+    }
+    fn bump(&mut self, kind: ViolationKind) {
+        match kind {
+            ViolationKind::Collision => self.collisions += 1,
+            ViolationKind::ObstacleHit => self.obstacle_hits += 1,
+            ViolationKind::OffMap => self.off_map += 1,
+            ViolationKind::InputMismatch => self.input_errors += 1,
+            _ => self.kinematic_violations += 1,
+        }
+    }
+}
+
+/// Result of checking one transition: exact counts plus the first
+/// [`MAX_RECORDED`] violations. Fixed size, so checking never allocates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepReport {
+    /// Exact counts for this step.
+    pub counts: Counts,
+    records: [Violation; MAX_RECORDED],
+    len: usize,
+}
+
+impl Default for StepReport {
+    fn default() -> Self {
+        StepReport {
+            counts: Counts::default(),
+            records: [Violation::EMPTY; MAX_RECORDED],
+            len: 0,
+        }
+    }
+}
+
+impl StepReport {
+    /// The recorded violations (at most [`MAX_RECORDED`]).
+    pub fn violations(&self) -> &[Violation] {
+        &self.records[..self.len]
+    }
+    /// True when the step broke no rule.
+    pub fn is_clean(&self) -> bool {
+        self.counts.is_clean()
+    }
+    /// Number of violations of `kind` among the recorded ones.
+    pub fn recorded(&self, kind: ViolationKind) -> usize {
+        self.violations().iter().filter(|v| v.kind == kind).count()
+    }
+    fn push(&mut self, v: Violation) {
+        self.counts.bump(v.kind);
+        if self.len < MAX_RECORDED {
+            self.records[self.len] = v;
+            self.len += 1;
+        }
+    }
+}
+
+/// One center's straight motion during a step, in cells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+struct Seg {
+    x0: i64,
+    y0: i64,
+    x1: i64,
+    y1: i64,
+}
+
+impl Seg {
+    fn of(prev: &AgvState, next: &AgvState) -> Seg {
+        Seg {
+            x0: prev.x_cells as i64,
+            y0: prev.y_cells as i64,
+            x1: next.x_cells as i64,
+            y1: next.y_cells as i64,
+        }
+    }
+    fn still(s: &AgvState) -> Seg {
+        Seg::of(s, s)
+    }
+    fn dx(&self) -> i64 {
+        self.x1 - self.x0
+    }
+    fn dy(&self) -> i64 {
+        self.y1 - self.y0
+    }
+}
+
+/// True when the two linear motions come strictly closer than `dist` at
+/// some t in [0, 1]. Exact integer arithmetic: with relative start `p` and
+/// relative displacement `d`, the squared distance |p + t d|^2 is minimal
+/// at t* = -p.d / d.d, clamped to [0, 1]; in the interior case
+/// min = |p|^2 - (p.d)^2 / d.d, compared after multiplying by d.d.
+fn come_closer_than(a: &Seg, b: &Seg, dist: i64) -> bool {
+    let (px, py) = ((a.x0 - b.x0) as i128, (a.y0 - b.y0) as i128);
+    let (dx, dy) = ((a.dx() - b.dx()) as i128, (a.dy() - b.dy()) as i128);
+    let r2 = (dist as i128) * (dist as i128);
+    let (pp, pd, dd) = (px * px + py * py, px * dx + py * dy, dx * dx + dy * dy);
+    if dd == 0 || pd >= 0 {
+        pp < r2
+    } else if -pd >= dd {
+        let (ex, ey) = (px + dx, py + dy);
+        ex * ex + ey * ey < r2
+    } else {
+        pp * dd - pd * pd < r2 * dd
+    }
+}
+
+/// Checks fleet transitions; keeps cumulative totals.
+#[derive(Debug, Clone)]
+pub struct SafetyMonitor {
+    width: i64,
+    height: i64,
+    blocked: Vec<bool>,
+    /// First AGV index in each grid's bucket, or `NONE_ID`.
+    head: Vec<u32>,
+    /// Next AGV index in the same bucket, or `NONE_ID`.
+    link: Vec<u32>,
+    segs: Vec<Seg>,
+    stray: Vec<bool>,
+    strays: Vec<u32>,
+    totals: Counts,
+    steps: u64,
+}
+
+impl SafetyMonitor {
+    /// A monitor for `map`, with scratch preallocated for `n_agents`.
+    pub fn new(map: &CoarseMap, n_agents: usize) -> SafetyMonitor {
+        SafetyMonitor {
+            width: map.width() as i64,
+            height: map.height() as i64,
+            blocked: map.blocked_mask().to_vec(),
+            head: vec![NONE_ID; map.len()],
+            link: Vec::with_capacity(n_agents),
+            segs: Vec::with_capacity(n_agents),
+            stray: Vec::with_capacity(n_agents),
+            strays: Vec::with_capacity(n_agents),
+            totals: Counts::default(),
+            steps: 0,
+        }
+    }
+
+    /// Totals over every checked step.
+    pub fn totals(&self) -> Counts {
+        self.totals
+    }
+
+    /// Number of transitions checked.
+    pub fn steps_checked(&self) -> u64 {
+        self.steps
+    }
+
+    /// Checks the transition `prev` -> `next` (same AGVs, same order).
+    pub fn check(&mut self, prev: &[AgvState], next: &[AgvState]) -> StepReport {
+        let mut report = StepReport::default();
+        let n = prev.len().min(next.len());
+        if prev.len() != next.len() {
+            let step = next.first().map_or(0, |s| s.step);
+            report.push(single(step, ViolationKind::InputMismatch, NONE_ID));
+        }
+        self.segs.clear();
+        for (p, q) in prev[..n].iter().zip(&next[..n]) {
+            let seg = if p.agv_id == q.agv_id {
+                check_kinematics(p, q, &mut report);
+                Seg::of(p, q)
+            } else {
+                report.push(single(q.step, ViolationKind::InputMismatch, q.agv_id));
+                Seg::still(q)
+            };
+            self.check_path(&seg, q, &mut report);
+            self.segs.push(seg);
+        }
+        self.check_collisions(&next[..n], &mut report);
+        self.totals.add(&report.counts);
+        self.steps += 1;
+        report
+    }
+
+    /// Grid id holding cell (x, y), or None off the map.
+    fn grid_of(&self, x: i64, y: i64) -> Option<usize> {
+        let c = HR_RESOLUTION as i64;
+        let (col, row) = (x.div_euclid(c), y.div_euclid(c));
+        let inside = (0..self.width).contains(&col) && (0..self.height).contains(&row);
+        inside.then(|| (row * self.width + col) as usize)
+    }
+
+    /// Off-map and obstacle test over every cell the center passes; each
+    /// counted at most once per AGV and step.
+    fn check_path(&self, seg: &Seg, q: &AgvState, report: &mut StepReport) {
+        let n = seg
+            .dx()
+            .abs()
+            .max(seg.dy().abs())
+            .clamp(1, MAX_PATH_SAMPLES);
+        let (mut off, mut hit) = (false, false);
+        for k in 0..=n {
+            let x = seg.x0 + round_div(seg.dx() * k, n);
+            let y = seg.y0 + round_div(seg.dy() * k, n);
+            match self.grid_of(x, y) {
+                None => off = true,
+                Some(g) => hit |= self.blocked[g],
+            }
+        }
+        if off {
+            report.push(single(q.step, ViolationKind::OffMap, q.agv_id));
+        }
+        if hit {
+            report.push(single(q.step, ViolationKind::ObstacleHit, q.agv_id));
+        }
+    }
+
+    /// Buckets every plausible motion by its start grid, tests neighbouring
+    /// pairs, then tests the strays against everyone.
+    fn check_collisions(&mut self, next: &[AgvState], report: &mut StepReport) {
+        self.fill_buckets();
+        for i in 0..self.segs.len() {
+            if !self.stray[i] {
+                self.test_neighbourhood(i, next, report);
+            }
+        }
+        for k in 0..self.strays.len() {
+            let s = self.strays[k] as usize;
+            for j in 0..self.segs.len() {
+                let counted_elsewhere = self.stray[j] && j <= s;
+                if !counted_elsewhere {
+                    self.test_pair(s, j, next, report);
+                }
+            }
+        }
+        self.clear_buckets();
+    }
+
+    fn fill_buckets(&mut self) {
+        let n = self.segs.len();
+        self.link.clear();
+        self.link.resize(n, NONE_ID);
+        self.stray.clear();
+        self.strays.clear();
+        for i in 0..n {
+            let s = self.segs[i];
+            let fast = s.dx().abs() > MAX_VELOCITY as i64 || s.dy().abs() > MAX_VELOCITY as i64;
+            let grid = self.grid_of(s.x0, s.y0).filter(|_| !fast);
+            self.stray.push(grid.is_none());
+            match grid {
+                Some(g) => {
+                    self.link[i] = self.head[g];
+                    self.head[g] = i as u32;
+                }
+                None => self.strays.push(i as u32),
+            }
+        }
+    }
+
+    /// Resets only the heads that were set: O(fleet), not O(map).
+    fn clear_buckets(&mut self) {
+        for i in 0..self.segs.len() {
+            if !self.stray[i]
+                && let Some(g) = self.grid_of(self.segs[i].x0, self.segs[i].y0)
+            {
+                self.head[g] = NONE_ID;
+            }
+        }
+    }
+
+    /// Tests `i` against every higher-indexed bucketed AGV in the grids
+    /// within [`NEIGHBOURHOOD`] of its start grid (each pair once).
+    fn test_neighbourhood(&self, i: usize, next: &[AgvState], report: &mut StepReport) {
+        let c = HR_RESOLUTION as i64;
+        let (col, row) = (self.segs[i].x0.div_euclid(c), self.segs[i].y0.div_euclid(c));
+        let r = NEIGHBOURHOOD as i64;
+        for nr in (row - r).max(0)..=(row + r).min(self.height - 1) {
+            for nc in (col - r).max(0)..=(col + r).min(self.width - 1) {
+                let mut j = self.head[(nr * self.width + nc) as usize];
+                while j != NONE_ID {
+                    if j as usize > i {
+                        self.test_pair(i, j as usize, next, report);
+                    }
+                    j = self.link[j as usize];
+                }
+            }
+        }
+    }
+
+    fn test_pair(&self, i: usize, j: usize, next: &[AgvState], report: &mut StepReport) {
+        if i != j && come_closer_than(&self.segs[i], &self.segs[j], DIAMETER) {
+            let (a, b) = (i.min(j), i.max(j));
+            report.push(Violation {
+                step: next[a].step,
+                kind: ViolationKind::Collision,
+                agv: next[a].agv_id,
+                other: next[b].agv_id,
+            });
+        }
+    }
+}
+
+fn single(step: u64, kind: ViolationKind, agv: u32) -> Violation {
+    Violation {
+        step,
+        kind,
+        agv,
+        other: NONE_ID,
+    }
+}
+
+/// `a / b` rounded to the nearest integer (b > 0).
+fn round_div(a: i64, b: i64) -> i64 {
+    (2 * a + b).div_euclid(2 * b)
+}
+
+/// The per-AGV motion rules of the HR model.
+fn check_kinematics(p: &AgvState, q: &AgvState, report: &mut StepReport) {
+    let mut flag = |kind| report.push(single(q.step, kind, q.agv_id));
+    if q.velocity > MAX_VELOCITY {
+        flag(ViolationKind::OverSpeed);
+    }
+    if q.velocity.abs_diff(p.velocity) > 1 {
+        flag(ViolationKind::Acceleration);
+    }
+    let at_rest_before = p.velocity == 0 && p.at_grid_center();
+    if q.heading != p.heading && !at_rest_before {
+        flag(ViolationKind::TurnWhileMoving);
+    }
+    if let Some(kind) = displacement_error(p, q) {
+        flag(kind);
+    }
+    let stayed_put = p.velocity == 0 && p.x_cells == q.x_cells && p.y_cells == q.y_cells;
+    if q.velocity == 0 && !q.at_grid_center() && !stayed_put {
+        flag(ViolationKind::StopOffCenter);
+    }
+}
+
+/// The displacement must be exactly `velocity` cells along the heading.
+fn displacement_error(p: &AgvState, q: &AgvState) -> Option<ViolationKind> {
+    let dx = q.x_cells as i64 - p.x_cells as i64;
+    let dy = q.y_cells as i64 - p.y_cells as i64;
+    let Some(dir) = Dir::from_code(q.heading) else {
+        let moved = dx != 0 || dy != 0 || q.velocity != 0;
+        return moved.then_some(ViolationKind::OffAxisMotion);
+    };
+    let (dr, dc) = dir.delta();
+    let (dr, dc) = (dr as i64, dc as i64);
+    let along = dx * dc + dy * dr;
+    let across = dx * dr + dy * dc;
+    if across != 0 {
+        Some(ViolationKind::OffAxisMotion)
+    } else if along != q.velocity as i64 {
+        Some(ViolationKind::DisplacementMismatch)
+    } else {
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seg(x0: i64, y0: i64, x1: i64, y1: i64) -> Seg {
+        Seg { x0, y0, x1, y1 }
+    }
+
+    #[test]
+    fn closest_approach_closed_form() {
+        // Static: 9 apart collides, 10 apart does not.
+        assert!(come_closer_than(&seg(0, 0, 0, 0), &seg(9, 0, 9, 0), 10));
+        assert!(!come_closer_than(&seg(0, 0, 0, 0), &seg(10, 0, 10, 0), 10));
+        // Head-on swap: clean end points, contact in the middle.
+        assert!(come_closer_than(&seg(0, 0, 20, 0), &seg(20, 0, 0, 0), 10));
+        // Moving apart from 10: closest at t = 0, no collision.
+        assert!(!come_closer_than(&seg(0, 0, -5, 0), &seg(10, 0, 15, 0), 10));
+        // Closing in to end exactly 10 apart.
+        assert!(!come_closer_than(&seg(0, 0, 5, 0), &seg(20, 0, 15, 0), 10));
+        // Diagonal pass with interior minimum sqrt(98) < 10.
+        assert!(come_closer_than(&seg(4, 10, 9, 10), &seg(0, 0, 0, 5), 10));
+    }
+
+    #[test]
+    fn round_div_rounds_to_nearest() {
+        assert_eq!(round_div(7, 2), 4);
+        assert_eq!(round_div(-7, 2), -3);
+        assert_eq!(round_div(10, 3), 3);
+        assert_eq!(round_div(0, 5), 0);
+    }
+
+    #[test]
+    fn displacement_rules() {
+        let p = AgvState {
+            x_cells: 15,
+            y_cells: 15,
+            heading: 1,
+            velocity: 1,
+            ..AgvState::default()
+        };
+        let good = AgvState {
+            x_cells: 17,
+            velocity: 2,
+            ..p
+        };
+        assert_eq!(displacement_error(&p, &good), None);
+        let short = AgvState {
+            x_cells: 16,
+            ..good
+        };
+        assert_eq!(
+            displacement_error(&p, &short),
+            Some(ViolationKind::DisplacementMismatch)
+        );
+        let diag = AgvState {
+            y_cells: 16,
+            ..good
+        };
+        assert_eq!(
+            displacement_error(&p, &diag),
+            Some(ViolationKind::OffAxisMotion)
+        );
+    }
+}

@@ -1,0 +1,87 @@
+//! Shared test driver: scripted AGVs that follow the paper's velocity modes
+//! (Mvx, Mxx, Mvv, Mvz via `Motion::next`) and command the vehicle
+//! integrator with the claim limit at the center they would stop at.
+#![allow(dead_code)]
+
+use agv_sim::vehicle::integrate;
+use controller::map::{CoarseMap, Dir, GridId};
+use controller::velocity_modes::{DecisionPoint, ModeChoice, Motion};
+use shm_types::{AgvCommand, AgvState};
+use std::collections::VecDeque;
+
+/// One AGV following a list of (direction, choice) decisions, consumed at
+/// the decision points of its motion.
+pub struct Scripted {
+    pub motion: Motion,
+    pub dir: Dir,
+    pub script: VecDeque<(Dir, ModeChoice)>,
+}
+
+impl Scripted {
+    pub fn new(dir: Dir, script: &[(Dir, ModeChoice)]) -> Scripted {
+        Scripted {
+            motion: Motion::REST,
+            dir,
+            script: script.iter().copied().collect(),
+        }
+    }
+
+    /// The command for `step`, given the vehicle's state of `step - 1`.
+    pub fn command(&mut self, map: &CoarseMap, state: &AgvState, step: u64) -> AgvCommand {
+        let choice = match self.motion.decision_point() {
+            DecisionPoint::None => ModeChoice::Hold,
+            DecisionPoint::AtRest => match self.script.pop_front() {
+                Some((d, c)) => {
+                    self.dir = d;
+                    c
+                }
+                None => ModeChoice::Hold,
+            },
+            DecisionPoint::Cruising => self.script.pop_front().map_or(ModeChoice::Stop, |s| s.1),
+        };
+        self.motion = self.motion.next(choice);
+        let ahead = (self.motion.velocity as u32 + self.motion.stop_distance()) as i32;
+        AgvCommand {
+            step,
+            agv_id: state.agv_id,
+            advance_limit_node: center_ahead(map, state, self.dir, ahead),
+            heading: self.dir.code(),
+            target_velocity: self.motion.velocity,
+            velocity_mode: self.motion.mode.code(),
+            mode_phase: self.motion.phase,
+            ..AgvCommand::default()
+        }
+    }
+}
+
+/// The grid whose center lies `cells` ahead of the state along `dir`.
+pub fn center_ahead(map: &CoarseMap, s: &AgvState, dir: Dir, cells: i32) -> GridId {
+    let (dr, dc) = dir.delta();
+    map.hr()
+        .grid_at_center(s.x_cells + dc * cells, s.y_cells + dr * cells)
+        .expect("scripted stop point is a grid center on the map")
+}
+
+/// Runs scripted AGVs for `steps` HR-steps; returns every fleet state,
+/// index 0 being `start`.
+pub fn run_fleet(
+    map: &CoarseMap,
+    start: Vec<AgvState>,
+    agents: &mut [Scripted],
+    steps: u64,
+) -> Vec<Vec<AgvState>> {
+    let mut history = vec![start];
+    for step in 1..=steps {
+        let prev = history.last().expect("non-empty");
+        let next: Vec<AgvState> = prev
+            .iter()
+            .zip(agents.iter_mut())
+            .map(|(s, a)| {
+                let cmd = a.command(map, s, step);
+                integrate(map, s, Some(&cmd), step)
+            })
+            .collect();
+        history.push(next);
+    }
+    history
+}

@@ -1,0 +1,171 @@
+//! Collision freedom by construction: thousands of random maps and fleets
+//! (dense ones included), both schedulers, the heuristic policy and an
+//! adversarial policy that picks random actions (masked-out ones included);
+//! the safety monitor checks every HR-step and must count nothing.
+
+use agv_sim::monitor::SafetyMonitor;
+use agv_sim::vehicle::{integrate, rest_state};
+use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::map::random::{random_map, random_start_goals};
+use controller::observe::MacroAction;
+use controller::policy::{GreedyGuidancePolicy, MacroBatch, MacroPolicy};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shm_types::{AgvCommand, heading};
+
+/// Picks uniformly among all five actions, ignoring the mask.
+struct RandomPolicy(ChaCha8Rng);
+
+impl MacroPolicy for RandomPolicy {
+    fn name(&self) -> &str {
+        "random"
+    }
+    fn needs_observations(&self) -> bool {
+        false
+    }
+    fn decide(&mut self, _batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
+        for a in out {
+            *a = MacroAction::from_index(self.0.random_range(0..5));
+        }
+    }
+}
+
+struct Case {
+    size: u32,
+    density: f64,
+    agents: usize,
+    steps: u64,
+    scheduler: Scheduler,
+    random_policy: bool,
+    passive_zones: bool,
+    seed: u64,
+}
+
+fn run_case(c: &Case) {
+    let map = random_map(c.size, c.density, c.seed).unwrap();
+    let free = map.free_count();
+    let agents = c.agents.min(free / 2).max(1);
+    let Ok(pairs) = random_start_goals(&map, agents, c.seed) else {
+        return;
+    };
+    let policy: Box<dyn MacroPolicy> = if c.random_policy {
+        Box::new(RandomPolicy(ChaCha8Rng::seed_from_u64(c.seed)))
+    } else {
+        Box::new(GreedyGuidancePolicy::new())
+    };
+    let config = ControllerConfig {
+        scheduler: c.scheduler,
+        passive_zones: c.passive_zones,
+        ..ControllerConfig::default()
+    };
+    let mut ctl = Controller::builder(map.clone(), agents)
+        .config(config)
+        .policy(policy)
+        .build()
+        .unwrap();
+    for (i, p) in pairs.iter().enumerate() {
+        ctl.set_goal(i as u32, p.goal).unwrap();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x5eed);
+    let mut states: Vec<_> = pairs
+        .iter()
+        .enumerate()
+        .map(|(i, p)| rest_state(&map, i as u32, p.start, rng.random_range(0..4), 0))
+        .collect();
+    let mut next = states.clone();
+    let mut cmds = vec![AgvCommand::default(); agents];
+    let mut monitor = SafetyMonitor::new(&map, agents);
+    for t in 0..c.steps {
+        ctl.step(t, &states, &mut cmds).unwrap();
+        assert!(
+            ctl.last_faults().is_empty(),
+            "controller rejected its own fleet: {:?}",
+            ctl.last_faults()
+        );
+        for i in 0..agents {
+            next[i] = integrate(&map, &states[i], Some(&cmds[i]), t + 1);
+        }
+        let report = monitor.check(&states, &next);
+        assert!(
+            report.is_clean(),
+            "size {} density {} agents {agents} seed {} {:?} random {}: step {t}: {:?}",
+            c.size,
+            c.density,
+            c.seed,
+            c.scheduler,
+            c.random_policy,
+            report.violations()
+        );
+        // A vehicle that had to override its command would hide a controller bug.
+        for i in 0..agents {
+            assert_eq!(
+                next[i].velocity, cmds[i].target_velocity,
+                "AGV {i} step {t}: vehicle overrode the command"
+            );
+        }
+        std::mem::swap(&mut states, &mut next);
+    }
+}
+
+fn cases(n: u64, base_seed: u64, dense: bool) -> impl Iterator<Item = Case> {
+    (0..n).map(move |k| {
+        let mut r = ChaCha8Rng::seed_from_u64(base_seed + k);
+        Case {
+            size: r.random_range(6..28),
+            density: r.random_range(0.0..0.3),
+            agents: if dense {
+                r.random_range(20..400)
+            } else {
+                r.random_range(1..40)
+            },
+            steps: r.random_range(60..260),
+            scheduler: if r.random_bool(0.5) {
+                Scheduler::Alt
+            } else {
+                Scheduler::Asy
+            },
+            random_policy: r.random_bool(0.5),
+            passive_zones: r.random_bool(0.7),
+            seed: base_seed + k,
+        }
+    })
+}
+
+#[test]
+fn random_fleets_never_collide() {
+    for c in cases(1500, 10_000, false) {
+        run_case(&c);
+    }
+}
+
+#[test]
+fn dense_random_fleets_never_collide() {
+    // Up to half of all free grids occupied.
+    for c in cases(700, 50_000, true) {
+        run_case(&c);
+    }
+}
+
+#[test]
+fn large_fleet_on_the_papers_80_map_never_collides() {
+    for scheduler in [Scheduler::Alt, Scheduler::Asy] {
+        for random_policy in [false, true] {
+            run_case(&Case {
+                size: 80,
+                density: 0.1,
+                agents: 512,
+                steps: 1200,
+                scheduler,
+                random_policy,
+                passive_zones: true,
+                seed: 7,
+            });
+        }
+    }
+}
+
+#[test]
+fn heading_codes_are_the_action_order() {
+    assert_eq!(MacroAction::Up as u8, heading::UP);
+    assert_eq!(MacroAction::Left as u8, heading::LEFT);
+}

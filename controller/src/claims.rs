@@ -1,0 +1,185 @@
+//! Exclusive grid claims: the safety invariant of the decision core.
+//!
+//! Every AGV holds the grids from the one it is on to the one where it can
+//! come to rest from its current speed (its stopping span). Claims of two
+//! AGVs never overlap, and a claim is only extended into grids nobody holds.
+//! Two AGVs whose centers lie on lattice edges with no common grid are at
+//! least one grid (10 cells) apart, so disjoint claims mean no collision at
+//! any instant of any HR-step, whatever the macro policy decides. This is the
+//! hard layer under the paper's exclusion zones and priorities.
+
+use crate::map::{CoarseMap, GridId};
+use crate::validate::AgvView;
+use shm_types::{AgvState, HR_RESOLUTION, NONE_ID};
+
+/// Owner of every grid for one HR-step, flat by grid id.
+pub struct ClaimTable {
+    owner: Vec<u32>,
+    claimed: Vec<GridId>,
+}
+
+/// Most grids one AGV can hold: a 3-grid stopping span plus 2 requested, or
+/// 4 around a position that failed validation.
+const PER_AGV: usize = 6;
+
+impl ClaimTable {
+    /// An empty table for `map` and `agents` AGVs.
+    pub fn new(map: &CoarseMap, agents: usize) -> ClaimTable {
+        ClaimTable {
+            owner: vec![NONE_ID; map.len()],
+            claimed: Vec::with_capacity(agents * PER_AGV),
+        }
+    }
+
+    /// Releases every claim (O(claims), not O(grids)).
+    pub fn clear(&mut self) {
+        for &g in &self.claimed {
+            self.owner[g as usize] = NONE_ID;
+        }
+        self.claimed.clear();
+    }
+
+    /// Owner of `g`, or [`NONE_ID`].
+    pub fn owner(&self, g: GridId) -> u32 {
+        self.owner[g as usize]
+    }
+
+    /// True when `g` is unclaimed or claimed by `me`.
+    pub fn free_for(&self, g: GridId, me: u32) -> bool {
+        let o = self.owner[g as usize];
+        o == NONE_ID || o == me
+    }
+
+    /// Grids claimed so far this step.
+    pub fn claimed(&self) -> &[GridId] {
+        &self.claimed
+    }
+
+    /// Claims `g` for `agv`; the caller has checked it is free for `agv`.
+    pub fn claim(&mut self, g: GridId, agv: u32) {
+        if self.owner[g as usize] == NONE_ID {
+            debug_assert!(self.claimed.len() < self.claimed.capacity());
+            self.claimed.push(g);
+        }
+        self.owner[g as usize] = agv;
+    }
+
+    fn try_claim(&mut self, g: GridId, agv: u32) -> Result<(), u32> {
+        match self.owner[g as usize] {
+            o if o == NONE_ID || o == agv => {
+                self.claim(g, agv);
+                Ok(())
+            }
+            o => Err(o),
+        }
+    }
+
+    /// Claims the stopping span of a validated AGV. On overlap returns the
+    /// other owner (both must then stop).
+    pub fn claim_span(&mut self, map: &CoarseMap, agv: u32, v: &AgvView) -> Result<(), u32> {
+        for k in 0..=v.span() {
+            if let Some(g) = v.ahead(map, k) {
+                self.try_claim(g, agv)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Claims every grid a center at the raw, untrusted position could touch
+    /// (the up to four grids around it).
+    pub fn claim_around(&mut self, map: &CoarseMap, agv: u32, s: &AgvState) -> Result<(), u32> {
+        let half = HR_RESOLUTION / 2;
+        let (x, y) = (
+            s.x_cells.saturating_sub(half),
+            s.y_cells.saturating_sub(half),
+        );
+        let (c0, r0) = (x.div_euclid(HR_RESOLUTION), y.div_euclid(HR_RESOLUTION));
+        // On a lane (cross coordinate on a center line) only one row/column.
+        let dr_max = (y.rem_euclid(HR_RESOLUTION) != 0) as i32;
+        let dc_max = (x.rem_euclid(HR_RESOLUTION) != 0) as i32;
+        let mut result = Ok(());
+        for (dr, dc) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            if dr > dr_max || dc > dc_max {
+                continue;
+            }
+            if let Some(g) = map.id(r0 + dr, c0 + dc)
+                && let Err(o) = self.try_claim(g, agv)
+            {
+                result = Err(o);
+            }
+        }
+        result
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::Dir;
+    use crate::velocity_modes::{Motion, VelocityMode};
+
+    #[test]
+    fn spans_claim_to_the_stop_grid_and_detect_overlap() {
+        let m = CoarseMap::new_free("t", 6, 1).unwrap();
+        let mut t = ClaimTable::new(&m, 2);
+        let moving = AgvView {
+            rear: 0,
+            heading: Dir::Right,
+            offset: 3,
+            motion: Motion {
+                mode: VelocityMode::Mvv,
+                phase: 2,
+                velocity: 2,
+            },
+            stop_distance: 17,
+        };
+        t.claim_span(&m, 0, &moving).unwrap();
+        assert_eq!(t.claimed(), &[0, 1, 2]);
+        let resting = AgvView {
+            rear: 2,
+            offset: 0,
+            stop_distance: 0,
+            motion: Motion::REST,
+            ..moving
+        };
+        assert_eq!(t.claim_span(&m, 1, &resting), Err(0));
+        t.clear();
+        assert!(t.free_for(2, 1));
+        assert!(t.claimed().is_empty());
+    }
+
+    #[test]
+    fn untrusted_positions_claim_the_grids_around() {
+        let m = CoarseMap::new_free("t", 3, 3).unwrap();
+        let mut t = ClaimTable::new(&m, 1);
+        let s = AgvState {
+            x_cells: 12,
+            y_cells: 5,
+            ..Default::default()
+        };
+        t.claim_around(&m, 0, &s).unwrap();
+        let mut got = t.claimed().to_vec();
+        got.sort();
+        assert_eq!(got, vec![0, 1]);
+        t.clear();
+        t.claim_around(
+            &m,
+            0,
+            &AgvState {
+                x_cells: 12,
+                y_cells: 9,
+                ..s
+            },
+        )
+        .unwrap();
+        assert_eq!(t.claimed().len(), 4);
+        let far = AgvState {
+            x_cells: -100,
+            y_cells: 5000,
+            ..Default::default()
+        };
+        t.clear();
+        t.claim_around(&m, 0, &far).unwrap();
+        assert!(t.claimed().is_empty());
+    }
+}

@@ -1,0 +1,122 @@
+//! The heuristic macro policy, a baseline that needs no training: greedy
+//! descent of the exact shortest-path distance to the goal among free
+//! neighbours, with a wait counter against deadlock. It waits while its best
+//! neighbour is held by another AGV; after `patience` HR-steps it detours to
+//! the best free neighbour, with a deterministic per-AGV jitter so two AGVs
+//! blocking each other do not mirror each other forever.
+
+use super::{MacroBatch, MacroPolicy};
+use crate::map::Dir;
+use crate::observe::MacroAction;
+
+/// Greedy descent of the guidance field with patience.
+#[derive(Debug, Clone)]
+pub struct GreedyGuidancePolicy {
+    patience: u32,
+}
+
+impl Default for GreedyGuidancePolicy {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl GreedyGuidancePolicy {
+    /// Default patience: 25 HR-steps, longer than the controller's yielding
+    /// (12) plus one Mvx move, so a parked blocker steps aside first.
+    pub fn new() -> GreedyGuidancePolicy {
+        GreedyGuidancePolicy { patience: 25 }
+    }
+    /// Custom patience.
+    pub fn with_patience(patience: u32) -> GreedyGuidancePolicy {
+        GreedyGuidancePolicy { patience }
+    }
+}
+
+fn jitter(agv: u32, step: u64, d: Dir) -> u64 {
+    // SplitMix64 finaliser: cheap, deterministic, well mixed.
+    let mut z = (agv as u64) << 32 ^ (step / 8) << 3 ^ d as u64;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+    (z ^ (z >> 31)) & 3
+}
+
+impl MacroPolicy for GreedyGuidancePolicy {
+    fn name(&self) -> &str {
+        "greedy-guidance"
+    }
+    fn needs_observations(&self) -> bool {
+        false
+    }
+    fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
+        for (row, a) in batch.rows.iter().zip(out.iter_mut()) {
+            let dist = |d: Dir| {
+                batch
+                    .map
+                    .free_neighbor(row.pos, d)
+                    .map_or(u32::MAX, |n| batch.guidance.distance(row.goal, n))
+            };
+            let here = batch.guidance.distance(row.goal, row.pos);
+            let best = Dir::ALL
+                .into_iter()
+                .filter(|&d| dist(d) < here)
+                .min_by_key(|&d| dist(d));
+            *a = match best {
+                Some(d) if row.valid[d as usize] => MacroAction::from_dir(d),
+                _ if row.waited < self.patience => MacroAction::Stay,
+                _ => Dir::ALL
+                    .into_iter()
+                    .filter(|&d| row.valid[d as usize] && dist(d) != u32::MAX)
+                    .min_by_key(|&d| dist(d) as u64 * 4 + jitter(row.agv, batch.step, d))
+                    .map_or(MacroAction::Stay, MacroAction::from_dir),
+            };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::guidance::GuidanceFields;
+    use crate::map::CoarseMap;
+    use crate::policy::BatchRow;
+
+    fn decide_one(valid: [bool; 5], waited: u32) -> MacroAction {
+        let m = CoarseMap::new_free("t", 5, 5).unwrap();
+        let mut f = GuidanceFields::new(&m, 1);
+        f.acquire(&m, 4); // goal (0,4)
+        let rows = [BatchRow {
+            agv: 0,
+            pos: 2,
+            goal: 4,
+            waited,
+            valid,
+        }];
+        let batch = MacroBatch {
+            map: &m,
+            guidance: &f,
+            rows: &rows,
+            obs: &[],
+            step: 0,
+        };
+        let mut out = [MacroAction::Stay];
+        GreedyGuidancePolicy::new().decide(&batch, &mut out);
+        out[0]
+    }
+
+    #[test]
+    fn descends_the_field_waits_then_detours() {
+        assert_eq!(decide_one([true; 5], 0), MacroAction::Right);
+        let right_taken = [true, false, true, true, true];
+        assert_eq!(decide_one(right_taken, 0), MacroAction::Stay);
+        let detour = decide_one(right_taken, 100);
+        assert!(
+            matches!(detour, MacroAction::Down | MacroAction::Left),
+            "{detour:?}"
+        );
+        assert_eq!(
+            decide_one([false, false, false, false, true], 100),
+            MacroAction::Stay
+        );
+    }
+}

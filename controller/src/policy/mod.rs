@@ -1,0 +1,66 @@
+//! The macro policy seam (paper, "Macro-RL-Routing Layer"): a direction
+//! decision for a batch of AGVs at decision points, from their observations.
+//!
+//! The decision core builds one [`MacroBatch`] per HR-step (buffers sized at
+//! start-up) and calls [`MacroPolicy::decide`] once. Implementations must not
+//! allocate in `decide` in the steady state.
+
+use crate::guidance::GuidanceFields;
+use crate::map::{CoarseMap, GridId};
+use crate::observe::{ACTIONS, MacroAction, OBS_LEN};
+
+pub mod heuristic;
+pub mod learned;
+
+pub use heuristic::GreedyGuidancePolicy;
+pub use learned::LearnedPolicy;
+
+/// One AGV asking for a direction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchRow {
+    /// Fleet index of the AGV.
+    pub agv: u32,
+    /// Grid it rests on.
+    pub pos: GridId,
+    /// Its goal grid.
+    pub goal: GridId,
+    /// HR-steps it has been waiting without progress.
+    pub waited: u32,
+    /// Invalid-action mask: `valid[a]` false means action `a` must not be chosen.
+    pub valid: [bool; ACTIONS],
+}
+
+/// Everything a policy may read for one batch.
+pub struct MacroBatch<'a> {
+    /// The coarse map.
+    pub map: &'a CoarseMap,
+    /// Shortest-path distance fields of the goals in use.
+    pub guidance: &'a GuidanceFields,
+    /// The AGVs to decide for.
+    pub rows: &'a [BatchRow],
+    /// Their observations, `OBS_LEN` floats each, row-major; empty when the
+    /// policy said it does not need them.
+    pub obs: &'a [f32],
+    /// HR-step being decided (for deterministic tie-breaks).
+    pub step: u64,
+}
+
+impl MacroBatch<'_> {
+    /// Observation of row `i`.
+    pub fn observation(&self, i: usize) -> &[f32] {
+        &self.obs[i * OBS_LEN..(i + 1) * OBS_LEN]
+    }
+}
+
+/// A macro routing policy shared by every AGV.
+pub trait MacroPolicy: Send {
+    /// Name for reports ("learned", "greedy-guidance", ...).
+    fn name(&self) -> &str;
+    /// Whether `decide` reads the observation tensors (W, u).
+    fn needs_observations(&self) -> bool;
+    /// Fills `out[i]` with the direction for `batch.rows[i]`. A returned move
+    /// whose mask entry is false is treated as `Stay` by the caller.
+    fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]);
+    /// Forget per-AGV memory (LSTM state) of `agv`, e.g. on a new task.
+    fn reset_agent(&mut self, _agv: u32) {}
+}
