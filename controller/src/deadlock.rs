@@ -33,9 +33,18 @@ impl Demand {
     }
 }
 
-/// Per-AGV waiting time and how long others have been blocked by it.
+/// Per-AGV waiting time, stall time, and how long others have been blocked
+/// by it.
+///
+/// `waited` counts HR-steps at rest short of the goal (reset by any move);
+/// `stall` counts HR-steps since the AGV last got closer to its goal than
+/// ever before on this task (not reset by detours). Aging and yielding use
+/// the stall: it only drops by real progress, so "who yields to whom" is a
+/// stable order and the most stalled AGV is never pushed back.
 pub struct WaitTracker {
     waited: Vec<u32>,
+    stall: Vec<u32>,
+    best: Vec<u32>,
     demand: Vec<Demand>,
     demand_next: Vec<Demand>,
 }
@@ -45,6 +54,8 @@ impl WaitTracker {
     pub fn new(n: usize) -> WaitTracker {
         WaitTracker {
             waited: vec![0; n],
+            stall: vec![0; n],
+            best: vec![u32::MAX; n],
             demand: vec![Demand::default(); n],
             demand_next: vec![Demand::default(); n],
         }
@@ -61,11 +72,27 @@ impl WaitTracker {
     /// `i`'s own wait, so of two AGVs blocking each other only one yields.
     pub fn must_yield(&self, i: usize, after: u32) -> bool {
         let d = self.demand[i];
-        d.wait >= after && d > Demand::new(self.waited[i], i as u32)
+        d.wait >= after && d > Demand::new(self.stall[i], i as u32)
     }
-    /// Forgets `i`'s waiting (new goal).
+    /// HR-steps since `i` last reached a new best distance to its goal.
+    pub fn stall(&self, i: usize) -> u32 {
+        self.stall[i]
+    }
+    /// Updates `i`'s stall from its current goal distance (`u32::MAX` when it
+    /// has no goal, 0 at the goal).
+    pub fn progress(&mut self, i: usize, dist: u32) {
+        if dist == 0 || dist == u32::MAX || dist < self.best[i] {
+            self.best[i] = dist;
+            self.stall[i] = 0;
+        } else {
+            self.stall[i] = self.stall[i].saturating_add(1);
+        }
+    }
+    /// Forgets `i`'s waiting and progress (new goal).
     pub fn reset(&mut self, i: usize) {
         self.waited[i] = 0;
+        self.stall[i] = 0;
+        self.best[i] = u32::MAX;
     }
     /// Records that demand `d` is blocked by `i`.
     pub fn add_demand(&mut self, i: usize, d: Demand) {
@@ -143,14 +170,30 @@ mod tests {
     }
 
     #[test]
+    fn stall_counts_from_the_best_distance_and_survives_detours() {
+        let mut w = WaitTracker::new(1);
+        w.progress(0, 10);
+        w.progress(0, 9);
+        assert_eq!(w.stall(0), 0);
+        w.progress(0, 10); // detour
+        w.progress(0, 9); // back, but no new best
+        assert_eq!(w.stall(0), 2);
+        w.progress(0, 8);
+        assert_eq!(w.stall(0), 0);
+        w.reset(0);
+        w.progress(0, 30);
+        assert_eq!(w.stall(0), 0);
+    }
+
+    #[test]
     fn of_two_mutual_blockers_only_one_yields() {
         let mut w = WaitTracker::new(2);
         for _ in 0..20 {
-            w.record(0, false, false);
-            w.record(1, false, false);
+            w.progress(0, 5);
+            w.progress(1, 5);
         }
-        w.add_demand(0, Demand::new(w.waited(1), 1));
-        w.add_demand(1, Demand::new(w.waited(0), 0));
+        w.add_demand(0, Demand::new(w.stall(1), 1));
+        w.add_demand(1, Demand::new(w.stall(0), 0));
         w.end_step();
         assert!(!w.must_yield(0, 10), "AGV 0 wins the tie");
         assert!(w.must_yield(1, 10));

@@ -341,6 +341,10 @@ impl Controller {
     pub fn last_faults(&self) -> &[StateError] {
         &self.faults
     }
+    /// HR-steps since `agv` last got closer to its goal than ever before.
+    pub fn stall(&self, agv: u32) -> u32 {
+        self.waits.stall(agv as usize)
+    }
     /// HR-steps `agv` has waited without moving.
     pub fn waited(&self, agv: u32) -> u32 {
         self.waits.waited(agv as usize)
@@ -402,6 +406,7 @@ impl Controller {
         }
         let mut stats = StepStats::default();
         self.ingest(t, states, &mut stats);
+        self.track_progress();
         self.claim_all(states, &mut stats);
         self.rank_and_zone();
         self.infer(t, &mut stats);
@@ -435,6 +440,20 @@ impl Controller {
                     let _ = self.faults.push(e);
                 }
             }
+        }
+    }
+
+    fn track_progress(&mut self) {
+        for i in 0..self.n {
+            let (Some(v), goal) = (self.views[i], self.goal[i]) else {
+                continue;
+            };
+            let d = if goal == NONE_ID {
+                u32::MAX
+            } else {
+                self.guidance.distance(goal, v.current(&self.map))
+            };
+            self.waits.progress(i, d);
         }
     }
 
@@ -617,7 +636,7 @@ impl Controller {
     /// neighbour; with none free it passes the demand on to the resting AGVs
     /// around it (a push chain, one hop per HR-step).
     fn request_yield(&mut self, i: usize, v: &AgvView) {
-        if !self.waits.must_yield(i, self.config.yield_after) || !self.parked(i, v) {
+        if !self.waits.must_yield(i, self.config.yield_after) {
             return;
         }
         let goal = self.goal[i];
@@ -645,11 +664,6 @@ impl Controller {
                 self.waits.add_demand(o as usize, demand);
             }
         }
-    }
-
-    /// At rest with nothing to do: at its goal or without one.
-    fn parked(&self, i: usize, v: &AgvView) -> bool {
-        v.motion.velocity == 0 && (self.goal[i] == NONE_ID || self.goal[i] == v.rear)
     }
 
     fn resting(&self, agv: u32) -> bool {
@@ -780,7 +794,7 @@ impl Controller {
                 let owner = self.claims.owner(n);
                 if owner != NONE_ID && owner as usize != i && self.resting(owner) {
                     self.waits
-                        .add_demand(owner as usize, Demand::new(waited, i as u32));
+                        .add_demand(owner as usize, Demand::new(self.waits.stall(i), i as u32));
                 }
             }
         }
@@ -793,7 +807,7 @@ impl Controller {
         }
         let owner = self.claims.owner(g);
         if owner != NONE_ID && owner as usize != i && self.resting(owner) {
-            let d = Demand::new(self.waits.waited(i), i as u32);
+            let d = Demand::new(self.waits.stall(i), i as u32);
             self.waits.add_demand(owner as usize, d);
         }
     }
