@@ -5,7 +5,7 @@ use crate::scenario;
 use clap::{Args, Parser, Subcommand};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::spec::MapSpec;
-use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -21,6 +21,12 @@ pub struct Cli {
 enum Command {
     /// Run one episode in process (controller + simulated vehicles, lockstep).
     Eval(EvalArgs),
+    /// Vehicle-driver process of the multi-process loop (iceoryx2).
+    Drive(crate::driver::DriveArgs),
+    /// Controller process of the multi-process loop, with tasks and monitor.
+    Control(crate::demo::ControlArgs),
+    /// Multi-process demo: controller + driver processes over iceoryx2.
+    Demo(crate::demo::DemoArgs),
 }
 
 /// Options of `agv-sim eval`.
@@ -41,7 +47,7 @@ pub struct EvalArgs {
     /// asy (Asy-DVC) or alt (Alt-DVC).
     #[arg(long, default_value = "asy")]
     pub mode: Scheduler,
-    /// Macro policy: greedy (heuristic baseline).
+    /// Macro policy: greedy (heuristic baseline) or learned.
     #[arg(long, default_value = "greedy")]
     pub policy: PolicyName,
     /// Lifelong tasks to complete (warehouse maps).
@@ -63,12 +69,23 @@ pub struct EvalArgs {
 pub enum PolicyName {
     /// Greedy descent of the shortest-path field (heuristic baseline).
     Greedy,
+    /// The shipped burn-trained actor-critic policy.
+    Learned,
 }
 
 impl PolicyName {
-    fn make(self, _agents: usize) -> Box<dyn MacroPolicy> {
-        match self {
+    /// Builds the policy for a fleet of `agents`.
+    pub fn make(self, agents: usize) -> Result<Box<dyn MacroPolicy>, Box<dyn std::error::Error>> {
+        Ok(match self {
             PolicyName::Greedy => Box::new(GreedyGuidancePolicy::new()),
+            PolicyName::Learned => Box::new(LearnedPolicy::load_default(agents)?),
+        })
+    }
+    /// Lower-case name.
+    pub fn label(self) -> &'static str {
+        match self {
+            PolicyName::Greedy => "greedy",
+            PolicyName::Learned => "learned",
         }
     }
 }
@@ -77,6 +94,9 @@ impl PolicyName {
 pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
         Command::Eval(a) => eval(&a),
+        Command::Drive(a) => crate::driver::drive_main(&a).map_err(Into::into),
+        Command::Control(a) => crate::demo::control_main(&a).map_err(Into::into),
+        Command::Demo(a) => crate::demo::demo_main(&a).map_err(Into::into),
     };
     match result {
         Ok(code) => code,
@@ -96,7 +116,7 @@ pub fn run_eval(a: &EvalArgs) -> Result<EpisodeReport, Box<dyn std::error::Error
     };
     let ctl = Controller::builder(sc.map.clone(), a.agents)
         .config(config)
-        .policy(a.policy.make(a.agents))
+        .policy(a.policy.make(a.agents)?)
         .build()?;
     let one_shot = sc.workload.is_one_shot();
     let episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
@@ -145,7 +165,7 @@ fn eval(a: &EvalArgs) -> Result<ExitCode, Box<dyn std::error::Error>> {
             "agents": r.agents,
             "mode": mode,
             "seed": a.seed,
-            "policy": format!("{:?}", a.policy).to_lowercase(),
+            "policy": a.policy.label(),
             "steps": r.steps,
             "makespan_steps": r.makespan_steps,
             "flowpath_grids": r.flowpath_grids,

@@ -9,9 +9,13 @@
 //!   map-boundary violations, and kinematic violations.
 //! - [`tasks`]: task sources, one-shot (start, goal) scenarios and the
 //!   lifelong pick-up -> drop-off stream with an auditable ledger.
+//! - [`driver`], [`demo`]: vehicle-driver and controller processes over
+//!   iceoryx2, and the multi-process demo.
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod demo;
+pub mod driver;
 pub mod monitor;
 pub mod runner;
 pub mod scenario;

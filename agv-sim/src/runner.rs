@@ -108,6 +108,7 @@ pub struct Episode<'a> {
     arrived_at: Vec<Option<u64>>,
     cells_moved: Vec<u64>,
     latency: Histogram<u64>,
+    last_step_us: u64,
     report: EpisodeReport,
     t: u64,
     last_progress: u64,
@@ -142,6 +143,7 @@ impl<'a> Episode<'a> {
             cmds: vec![AgvCommand::default(); n],
             arrived_at: vec![None; n],
             cells_moved: vec![0; n],
+            last_step_us: 0,
             latency: Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds"),
             report: EpisodeReport {
                 agents: n,
@@ -171,6 +173,10 @@ impl<'a> Episode<'a> {
     pub fn step_no(&self) -> u64 {
         self.t
     }
+    /// Controller time of the last step, microseconds.
+    pub fn last_step_us(&self) -> u64 {
+        self.last_step_us
+    }
 
     /// Runs until every AGV arrived / every task finished, or a limit.
     pub fn run(mut self, limits: EpisodeLimits) -> Result<EpisodeReport, EpisodeError> {
@@ -190,6 +196,7 @@ impl<'a> Episode<'a> {
         let t0 = Instant::now();
         let stats = self.ctl.step(self.t, &self.states, &mut self.cmds)?;
         let us = t0.elapsed().as_micros() as u64;
+        self.last_step_us = us;
         self.latency.saturating_record(us.max(1));
         for i in 0..self.states.len() {
             self.next[i] = integrate(&self.map, &self.states[i], Some(&self.cmds[i]), self.t + 1);

@@ -1,1 +1,100 @@
-//! Benchmark helpers shared by the criterion and deadline benchmarks.
+//! Fleet snapshots shared by the criterion and deadline benchmarks: a
+//! scenario run in process until the fleet is in motion, so a measured step
+//! sees AGVs at rest, accelerating, cruising and braking.
+
+use agv_sim::runner::Episode;
+use agv_sim::scenario::{self, Scenario};
+use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::map::spec::MapSpec;
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
+use shm_types::{AgvCommand, AgvState};
+
+/// Which macro policy a benchmark runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Policy {
+    /// The greedy heuristic baseline.
+    Greedy,
+    /// The shipped learned policy.
+    Learned,
+}
+
+impl Policy {
+    /// Builds it for `agents`.
+    pub fn make(self, agents: usize) -> Box<dyn MacroPolicy> {
+        match self {
+            Policy::Greedy => Box::new(GreedyGuidancePolicy::new()),
+            Policy::Learned => {
+                Box::new(LearnedPolicy::load_default(agents).expect("shipped weights load"))
+            }
+        }
+    }
+}
+
+/// A controller plus the states of one HR-step mid-episode.
+pub struct Snapshot {
+    /// Controller with goals set, ready to step `states`.
+    pub controller: Controller,
+    /// States of HR-step `t`.
+    pub states: Vec<AgvState>,
+    /// Command buffer.
+    pub commands: Vec<AgvCommand>,
+    /// The HR-step of `states`.
+    pub t: u64,
+}
+
+/// Builds the scenario `spec` with `agents` AGVs.
+pub fn scenario(spec: &str, agents: usize, seed: u64) -> Scenario {
+    let spec: MapSpec = spec.parse().expect("valid map spec");
+    scenario::build(&spec, None, agents, seed, 1_000_000).expect("scenario builds")
+}
+
+/// Runs `warmup` HR-steps of `spec` with `agents` AGVs, then returns a
+/// controller of the given scheduler and policy holding the same goals.
+pub fn snapshot(
+    spec: &str,
+    agents: usize,
+    scheduler: Scheduler,
+    policy: Policy,
+    warmup: u64,
+) -> Snapshot {
+    let mut sc = scenario(spec, agents, 1);
+    let build = |p: Policy| {
+        let cfg = ControllerConfig {
+            scheduler,
+            ..ControllerConfig::default()
+        };
+        Controller::builder(sc.map.clone(), agents)
+            .config(cfg)
+            .policy(p.make(agents))
+            .build()
+            .unwrap()
+    };
+    let mut controller = build(policy);
+    let warm = build(Policy::Greedy);
+    let mut ep = Episode::new(warm, &sc.starts.clone(), sc.workload.source(), false).unwrap();
+    for _ in 0..warmup {
+        ep.step().unwrap();
+    }
+    for i in 0..agents as u32 {
+        if let Some(g) = ep.controller().goal(i) {
+            controller.set_goal(i, g).unwrap();
+        }
+    }
+    let states = ep.states().to_vec();
+    let t = ep.step_no();
+    Snapshot {
+        controller,
+        commands: vec![AgvCommand::default(); agents],
+        states,
+        t,
+    }
+}
+
+impl Snapshot {
+    /// One control step on the snapshot.
+    pub fn step(&mut self) {
+        self.controller
+            .step(self.t, &self.states, &mut self.commands)
+            .unwrap();
+    }
+}

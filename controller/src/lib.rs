@@ -14,6 +14,7 @@
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`deadlock`]: aging, yielding.
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
+//! - [`runtime`]: the real-time loop over iceoryx2 with driver processes.
 #![warn(missing_docs)]
 
 pub mod claims;
@@ -26,6 +27,7 @@ pub mod micro;
 pub mod observe;
 pub mod policy;
 pub mod priority;
+pub mod runtime;
 pub mod validate;
 pub mod velocity_modes;
 

@@ -2,7 +2,8 @@
 //! Routing Framework"). Subcommands: `train` (the Macro-RL-Routing training of
 //! appendix "Macro-RL-Routing Training", needs the `train` feature) and
 //! `score` (SR1 of the shipped policy, section "RL-Routing Training
-//! Performance").
+//! Performance") and `run` (the real-time loop over iceoryx2,
+//! [`controller::runtime`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +25,9 @@ enum Command {
     Train(TrainArgs),
     /// SR1 (single-agent success rate, mean steps vs shortest path) of a policy.
     Score(ScoreArgs),
+    /// Real-time controller process over iceoryx2 with one-shot goals
+    /// (drivers: `agv-sim drive`).
+    Run(controller::runtime::cli::RunArgs),
 }
 
 #[derive(Args, Debug)]
@@ -110,6 +114,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Train(a) => train(a),
         Command::Score(a) => score(a),
+        Command::Run(a) => controller::runtime::cli::run_cli(&a).map_err(|e| e.to_string()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -70,6 +70,9 @@ pub struct ControllerConfig {
     pub yield_after: u32,
     /// Memory for shortest-path guidance fields, in bytes.
     pub guidance_budget_bytes: usize,
+    /// Discrete stop-and-go baseline: every move is one Mvx, no cruising
+    /// (how PRIMAL-style discrete methods run on real kinematics).
+    pub stop_and_go: bool,
 }
 
 impl Default for ControllerConfig {
@@ -79,6 +82,7 @@ impl Default for ControllerConfig {
             passive_zones: true,
             yield_after: 12,
             guidance_budget_bytes: 512 << 20,
+            stop_and_go: false,
         }
     }
 }
@@ -626,6 +630,11 @@ impl Controller {
         let Some(v) = self.views[i] else { return };
         let Some(d) = dir else { return };
         let (free, dist) = self.look_ahead(i, v.rear, d);
+        let free = if self.config.stop_and_go {
+            free.min(1)
+        } else {
+            free
+        };
         let (want, n) = micro::plan_from_rest(free, &dist);
         if n > 0 {
             self.set_request(i, v.rear, d, want, 1, n, false);

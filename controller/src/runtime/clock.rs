@@ -78,7 +78,10 @@ mod tests {
                 period: Duration::from_millis(20)
             })
         );
-        assert_eq!("wall".parse::<Clock>().unwrap().period(), Clock::DEFAULT_PERIOD);
+        assert_eq!(
+            "wall".parse::<Clock>().unwrap().period(),
+            Clock::DEFAULT_PERIOD
+        );
         assert!("wall:0".parse::<Clock>().is_err());
         assert!("fast".parse::<Clock>().is_err());
     }

@@ -233,8 +233,8 @@ pub fn iceoryx_config(prefix: &str) -> Result<Config, RuntimeConfigError> {
     if !ok {
         return Err(RuntimeConfigError::Prefix(prefix.into()));
     }
-    let name = FileName::new(prefix.as_bytes())
-        .map_err(|_| RuntimeConfigError::Prefix(prefix.into()))?;
+    let name =
+        FileName::new(prefix.as_bytes()).map_err(|_| RuntimeConfigError::Prefix(prefix.into()))?;
     let mut config = Config::default();
     config.global.prefix = name;
     Ok(config)

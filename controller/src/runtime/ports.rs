@@ -158,12 +158,13 @@ fn send_frame<T: Debug + ZeroCopySend + Copy + 'static>(
     step: u64,
     items: &[T],
 ) -> Result<(), SendFrameError> {
-    let mut sample = publisher
-        .loan_slice_uninit(items.len())
-        .map_err(|_| SendFrameError::Loan {
-            driver,
-            len: items.len(),
-        })?;
+    let mut sample =
+        publisher
+            .loan_slice_uninit(items.len())
+            .map_err(|_| SendFrameError::Loan {
+                driver,
+                len: items.len(),
+            })?;
     *sample.user_header_mut() = FrameHeader {
         protocol_version: PROTOCOL_VERSION,
         driver_id: driver,

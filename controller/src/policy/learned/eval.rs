@@ -268,3 +268,62 @@ fn step_lane(ep: &mut Episode, a: MacroAction, totals: &mut Totals) -> Option<bo
     }
     Some(success)
 }
+
+#[cfg(test)]
+mod diag {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn diagnose_failures() {
+        let path = std::env::var("DIAG_WEIGHTS").unwrap();
+        let mut p = LearnedPolicy::load_file(path, 1).unwrap();
+        let mut obs = vec![0.0; OBS_LEN];
+        let mut shown = 0;
+        for e in 0..400u64 {
+            let mut ep = Episode::random(100, 0.2, splitmix(1000 + e)).unwrap();
+            super::super::MacroPolicy::reset_agent(&mut p, 0);
+            let mut trail = Vec::new();
+            while !ep.reached() && ep.steps < step_limit(ep.shortest) {
+                let valid = ep.observe(&mut obs);
+                let mut out = [MacroAction::Stay];
+                p.decide_rows(&[0], &obs, &[valid], &mut out).unwrap();
+                trail.push(ep.pos);
+                ep.apply(out[0]);
+            }
+            if ep.reached() || shown >= 6 {
+                continue;
+            }
+            shown += 1;
+            let tail = &trail[trail.len() - 60..];
+            let mut distinct = tail.to_vec();
+            distinct.sort();
+            distinct.dedup();
+            let (r0, c0) = ep.map.row_col(ep.pos);
+            let (rg, cg) = ep.map.row_col(ep.goal);
+            println!(
+                "episode {e}: shortest {} distinct cells in last 60 steps {} pos ({r0},{c0}) goal ({rg},{cg})",
+                ep.shortest,
+                distinct.len()
+            );
+            let visited: std::collections::HashSet<_> = trail.iter().copied().collect();
+            for r in (r0 - 9).max(0)..(r0 + 10).min(100) {
+                let mut line = String::new();
+                for c in (c0 - 18).max(0)..(c0 + 19).min(100) {
+                    let g = ep.map.id(r, c).unwrap();
+                    line.push(if g == ep.pos {
+                        'A'
+                    } else if g == ep.goal {
+                        'G'
+                    } else if ep.map.is_blocked(g) {
+                        '#'
+                    } else if visited.contains(&g) {
+                        '*'
+                    } else {
+                        '.'
+                    });
+                }
+                println!("{line}");
+            }
+        }
+    }
+}

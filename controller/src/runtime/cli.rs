@@ -1,0 +1,202 @@
+//! `hirad run`: the controller process with static one-shot goals. Goals
+//! come from the map spec (random maps: the seeded start/goal pairs;
+//! MovingAI maps: the first N pairs of `--scen`), set once at start; the
+//! run stops when every AGV rests on its goal, or after `--steps`. Lifelong
+//! warehouse tasks need the task source of the simulator: use
+//! `agv-sim control` (or `agv-sim demo`) for those. Drivers are started
+//! separately (`agv-sim drive`) with the same map, seed, fleet and prefix.
+
+use super::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView, run};
+use crate::dvc::{Controller, ControllerConfig, Scheduler};
+use crate::map::spec::MapSpec;
+use crate::map::{CoarseMap, GridId, load_scenario, random_start_goals};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Options of `hirad run`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// iceoryx2 prefix of the run (drivers must use the same).
+    #[arg(long, default_value = "hirad_")]
+    pub prefix: String,
+    /// random:SIZE:DENSITY or a .map file (with --scen).
+    #[arg(long, default_value = "random:40:0.1")]
+    pub map: MapSpec,
+    /// Scenario for a .map file.
+    #[arg(long)]
+    pub scen: Option<PathBuf>,
+    /// Fleet size.
+    #[arg(long, default_value_t = 64)]
+    pub agents: usize,
+    /// Driver processes; driver d owns a contiguous AGV range.
+    #[arg(long, default_value_t = 2)]
+    pub drivers: u32,
+    /// Seed of map and start/goal pairs.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// lockstep, wall (100 ms) or wall:<ms>.
+    #[arg(long, default_value = "lockstep")]
+    pub clock: Clock,
+    /// asy (Asy-DVC) or alt (Alt-DVC).
+    #[arg(long, default_value = "asy")]
+    pub mode: Scheduler,
+    /// Hard cap on HR-steps.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    /// Seconds a silent driver is waited for before it is held as lost.
+    #[arg(long, default_value_t = 2.0)]
+    pub driver_timeout: f64,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Errors of [`run_cli`].
+#[derive(Debug, thiserror::Error)]
+pub enum RunCliError {
+    /// Map or scenario unusable.
+    #[error("map: {0}")]
+    Map(#[from] crate::map::MapError),
+    /// Warehouse maps run lifelong tasks.
+    #[error(
+        "warehouse maps run lifelong tasks, which `hirad run` does not serve: use `agv-sim control` or `agv-sim demo`"
+    )]
+    Lifelong,
+    /// A .map file needs --scen.
+    #[error("a .map file needs --scen FILE")]
+    NoScenario,
+    /// Scenario too short.
+    #[error("scenario has {have} pairs, {want} agents requested")]
+    TooFewPairs {
+        /// Pairs.
+        have: usize,
+        /// Agents.
+        want: usize,
+    },
+    /// Bad timing value.
+    #[error("--driver-timeout {0} is not a positive number of seconds")]
+    Timeout(f64),
+    /// Configuration.
+    #[error(transparent)]
+    Config(#[from] super::RuntimeConfigError),
+    /// Controller construction.
+    #[error(transparent)]
+    Build(#[from] crate::dvc::BuildError),
+    /// The loop failed.
+    #[error(transparent)]
+    Run(#[from] super::RunError),
+}
+
+/// The one-shot goal hook: sets each AGV's goal once, stops when all rest on it.
+pub struct OneShotGoals {
+    map: CoarseMap,
+    goals: Vec<GridId>,
+    /// HR-step at which every AGV was first at rest on its goal.
+    pub all_arrived_at: Option<u64>,
+}
+
+impl OneShotGoals {
+    /// Goal `goals[i]` for AGV i.
+    pub fn new(map: CoarseMap, goals: Vec<GridId>) -> OneShotGoals {
+        OneShotGoals {
+            map,
+            goals,
+            all_arrived_at: None,
+        }
+    }
+    /// AGVs at rest on their goal in `view`.
+    pub fn arrived(&self, view: &StepView<'_>) -> usize {
+        view.states
+            .iter()
+            .zip(&self.goals)
+            .filter(|(s, g)| {
+                s.velocity == 0 && self.map.hr().grid_at_center(s.x_cells, s.y_cells) == Some(**g)
+            })
+            .count()
+    }
+}
+
+impl StepHook for OneShotGoals {
+    fn on_start(&mut self, _: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
+        for (i, &g) in self.goals.iter().enumerate() {
+            ctl.set_goal(i as u32, g)?;
+        }
+        Ok(Flow::Continue)
+    }
+    fn after_step(&mut self, view: &StepView<'_>, _: &mut Controller) -> Result<Flow, HookError> {
+        if self.arrived(view) == self.goals.len() {
+            self.all_arrived_at = Some(view.step);
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+/// Runs `hirad run`.
+pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
+    let map = a.map.build(a.seed)?;
+    let pairs = match &a.map {
+        MapSpec::Random { .. } => random_start_goals(&map, a.agents, a.seed)?,
+        MapSpec::File(_) => {
+            let scen = a.scen.as_ref().ok_or(RunCliError::NoScenario)?;
+            let p = load_scenario(scen, &map)?;
+            if p.len() < a.agents {
+                return Err(RunCliError::TooFewPairs {
+                    have: p.len(),
+                    want: a.agents,
+                });
+            }
+            p
+        }
+        MapSpec::WarehouseA(_) => return Err(RunCliError::Lifelong),
+    };
+    if !(a.driver_timeout.is_finite() && a.driver_timeout > 0.0) {
+        return Err(RunCliError::Timeout(a.driver_timeout));
+    }
+    let cfg = RuntimeConfig::builder(a.agents, a.drivers)
+        .prefix(&a.prefix)
+        .clock(a.clock)
+        .max_steps(a.steps)
+        .driver_timeout(Duration::from_secs_f64(a.driver_timeout))
+        .build()?;
+    let mut ctl = Controller::builder(map.clone(), a.agents)
+        .config(ControllerConfig {
+            scheduler: a.mode,
+            ..ControllerConfig::default()
+        })
+        .build()?;
+    let goals = pairs[..a.agents].iter().map(|p| p.goal).collect();
+    let mut hook = OneShotGoals::new(map, goals);
+    let r = run(&cfg, &mut ctl, &mut hook)?;
+    let t = &r.telemetry;
+    println!(
+        "steps {}  end {:?}  all arrived {:?}  lost drivers {:?}",
+        r.steps, r.end, hook.all_arrived_at, r.lost_drivers
+    );
+    println!(
+        "step latency p50/p99/max {}/{}/{} us  deadline misses {}  frame faults {}  state faults {}",
+        t.step_p50_us,
+        t.step_p99_us,
+        t.step_max_us,
+        t.deadline_misses,
+        t.frame_faults,
+        t.state_faults
+    );
+    if a.json {
+        println!(
+            "{{\"agents\":{},\"steps\":{},\"all_arrived_at\":{},\"step_p50_us\":{},\"step_p99_us\":{},\"step_max_us\":{},\"deadline_misses\":{},\"frame_faults\":{},\"state_faults\":{},\"drivers_lost\":{}}}",
+            a.agents,
+            r.steps,
+            hook.all_arrived_at
+                .map_or("null".to_string(), |s| s.to_string()),
+            t.step_p50_us,
+            t.step_p99_us,
+            t.step_max_us,
+            t.deadline_misses,
+            t.frame_faults,
+            t.state_faults,
+            t.drivers_lost
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,608 @@
+//! The controller's real-time loop: collect the state frames of step `t`
+//! (lockstep or wall clock), validate them, run the decision core, publish
+//! the commands for `t + 1`, hand telemetry to the non-RT thread, then call
+//! the [`StepHook`] (goal assignment, monitoring) outside the measured
+//! window. Between "last needed frame received" and "last command sent"
+//! the loop allocates nothing and takes no lock of its own (iceoryx2's
+//! `send`/`notify` are lock-free shared-memory operations; the WaitSet wait
+//! and the periodic dead-node scan happen before, in the waiting phase).
+
+use super::clock::Clock;
+use super::config::RuntimeConfig;
+use super::frames::{FrameFault, check_element, check_header};
+use super::ports::{ControllerPorts, DEAD_NOTIFIER_EVENT, OpenError, SendFrameError};
+use super::telemetry::{self, Event, LossReason, TelemetryReport, TelemetryTx};
+use super::{driver_of_agv, driver_of_node};
+use crate::dvc::{Controller, StepError};
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shm_types::{AgvCommand, AgvState, NONE_ID, state_flags};
+use std::ops::Range;
+use std::time::{Duration, Instant};
+
+/// Error type of hooks.
+pub type HookError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Whether the run goes on after a hook call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep stepping.
+    Continue,
+    /// End the run after this step.
+    Stop,
+}
+
+/// What a hook sees: the states the controller used for `step`.
+#[derive(Debug, Clone, Copy)]
+pub struct StepView<'a> {
+    /// HR-step of the states.
+    pub step: u64,
+    /// One state per AGV (fleet order).
+    pub states: &'a [AgvState],
+    /// True for AGVs held as obstacles this step: their driver is lost or
+    /// their element of the frame was rejected (states are the last known).
+    pub held: &'a [bool],
+}
+
+/// Called by [`run`] around the control steps, in the controller process.
+pub trait StepHook {
+    /// Once, with the first frames of every driver (step 0), before the
+    /// first control step: set the initial goals here.
+    fn on_start(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
+    /// After the commands for `view.step + 1` were published.
+    fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndReason {
+    /// `max_steps` control steps ran.
+    MaxSteps,
+    /// The hook asked to stop.
+    Hook,
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// No driver was live for `all_lost_timeout`.
+    AllDriversLost,
+}
+
+/// Result of a run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// Control steps run.
+    pub steps: u64,
+    /// Why it ended.
+    pub end: EndReason,
+    /// Drivers not live at the end.
+    pub lost_drivers: Vec<u32>,
+    /// Latency, faults and driver events.
+    pub telemetry: TelemetryReport,
+}
+
+/// Errors of [`run`].
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The controller was built for another fleet size.
+    #[error("controller has {controller} AGVs, run configuration {config}")]
+    FleetMismatch {
+        /// Controller's fleet.
+        controller: usize,
+        /// Configuration's fleet.
+        config: usize,
+    },
+    /// Ports could not be opened.
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    /// The WaitSet failed.
+    #[error("waitset: {0}")]
+    WaitSet(String),
+    /// Some drivers never sent a first frame.
+    #[error("drivers {missing:?} sent no frame within {timeout:?}")]
+    Startup {
+        /// Drivers missing.
+        missing: Vec<u32>,
+        /// The startup timeout.
+        timeout: Duration,
+    },
+    /// The decision core failed.
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// The hook failed.
+    #[error("step hook: {0}")]
+    Hook(HookError),
+    /// Commands could not be published.
+    #[error("publishing commands: {0}")]
+    Send(#[from] SendFrameError),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Status {
+    /// No frame yet.
+    Waiting,
+    Live,
+    Lost,
+}
+
+#[derive(Debug, Clone)]
+struct Slot {
+    range: Range<usize>,
+    status: Status,
+    /// Header step of the last accepted frame.
+    last_step: Option<u64>,
+    /// A frame for the step being collected was accepted.
+    fresh: bool,
+    last_seen: Instant,
+}
+
+/// Loop state, every buffer sized at construction.
+struct Fleet {
+    clock: Clock,
+    drivers: u32,
+    slots: Vec<Slot>,
+    states: Vec<AgvState>,
+    cmds: Vec<AgvCommand>,
+    held: Vec<bool>,
+    /// Instant the last needed frame of the current step arrived.
+    complete_at: Instant,
+}
+
+impl Fleet {
+    fn new(cfg: &RuntimeConfig) -> Fleet {
+        let now = Instant::now();
+        Fleet {
+            clock: cfg.clock,
+            drivers: cfg.drivers,
+            slots: (0..cfg.drivers)
+                .map(|d| Slot {
+                    range: cfg.range(d),
+                    status: Status::Waiting,
+                    last_step: None,
+                    fresh: false,
+                    last_seen: now,
+                })
+                .collect(),
+            states: (0..cfg.agents)
+                .map(|i| AgvState {
+                    agv_id: i as u32,
+                    flags: state_flags::FAULT,
+                    ..AgvState::default()
+                })
+                .collect(),
+            cmds: vec![AgvCommand::default(); cfg.agents],
+            held: vec![true; cfg.agents],
+            complete_at: now,
+        }
+    }
+
+    fn live(&self) -> usize {
+        self.slots
+            .iter()
+            .filter(|s| s.status == Status::Live)
+            .count()
+    }
+
+    /// Every live driver delivered the step being collected (and one is live).
+    fn complete(&self) -> bool {
+        self.live() > 0
+            && self
+                .slots
+                .iter()
+                .all(|s| s.status != Status::Live || s.fresh)
+    }
+
+    /// Drains driver `d`'s subscriber, accepting or rejecting each frame.
+    fn intake(&mut self, ports: &ControllerPorts, d: u32, t: u64, tel: &mut TelemetryTx) {
+        let link = &ports.links[d as usize];
+        loop {
+            let sample = match link.states.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return,
+                Err(_) => {
+                    tel.send(Event::Frame {
+                        step: t,
+                        driver: d,
+                        agv: NONE_ID,
+                        fault: FrameFault::Receive,
+                    });
+                    return;
+                }
+            };
+            let header = *sample.user_header();
+            let payload = sample.payload();
+            if let Err(fault) = self.accept(d, t, &header, payload, tel) {
+                tel.send(Event::Frame {
+                    step: t,
+                    driver: d,
+                    agv: NONE_ID,
+                    fault,
+                });
+            }
+        }
+    }
+
+    fn accept(
+        &mut self,
+        d: u32,
+        t: u64,
+        header: &shm_types::FrameHeader,
+        payload: &[AgvState],
+        tel: &mut TelemetryTx,
+    ) -> Result<(), FrameFault> {
+        let slot = &self.slots[d as usize];
+        check_header(header, payload.len(), d, &slot.range)?;
+        let joining = slot.status != Status::Live;
+        if !joining {
+            if slot.last_step == Some(header.step) {
+                return Ok(()); // duplicate (a repeated hello)
+            }
+            match self.clock {
+                Clock::Lockstep if header.step != t => {
+                    return Err(FrameFault::StepUnexpected {
+                        got: header.step,
+                        want: t,
+                    });
+                }
+                Clock::WallClock { .. } if header.step > t => {
+                    return Err(FrameFault::StepAhead {
+                        got: header.step,
+                        want: t,
+                    });
+                }
+                Clock::WallClock { .. } => {
+                    if let Some(last) = slot.last_step.filter(|&l| header.step < l) {
+                        return Err(FrameFault::StepNotIncreasing {
+                            got: header.step,
+                            last,
+                        });
+                    }
+                }
+                Clock::Lockstep => {}
+            }
+        }
+        let range = slot.range.clone();
+        for (k, s) in payload.iter().enumerate() {
+            let i = range.start + k;
+            match check_element(s, k, header, &range) {
+                Ok(()) => {
+                    self.states[i] = AgvState { step: t, ..*s };
+                    self.held[i] = false;
+                }
+                Err(fault) => {
+                    tel.send(Event::Frame {
+                        step: t,
+                        driver: d,
+                        agv: i as u32,
+                        fault,
+                    });
+                    self.hold(i, t);
+                }
+            }
+        }
+        let slot = &mut self.slots[d as usize];
+        slot.last_step = Some(header.step);
+        slot.fresh = true;
+        slot.last_seen = Instant::now();
+        self.complete_at = slot.last_seen;
+        if joining {
+            slot.status = Status::Live;
+            tel.send(Event::DriverJoined { step: t, driver: d });
+        }
+        Ok(())
+    }
+
+    /// Last known state of AGV `i`, restamped for step `t`, flagged FAULT.
+    fn hold(&mut self, i: usize, t: u64) {
+        let s = &mut self.states[i];
+        s.step = t;
+        s.agv_id = i as u32;
+        s.flags |= state_flags::FAULT;
+        self.held[i] = true;
+    }
+
+    fn lose(&mut self, d: u32, t: u64, reason: LossReason, tel: &mut TelemetryTx) {
+        let slot = &mut self.slots[d as usize];
+        if slot.status == Status::Live {
+            slot.status = Status::Lost;
+            slot.fresh = false;
+            // The step may now be complete: latency counts from here.
+            self.complete_at = Instant::now();
+            tel.send(Event::DriverLost {
+                step: t,
+                driver: d,
+                reason,
+            });
+        }
+    }
+
+    /// Prepares the states of step `t` for the decision core: lost
+    /// drivers' AGVs held at their last states; (wall clock) live drivers
+    /// without a fresh frame keep their last states, restamped.
+    fn prepare(&mut self, t: u64, tel: &mut TelemetryTx) {
+        for d in 0..self.slots.len() {
+            let (status, fresh) = (self.slots[d].status, self.slots[d].fresh);
+            if status == Status::Live && fresh {
+                continue;
+            }
+            if status == Status::Live {
+                tel.send(Event::Stale {
+                    step: t,
+                    driver: d as u32,
+                });
+            }
+            for i in self.slots[d].range.clone() {
+                if status == Status::Live {
+                    self.states[i].step = t;
+                } else {
+                    self.hold(i, t);
+                }
+            }
+        }
+    }
+
+    /// Driver timeouts of live drivers that have not delivered.
+    fn check_timeouts(&mut self, t: u64, timeout: Duration, tel: &mut TelemetryTx) {
+        let now = Instant::now();
+        for d in 0..self.drivers {
+            let s = &self.slots[d as usize];
+            if s.status == Status::Live && !s.fresh && now.duration_since(s.last_seen) > timeout {
+                self.lose(d, t, LossReason::Timeout, tel);
+            }
+        }
+    }
+
+    /// Dead-node scan (not real-time: lists nodes, removes stale resources).
+    fn scan_dead(&mut self, ports: &ControllerPorts, t: u64, tel: &mut TelemetryTx) {
+        let mut dead = Vec::new();
+        let _ = Node::<ipc::Service>::list(ports.node.config(), |state| {
+            if let NodeState::Dead(view) = &state
+                && let Some(details) = view.details()
+                && let Some(d) = driver_of_node(details.name().as_str())
+            {
+                dead.push(d);
+            }
+            CallbackProgression::Continue
+        });
+        if !dead.is_empty() {
+            ports.node.try_cleanup_dead_nodes();
+        }
+        for d in dead {
+            if d < self.drivers {
+                self.lose(d, t, LossReason::DeadNode, tel);
+            }
+        }
+    }
+
+    fn lost_drivers(&self) -> Vec<u32> {
+        (0..self.drivers)
+            .filter(|&d| self.slots[d as usize].status != Status::Live)
+            .collect()
+    }
+}
+
+/// Outcome of one wait.
+enum Woke {
+    Events { tick: bool, dead_event: bool },
+    Signal,
+}
+
+/// Runs the control loop until `max_steps`, the hook stops it, a signal,
+/// or every driver is lost. Opens the controller's node and ports itself.
+pub fn run(
+    cfg: &RuntimeConfig,
+    ctl: &mut Controller,
+    hook: &mut dyn StepHook,
+) -> Result<RunReport, RunError> {
+    if ctl.agents() != cfg.agents {
+        return Err(RunError::FleetMismatch {
+            controller: ctl.agents(),
+            config: cfg.agents,
+        });
+    }
+    let ports = ControllerPorts::open(cfg)?;
+    let (mut tel, telemetry_thread) = telemetry::start(cfg.telemetry_capacity, cfg.log_events);
+    let result = run_with(cfg, &ports, ctl, hook, &mut tel);
+    for link in &ports.links {
+        let _ = link.send_end();
+    }
+    tel.finish();
+    let telemetry = telemetry_thread.join().unwrap_or_default();
+    let (steps, end, lost_drivers) = result?;
+    Ok(RunReport {
+        steps,
+        end,
+        lost_drivers,
+        telemetry,
+    })
+}
+
+fn ws_err(e: impl std::fmt::Debug) -> RunError {
+    RunError::WaitSet(format!("{e:?}"))
+}
+
+fn run_with(
+    cfg: &RuntimeConfig,
+    ports: &ControllerPorts,
+    ctl: &mut Controller,
+    hook: &mut dyn StepHook,
+    tel: &mut TelemetryTx,
+) -> Result<(u64, EndReason, Vec<u32>), RunError> {
+    let ws = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(ws_err)?;
+    let mut guards = Vec::with_capacity(ports.links.len());
+    for link in &ports.links {
+        guards.push(
+            ws.attach_notification(&link.states_listener)
+                .map_err(ws_err)?,
+        );
+    }
+    let tick_guard = match cfg.clock {
+        Clock::WallClock { period } => Some(ws.attach_interval(period).map_err(ws_err)?),
+        Clock::Lockstep => None,
+    };
+    let dead_id = EventId::new(DEAD_NOTIFIER_EVENT);
+    let wait = |timeout: Duration| -> Result<Woke, RunError> {
+        let (mut tick, mut dead_event) = (false, false);
+        let r = ws
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if tick_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
+                        tick = true;
+                    }
+                    for link in &ports.links {
+                        let _ = link.states_listener.try_wait(|a| {
+                            if a.id == dead_id {
+                                dead_event = true;
+                            }
+                        });
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(ws_err)?;
+        Ok(match r {
+            WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest => Woke::Signal,
+            _ => Woke::Events { tick, dead_event },
+        })
+    };
+
+    let mut fleet = Fleet::new(cfg);
+    let slice = Duration::from_millis(50);
+
+    // Startup: every driver's first frame.
+    let start = Instant::now();
+    loop {
+        for d in 0..cfg.drivers {
+            fleet.intake(ports, d, 0, tel);
+        }
+        if fleet.slots.iter().all(|s| s.status == Status::Live) {
+            break;
+        }
+        if start.elapsed() > cfg.startup_timeout {
+            let missing = (0..cfg.drivers)
+                .filter(|&d| fleet.slots[d as usize].status != Status::Live)
+                .collect();
+            return Err(RunError::Startup {
+                missing,
+                timeout: cfg.startup_timeout,
+            });
+        }
+        if let Woke::Signal = wait(slice)? {
+            return Ok((0, EndReason::Signal, fleet.lost_drivers()));
+        }
+    }
+    fleet.prepare(0, tel);
+    let view = StepView {
+        step: 0,
+        states: &fleet.states,
+        held: &fleet.held,
+    };
+    let mut stop = hook.on_start(&view, ctl).map_err(RunError::Hook)? == Flow::Stop;
+
+    let mut t = 0u64;
+    let mut last_scan = Instant::now();
+    let mut last_live = Instant::now();
+    let mut published_at: Option<Instant> = None;
+    let mut steps = 0u64;
+    loop {
+        // ---- real-time window: states of step t are in `fleet` ----
+        let received = match cfg.clock {
+            Clock::Lockstep => fleet.complete_at,
+            Clock::WallClock { .. } => Instant::now(),
+        };
+        let round_trip_ns = match (cfg.clock, published_at) {
+            (Clock::Lockstep, Some(p)) => received.saturating_duration_since(p).as_nanos() as u64,
+            _ => 0,
+        };
+        let c0 = Instant::now();
+        let stats = ctl.step(t, &fleet.states, &mut fleet.cmds)?;
+        let control_ns = c0.elapsed().as_nanos() as u64;
+        for (link, slot) in ports.links.iter().zip(&fleet.slots) {
+            link.send_commands(t + 1, &fleet.cmds[slot.range.clone()])?;
+        }
+        let done = Instant::now();
+        let latency_ns = done.duration_since(received).as_nanos() as u64;
+        published_at = Some(done);
+        // ---- end of the real-time window ----
+        steps += 1;
+        tel.send(Event::Step {
+            step: t,
+            latency_ns,
+            control_ns,
+            round_trip_ns,
+            moving: stats.moving,
+        });
+        if latency_ns > cfg.deadline.as_nanos() as u64 {
+            tel.send(Event::DeadlineMiss {
+                step: t,
+                latency_ns,
+            });
+        }
+        if stats.invalid_states > 0 {
+            for e in ctl.last_faults() {
+                tel.send(Event::State {
+                    step: t,
+                    driver: driver_of_agv(cfg.agents, cfg.drivers, e.agv).unwrap_or(NONE_ID),
+                    error: *e,
+                });
+            }
+        }
+        let view = StepView {
+            step: t,
+            states: &fleet.states,
+            held: &fleet.held,
+        };
+        if hook.after_step(&view, ctl).map_err(RunError::Hook)? == Flow::Stop {
+            stop = true;
+        }
+        if stop {
+            return Ok((steps, EndReason::Hook, fleet.lost_drivers()));
+        }
+        if t + 1 >= cfg.max_steps {
+            return Ok((steps, EndReason::MaxSteps, fleet.lost_drivers()));
+        }
+        t += 1;
+        for s in &mut fleet.slots {
+            s.fresh = false;
+        }
+
+        // ---- waiting phase: collect the frames of step t ----
+        loop {
+            for d in 0..cfg.drivers {
+                fleet.intake(ports, d, t, tel);
+            }
+            if fleet.live() > 0 {
+                last_live = Instant::now();
+            } else if last_live.elapsed() > cfg.all_lost_timeout {
+                return Ok((steps, EndReason::AllDriversLost, fleet.lost_drivers()));
+            }
+            if cfg.clock == Clock::Lockstep {
+                if fleet.complete() {
+                    break;
+                }
+                fleet.check_timeouts(t, cfg.driver_timeout, tel);
+                if fleet.complete() {
+                    break;
+                }
+            }
+            let (tick, dead_event) = match wait(slice.min(cfg.clock.period()))? {
+                Woke::Signal => return Ok((steps, EndReason::Signal, fleet.lost_drivers())),
+                Woke::Events { tick, dead_event } => (tick, dead_event),
+            };
+            if dead_event || last_scan.elapsed() > cfg.liveness_period {
+                fleet.scan_dead(ports, t, tel);
+                last_scan = Instant::now();
+            }
+            if tick {
+                for d in 0..cfg.drivers {
+                    fleet.intake(ports, d, t, tel);
+                }
+                fleet.check_timeouts(t, cfg.driver_timeout, tel);
+                break;
+            }
+        }
+        fleet.prepare(t, tel);
+    }
+}
