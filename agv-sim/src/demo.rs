@@ -20,7 +20,7 @@
 
 use crate::monitor::SafetyMonitor;
 use crate::scenario::{self, Workload};
-use crate::tasks::Arrival;
+use crate::tasks::{Arrival, TaskSource};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::CoarseMap;
 use controller::map::spec::MapSpec;
@@ -145,7 +145,10 @@ impl SimHook {
     }
     /// Tasks completed.
     pub fn tasks_completed(&self) -> u64 {
-        self.workload.source().ledger().completed
+        match &self.workload {
+            Workload::OneShot(t) => t.ledger().completed,
+            Workload::Lifelong(t) => t.ledger().completed,
+        }
     }
     /// AGVs that reached their (first) goal.
     pub fn arrived(&self) -> usize {

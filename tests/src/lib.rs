@@ -1,1 +1,165 @@
-//! Helpers for integration tests that start real processes.
+//! Helpers for integration tests that start real processes: locating the
+//! workspace binaries next to the test executable (build them first with
+//! `cargo build --release --workspace --bins`), unique iceoryx2 prefixes,
+//! children that are killed on drop, reading the controller's stdout, and
+//! checking that a run left no iceoryx2 files behind.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+
+/// Path of workspace binary `name` in the target directory of the running
+/// test executable (`target/<profile>/deps/test-..` -> `target/<profile>/name`).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("test executable lives in target/<profile>/deps");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: run `cargo build --release --workspace --bins` before the tests",
+        p.display()
+    );
+    p
+}
+
+/// A unique iceoryx2 prefix for one test.
+pub fn unique_prefix(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("hirad_t_{tag}_{}_{nanos}_", std::process::id())
+}
+
+/// iceoryx2 files of `prefix` under /dev/shm and /tmp/iceoryx2.
+pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
+    agv_sim::demo::run_files(prefix)
+}
+
+/// A child process that is killed and reaped when dropped.
+pub struct Proc {
+    /// What it is, for messages.
+    pub name: String,
+    /// The process.
+    pub child: Child,
+}
+
+impl Proc {
+    /// Starts `bin args`, stdout piped when `pipe`, stderr inherited.
+    pub fn start(name: &str, bin: &PathBuf, args: &[String], pipe: bool) -> Proc {
+        let mut c = Command::new(bin);
+        c.args(args).stderr(Stdio::inherit());
+        c.stdout(if pipe { Stdio::piped() } else { Stdio::null() });
+        let child = c.spawn().unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Proc {
+            name: name.into(),
+            child,
+        }
+    }
+    /// Process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+    /// Waits for exit up to `timeout`; None if still running.
+    pub fn wait_for(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let until = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() > until {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    /// SIGKILL.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+}
+
+/// Lines of a child's stdout, read on a thread.
+pub struct Lines(Receiver<String>);
+
+impl Lines {
+    /// Starts reading `out`.
+    pub fn new(out: ChildStdout) -> Lines {
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        Lines(rx)
+    }
+    /// Next line within `timeout`; None on timeout or end of output.
+    pub fn next(&self, timeout: Duration) -> Option<String> {
+        match self.0.recv_timeout(timeout) {
+            Ok(l) => Some(l),
+            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => None,
+        }
+    }
+    /// Waits for a `progress N` line with N >= `step`.
+    pub fn until_progress(&self, step: u64, timeout: Duration) -> bool {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            if let Some(l) = self.next(Duration::from_millis(100))
+                && let Some(n) = l.strip_prefix("progress ")
+                && n.trim().parse::<u64>().is_ok_and(|n| n >= step)
+            {
+                return true;
+            }
+        }
+        false
+    }
+    /// The last JSON line before the output ends (within `timeout`).
+    pub fn report(&self, timeout: Duration) -> Option<serde_json::Value> {
+        let until = Instant::now() + timeout;
+        let mut last = None;
+        while Instant::now() < until {
+            match self.0.recv_timeout(Duration::from_millis(100)) {
+                Ok(l) if l.starts_with('{') => last = serde_json::from_str(&l).ok(),
+                Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        last
+    }
+}
+
+/// Common arguments of `agv-sim control` / `agv-sim drive` for a run.
+pub fn run_args(prefix: &str, map: &str, agents: usize, drivers: u32, seed: u64) -> Vec<String> {
+    [
+        "--prefix",
+        prefix,
+        "--map",
+        map,
+        "--agents",
+        &agents.to_string(),
+        "--drivers",
+        &drivers.to_string(),
+        "--seed",
+        &seed.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}

@@ -1,0 +1,192 @@
+//! Multi-process runs over iceoryx2 with real `agv-sim` processes: the
+//! controller (`agv-sim control`), vehicle drivers (`agv-sim drive`) and
+//! the orchestrator (`agv-sim demo`). Every test uses its own iceoryx2
+//! prefix and checks that nothing of it is left in /dev/shm or
+//! /tmp/iceoryx2 afterwards. Needs the binaries built first:
+//! `cargo build --release --workspace --bins && cargo test --release -p hirad-tests`.
+
+use hirad_tests::{Lines, Proc, bin, leftovers, run_args, unique_prefix};
+use std::time::Duration;
+
+const MAP: &str = "random:20:0.1";
+
+fn u(r: &serde_json::Value, k: &str) -> u64 {
+    r[k].as_u64()
+        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
+}
+
+fn control(prefix: &str, agents: usize, drivers: u32, extra: &[&str]) -> (Proc, Lines) {
+    let mut args = vec!["control".to_string()];
+    args.extend(run_args(prefix, MAP, agents, drivers, 3));
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
+    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
+    (p, lines)
+}
+
+fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> Proc {
+    let mut args = vec!["drive".to_string()];
+    args.extend(run_args(prefix, MAP, agents, drivers, 3));
+    args.extend(["--driver".to_string(), d.to_string()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
+}
+
+fn assert_clean(prefix: &str) {
+    // The controller's node is gone once it exited; dead nodes (SIGKILLed
+    // drivers) were cleaned up by the controller.
+    let left = leftovers(prefix);
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+#[test]
+fn demo_lockstep_one_shot_two_drivers_no_collisions() {
+    let prefix = unique_prefix("demo");
+    let mut demo = Proc::start(
+        "demo",
+        &bin("agv-sim"),
+        &[
+            "demo",
+            "--map",
+            MAP,
+            "--agents",
+            "12",
+            "--drivers",
+            "2",
+            "--steps",
+            "3000",
+            "--seed",
+            "3",
+            "--json",
+            "--prefix",
+            &prefix,
+        ]
+        .map(String::from),
+        true,
+    );
+    let lines = Lines::new(demo.child.stdout.take().unwrap());
+    let r = lines
+        .report(Duration::from_secs(120))
+        .expect("demo printed a JSON report");
+    let status = demo.wait_for(Duration::from_secs(30)).expect("demo exits");
+    assert!(status.success(), "demo failed: {status}");
+    assert_eq!(u(&r, "agents"), 12);
+    assert_eq!(u(&r, "arrived"), 12, "one-shot instance completed: {r}");
+    assert_eq!(r["end"], "Hook", "{r}");
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    assert_eq!(u(&r, "kinematic_violations"), 0, "{r}");
+    assert_eq!(u(&r, "frame_faults") + u(&r, "state_faults"), 0, "{r}");
+    assert_eq!(u(&r, "monitored_steps") + 1, u(&r, "steps"), "{r}");
+    for k in [
+        "step_p50_us",
+        "step_p99_us",
+        "step_max_us",
+        "deadline_misses",
+    ] {
+        assert!(r.get(k).is_some(), "report lacks {k}");
+    }
+    assert_clean(&prefix);
+}
+
+#[test]
+fn killed_driver_is_held_and_the_rest_keeps_moving() {
+    let prefix = unique_prefix("kill");
+    let (agents, drivers) = (12, 2);
+    let (mut ctl, lines) = control(
+        &prefix,
+        agents,
+        drivers,
+        &[
+            "--steps",
+            "1500",
+            "--progress-every",
+            "5",
+            "--driver-timeout",
+            "1",
+        ],
+    );
+    // A vehicle-link delay makes the run slow enough to kill mid-way.
+    let mut d0 = driver(&prefix, agents, drivers, 0, &["--delay-ms", "3"]);
+    let mut d1 = driver(&prefix, agents, drivers, 1, &["--delay-ms", "3"]);
+    assert!(
+        lines.until_progress(20, Duration::from_secs(60)),
+        "run reached step 20"
+    );
+    d1.kill(); // SIGKILL by PID
+    let r = lines
+        .report(Duration::from_secs(120))
+        .expect("controller printed a JSON report");
+    let status = ctl
+        .wait_for(Duration::from_secs(30))
+        .expect("controller exits");
+    assert!(status.success(), "controller failed: {status}");
+    let d0_status = d0
+        .wait_for(Duration::from_secs(15))
+        .expect("driver 0 exits");
+    assert!(
+        d0_status.success(),
+        "driver 0 ended on end-of-run: {d0_status}"
+    );
+    assert!(u(&r, "drivers_lost") >= 1, "{r}");
+    assert_eq!(r["lost_at_end"], serde_json::json!([1]), "{r}");
+    assert!(
+        u(&r, "moved_while_held") > 0,
+        "driver 0's AGVs kept moving: {r}"
+    );
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    let first = 0..(agents / 2);
+    assert!(
+        u(&r, "arrived") >= first.len() as u64 / 2,
+        "most of driver 0's AGVs arrived: {r}"
+    );
+    drop(d1);
+    assert_clean(&prefix);
+}
+
+#[test]
+fn invalid_state_frames_are_rejected_and_reported() {
+    let prefix = unique_prefix("bad");
+    let (agents, drivers) = (12, 2);
+    let (mut ctl, lines) = control(&prefix, agents, drivers, &["--steps", "3000"]);
+    // Driver 1 owns AGVs 6..12: garbage heading for AGV 7 at step 10, a
+    // foreign id in AGV 9's slot at step 12.
+    let _d0 = driver(&prefix, agents, drivers, 0, &[]);
+    let _d1 = driver(
+        &prefix,
+        agents,
+        drivers,
+        1,
+        &["--inject-garbage", "7@10", "--inject-foreign-id", "9@12"],
+    );
+    let r = lines
+        .report(Duration::from_secs(120))
+        .expect("controller printed a JSON report");
+    let status = ctl
+        .wait_for(Duration::from_secs(30))
+        .expect("controller exits");
+    assert!(status.success(), "controller failed: {status}");
+    assert!(u(&r, "state_faults") >= 1, "{r}");
+    assert!(u(&r, "frame_faults") >= 1, "{r}");
+    let faults: Vec<String> = r["first_faults"]
+        .as_array()
+        .expect("first_faults")
+        .iter()
+        .map(|f| f.as_str().unwrap_or_default().to_string())
+        .collect();
+    assert!(
+        faults
+            .iter()
+            .any(|f| f.contains("driver 1") && f.contains("AGV 7") && f.contains("heading")),
+        "garbage heading reported with driver, AGV and field: {faults:?}"
+    );
+    assert!(
+        faults
+            .iter()
+            .any(|f| f.contains("driver 1") && f.contains("AGV 9") && f.contains("agv_id")),
+        "foreign id reported with driver, AGV and field: {faults:?}"
+    );
+    assert_eq!(u(&r, "drivers_lost"), 0, "{r}");
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    assert_eq!(u(&r, "arrived"), agents as u64, "run completed: {r}");
+    assert_clean(&prefix);
+}
