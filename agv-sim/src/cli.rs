@@ -6,7 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::spec::MapSpec;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// HiRAD fleet simulator.
@@ -20,13 +20,33 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run one episode in process (controller + simulated vehicles, lockstep).
-    Eval(EvalArgs),
+    Eval(EvalCmd),
+    /// Write a self-contained HTML viewer for a replay file.
+    View(crate::viewer::ViewArgs),
     /// Vehicle-driver process of the multi-process loop (iceoryx2).
     Drive(crate::driver::DriveArgs),
     /// Controller process of the multi-process loop, with tasks and monitor.
     Control(crate::demo::ControlArgs),
     /// Multi-process demo: controller + driver processes over iceoryx2.
     Demo(crate::demo::DemoArgs),
+    /// Scores of the learned policy: SR1 (single agent) and SR2 (fleet).
+    EvalPolicy(crate::policy_eval::EvalPolicyArgs),
+    /// Figures (PNG + SVG) from experiment-suite results.
+    Plot(crate::plot::PlotArgs),
+}
+
+/// `agv-sim eval`: the episode options plus recording.
+#[derive(Args, Debug, Clone)]
+pub struct EvalCmd {
+    /// Episode options.
+    #[command(flatten)]
+    pub args: EvalArgs,
+    /// Write a replay of the run to FILE (view it with `agv-sim view FILE`).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// Experiment suites (`--suite random|warehouse|movingai`).
+    #[command(flatten)]
+    pub suite: crate::suite::SuiteArgs,
 }
 
 /// Options of `agv-sim eval`.
@@ -93,10 +113,14 @@ impl PolicyName {
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
-        Command::Eval(a) => eval(&a),
+        Command::Eval(a) if a.suite.suite.is_some() => crate::suite::run_suite(&a.args, &a.suite),
+        Command::Eval(a) => eval(&a.args, a.record.as_deref()),
+        Command::Plot(a) => crate::plot::plot_main(&a),
+        Command::View(a) => crate::viewer::view_main(&a),
         Command::Drive(a) => crate::driver::drive_main(&a).map_err(Into::into),
         Command::Control(a) => crate::demo::control_main(&a).map_err(Into::into),
         Command::Demo(a) => crate::demo::demo_main(&a).map_err(Into::into),
+        Command::EvalPolicy(a) => crate::policy_eval::eval_policy_main(&a),
     };
     match result {
         Ok(code) => code,
@@ -109,6 +133,14 @@ pub fn run(cli: Cli) -> ExitCode {
 
 /// Runs one episode and returns its report.
 pub fn run_eval(a: &EvalArgs) -> Result<EpisodeReport, Box<dyn std::error::Error>> {
+    run_eval_recorded(a, None)
+}
+
+/// Runs one episode, recording a replay to `record` when given.
+pub fn run_eval_recorded(
+    a: &EvalArgs,
+    record: Option<&Path>,
+) -> Result<EpisodeReport, Box<dyn std::error::Error>> {
     let mut sc = scenario::build(&a.map, a.scen.as_deref(), a.agents, a.seed, a.tasks)?;
     let config = ControllerConfig {
         scheduler: a.mode,
@@ -119,16 +151,36 @@ pub fn run_eval(a: &EvalArgs) -> Result<EpisodeReport, Box<dyn std::error::Error
         .policy(a.policy.make(a.agents)?)
         .build()?;
     let one_shot = sc.workload.is_one_shot();
-    let episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
+    let mut sink = match record {
+        Some(path) => Some(crate::replay::ReplaySink::create_offline(
+            path, &sc.map, a.agents,
+        )?),
+        None => None,
+    };
+    let mut episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
+    if let Some(sink) = sink.as_mut() {
+        episode = episode.with_recorder(sink);
+    }
     let limits = EpisodeLimits {
         max_steps: a.max_steps,
         endurance_steps: a.endurance,
     };
-    Ok(episode.run(limits)?)
+    let report = episode.run(limits)?;
+    if let Some(sink) = sink {
+        let path = sink.path().to_path_buf();
+        let s = sink.finish()?;
+        eprintln!(
+            "replay {}: {} frames, {:.1} MB",
+            path.display(),
+            s.frames,
+            s.bytes as f64 / 1e6
+        );
+    }
+    Ok(report)
 }
 
-fn eval(a: &EvalArgs) -> Result<ExitCode, Box<dyn std::error::Error>> {
-    let r = run_eval(a)?;
+fn eval(a: &EvalArgs, record: Option<&Path>) -> Result<ExitCode, Box<dyn std::error::Error>> {
+    let r = run_eval_recorded(a, record)?;
     let mode = match a.mode {
         Scheduler::Alt => "alt",
         Scheduler::Asy => "asy",

@@ -154,6 +154,16 @@ impl SimHook {
     pub fn arrived(&self) -> usize {
         self.arrived_at.iter().flatten().count()
     }
+    /// One-shot: the AGVs that have not reached their goal (at most 32).
+    pub fn not_arrived(&self) -> Vec<u32> {
+        if !self.one_shot {
+            return Vec::new();
+        }
+        (0..self.arrived_at.len() as u32)
+            .filter(|&i| self.arrived_at[i as usize].is_none())
+            .take(32)
+            .collect()
+    }
 
     /// Mirrors `Episode::dispatch`, skipping AGVs held as obstacles.
     fn dispatch(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<(), HookError> {
@@ -281,6 +291,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
         "tasks_completed": tasks,
         "throughput_per_1000_steps": throughput,
         "arrived": hook.arrived(),
+        "not_arrived": hook.not_arrived(),
         "collisions": safety.collisions,
         "kinematic_violations": safety.kinematic_violations,
         "obstacle_hits": safety.obstacle_hits,

@@ -13,11 +13,19 @@
 //!   iceoryx2, and the multi-process demo.
 #![warn(missing_docs)]
 
+pub mod baselines;
 pub mod cli;
 pub mod demo;
 pub mod driver;
+pub mod faults;
 pub mod monitor;
+pub mod plot;
+pub mod policy_eval;
+pub mod replay;
+pub mod results;
 pub mod runner;
 pub mod scenario;
+pub mod suite;
 pub mod tasks;
 pub mod vehicle;
+pub mod viewer;

@@ -1,19 +1,73 @@
 //! In-process lockstep episode runner: controller + vehicles + safety monitor
-//! + task source, with the paper's metrics (section "Experiment Setup",
+//! and task source, with the paper's metrics (section "Experiment Setup",
 //! "Metrics"): makespan MS (HR-steps until the last AGV first reaches its
 //! goal), flow path FP (grids travelled until then), flow time FT (sum of
 //! arrival steps; for lifelong tasks, of task durations), success SN within
 //! the endurance limit, collisions CA from the monitor, runtime RT, and the
 //! per-step latency of the controller.
+//!
+//! The fleet controller is anything implementing [`FleetControl`] (HiRAD's
+//! [`Controller`], or the PIBT baseline of "Random Map Testing"); an
+//! optional fault layer ([`crate::faults`], the paper's OHSMD-10% setting)
+//! sits between command and vehicle integration.
 
+use crate::faults::{FaultConfig, FaultLayer};
 use crate::monitor::{Counts, SafetyMonitor};
+use crate::replay::{ReplayEvent, ReplaySink, event_kind};
 use crate::tasks::{Arrival, TaskError, TaskSource};
 use crate::vehicle::{integrate, rest_state};
-use controller::dvc::{Controller, StepError, StepStats};
+use controller::dvc::{Controller, GoalError, StepError, StepStats};
 use controller::map::{CoarseMap, GridId};
 use hdrhistogram::Histogram;
 use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, heading};
 use std::time::Instant;
+
+/// What the runner needs from a fleet controller.
+pub trait FleetControl {
+    /// The map.
+    fn map(&self) -> &CoarseMap;
+    /// Fleet size.
+    fn agents(&self) -> usize;
+    /// The goal of `agv`, if it has one.
+    fn goal(&self, agv: u32) -> Option<GridId>;
+    /// Sets the goal of `agv`.
+    fn set_goal(&mut self, agv: u32, goal: GridId) -> Result<(), GoalError>;
+    /// Removes the goal of `agv`.
+    fn clear_goal(&mut self, agv: u32);
+    /// One HR-step: states after step `t` in, commands for `t + 1` out.
+    fn step(
+        &mut self,
+        t: u64,
+        states: &[AgvState],
+        commands: &mut [AgvCommand],
+    ) -> Result<StepStats, StepError>;
+}
+
+impl FleetControl for Controller {
+    fn map(&self) -> &CoarseMap {
+        Controller::map(self)
+    }
+    fn agents(&self) -> usize {
+        Controller::agents(self)
+    }
+    fn goal(&self, agv: u32) -> Option<GridId> {
+        Controller::goal(self, agv)
+    }
+    fn set_goal(&mut self, agv: u32, goal: GridId) -> Result<(), GoalError> {
+        Controller::set_goal(self, agv, goal)
+    }
+    fn clear_goal(&mut self, agv: u32) {
+        Controller::clear_goal(self, agv)
+    }
+    fn step(
+        &mut self,
+        t: u64,
+        states: &[AgvState],
+        commands: &mut [AgvCommand],
+    ) -> Result<StepStats, StepError> {
+        Controller::step(self, t, states, commands)
+    }
+}
 
 /// Limits of one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,7 +99,7 @@ pub enum EpisodeError {
     Task(#[from] TaskError),
     /// A start or goal the controller refused.
     #[error("{0}")]
-    Goal(#[from] controller::dvc::GoalError),
+    Goal(#[from] GoalError),
     /// Starts and fleet size disagree.
     #[error("{starts} start grids for a fleet of {agents}")]
     Starts {
@@ -94,12 +148,15 @@ pub struct EpisodeReport {
     pub invalid_states: u64,
     /// True when every task finished (or every AGV arrived) before a limit.
     pub finished: bool,
+    /// What the fault layer did (all zero without one).
+    pub faults: crate::faults::FaultStats,
 }
 
 /// One lockstep simulation of a fleet.
-pub struct Episode<'a> {
+pub struct Episode<'a, C: FleetControl = Controller> {
     map: CoarseMap,
-    ctl: Controller,
+    ctl: C,
+    faults: Option<FaultLayer>,
     tasks: &'a mut dyn TaskSource,
     states: Vec<AgvState>,
     next: Vec<AgvState>,
@@ -113,17 +170,18 @@ pub struct Episode<'a> {
     t: u64,
     last_progress: u64,
     one_shot: bool,
+    recorder: Option<&'a mut ReplaySink>,
 }
 
-impl<'a> Episode<'a> {
+impl<'a, C: FleetControl> Episode<'a, C> {
     /// AGV i starts at rest on `starts[i]`; `one_shot` selects the metrics
     /// (first arrival per AGV) rather than lifelong task accounting.
     pub fn new(
-        ctl: Controller,
+        ctl: C,
         starts: &[GridId],
         tasks: &'a mut dyn TaskSource,
         one_shot: bool,
-    ) -> Result<Episode<'a>, EpisodeError> {
+    ) -> Result<Episode<'a, C>, EpisodeError> {
         let n = ctl.agents();
         if starts.len() != n {
             return Err(EpisodeError::Starts {
@@ -152,18 +210,30 @@ impl<'a> Episode<'a> {
             states,
             map,
             ctl,
+            faults: None,
             tasks,
             t: 0,
             last_progress: 0,
             one_shot,
+            recorder: None,
         };
         ep.dispatch()?;
         Ok(ep)
     }
 
+    /// Adds the seeded fault layer (halts and delays of some AGVs).
+    pub fn with_faults(mut self, config: FaultConfig) -> Self {
+        self.faults = Some(FaultLayer::new(config, self.states.len()));
+        self
+    }
+
     /// The controller (e.g. to inspect goals).
-    pub fn controller(&self) -> &Controller {
+    pub fn controller(&self) -> &C {
         &self.ctl
+    }
+    /// The controller, for operator controls between steps.
+    pub fn controller_mut(&mut self) -> &mut C {
+        &mut self.ctl
     }
     /// Current states.
     pub fn states(&self) -> &[AgvState] {
@@ -176,6 +246,15 @@ impl<'a> Episode<'a> {
     /// Controller time of the last step, microseconds.
     pub fn last_step_us(&self) -> u64 {
         self.last_step_us
+    }
+
+    /// Records the current states, then every step's states, latency and
+    /// task completions into `sink` (finish the sink after the run).
+    pub fn with_recorder(mut self, sink: &'a mut ReplaySink) -> Self {
+        // A wrong fleet size is counted by the sink and reported by finish.
+        let _ = sink.push_states(self.t, 0, &self.states);
+        self.recorder = Some(sink);
+        self
     }
 
     /// Runs until every AGV arrived / every task finished, or a limit.
@@ -198,11 +277,17 @@ impl<'a> Episode<'a> {
         let us = t0.elapsed().as_micros() as u64;
         self.last_step_us = us;
         self.latency.saturating_record(us.max(1));
+        if let Some(f) = self.faults.as_mut() {
+            f.filter_commands(self.t + 1, &self.states, &mut self.cmds);
+        }
         for i in 0..self.states.len() {
             self.next[i] = integrate(&self.map, &self.states[i], Some(&self.cmds[i]), self.t + 1);
             if self.arrived_at[i].is_none() || !self.one_shot {
                 self.cells_moved[i] += self.next[i].velocity as u64;
             }
+        }
+        if let Some(f) = self.faults.as_mut() {
+            f.mark_states(&mut self.next);
         }
         self.monitor.check(&self.states, &self.next);
         std::mem::swap(&mut self.states, &mut self.next);
@@ -211,6 +296,10 @@ impl<'a> Episode<'a> {
         self.report.yielded += stats.yielded as u64;
         self.report.invalid_states += stats.invalid_states as u64;
         self.dispatch()?;
+        if let Some(rec) = self.recorder.as_deref_mut() {
+            // Drops and fleet-size errors are counted inside the sink.
+            let _ = rec.push_states(self.t, us, &self.states);
+        }
         Ok(stats)
     }
 
@@ -226,8 +315,9 @@ impl<'a> Episode<'a> {
             };
             let agv = i as u32;
             match self.tasks.arrive(agv, g, self.t) {
-                Arrival::Completed(_) => {
+                Arrival::Completed(task) => {
                     self.last_progress = self.t;
+                    self.record_task_done(agv, task.id);
                     if self.arrived_at[i].is_none() {
                         self.arrived_at[i] = Some(self.t);
                     }
@@ -251,6 +341,17 @@ impl<'a> Episode<'a> {
         Ok(())
     }
 
+    fn record_task_done(&mut self, agv: u32, task: u32) {
+        if let Some(rec) = self.recorder.as_deref_mut() {
+            rec.push_event(ReplayEvent {
+                step: self.t,
+                kind: event_kind::TASK_DONE,
+                agv,
+                value: task,
+            });
+        }
+    }
+
     fn done(&self) -> bool {
         if self.one_shot {
             self.arrived_at.iter().all(Option::is_some)
@@ -265,6 +366,11 @@ impl<'a> Episode<'a> {
         r.steps = self.t;
         r.safety = self.monitor.totals();
         r.finished = finished;
+        r.faults = self
+            .faults
+            .as_ref()
+            .map(FaultLayer::stats)
+            .unwrap_or_default();
         r.step_p50_us = self.latency.value_at_quantile(0.5);
         r.step_p99_us = self.latency.value_at_quantile(0.99);
         r.step_max_us = self.latency.max();

@@ -32,9 +32,18 @@ fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> 
     Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
 }
 
+/// After every process of the run ended: no service, port or node file of
+/// the run may be left (the SIGKILLed driver's included: the controller
+/// cleaned it up). iceoryx2 keeps one per-prefix `*.global_mgmt` file that no
+/// process removes; the demo removes it, here the test does, and then
+/// nothing of the prefix may remain.
 fn assert_clean(prefix: &str) {
-    // The controller's node is gone once it exited; dead nodes (SIGKILLed
-    // drivers) were cleaned up by the controller.
+    let left: Vec<_> = leftovers(prefix)
+        .into_iter()
+        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+    agv_sim::demo::remove_run_files(prefix);
     let left = leftovers(prefix);
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
@@ -106,8 +115,8 @@ fn killed_driver_is_held_and_the_rest_keeps_moving() {
         ],
     );
     // A vehicle-link delay makes the run slow enough to kill mid-way.
-    let mut d0 = driver(&prefix, agents, drivers, 0, &["--delay-ms", "3"]);
-    let mut d1 = driver(&prefix, agents, drivers, 1, &["--delay-ms", "3"]);
+    let mut d0 = driver(&prefix, agents, drivers, 0, &["--delay-ms", "10"]);
+    let mut d1 = driver(&prefix, agents, drivers, 1, &["--delay-ms", "10"]);
     assert!(
         lines.until_progress(20, Duration::from_secs(60)),
         "run reached step 20"

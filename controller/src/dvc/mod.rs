@@ -113,6 +113,20 @@ pub enum StepError {
     },
 }
 
+/// Errors of the operator controls.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum OperatorError {
+    /// No such AGV.
+    #[error("AGV {0} is not in the fleet")]
+    UnknownAgv(u32),
+    /// No such grid.
+    #[error("grid {0} is not on the map")]
+    UnknownGrid(u32),
+    /// Static obstacles are part of the map.
+    #[error("grid {0} is a static obstacle")]
+    StaticObstacle(u32),
+}
+
 /// Errors of [`Controller::set_goal`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum GoalError {
@@ -192,6 +206,10 @@ impl ControllerBuilder {
             faults: heapless::Vec::new(),
             config: self.config,
             policy,
+            base_map: map.clone(),
+            held: vec![false; n],
+            out_of_service: vec![false; n],
+            pause_all: false,
             map,
             n,
         })
@@ -281,7 +299,14 @@ pub struct StepStats {
 /// assert_eq!(cmds[0].target_velocity, 1, "starts to accelerate towards the goal");
 /// ```
 pub struct Controller {
+    /// The routing map: static obstacles plus operator maintenance blocks.
     map: CoarseMap,
+    /// The static map states are validated against.
+    base_map: CoarseMap,
+    /// Operator holds per AGV (paused, out of service) and for the fleet.
+    held: Vec<bool>,
+    out_of_service: Vec<bool>,
+    pause_all: bool,
     n: usize,
     config: ControllerConfig,
     policy: Box<dyn MacroPolicy>,
@@ -384,13 +409,67 @@ impl Controller {
         }
     }
 
-    /// Marks a grid blocked or free at run time (maintenance zones). AGVs
-    /// already on it keep their claims and stop as usual.
-    pub fn set_grid_blocked(&mut self, g: GridId, blocked: bool) {
-        if (g as usize) < self.map.len() {
+    /// The static map (what states are validated against).
+    pub fn base_map(&self) -> &CoarseMap {
+        &self.base_map
+    }
+
+    /// Operator control: marks a grid blocked or free at run time
+    /// (maintenance zones). Takes effect at the next step: no AGV is granted
+    /// it any more; an AGV already holding it keeps its claim, stops as usual
+    /// and leaves. A goal inside a blocked grid becomes unreachable (the task
+    /// layer should reassign it). Static obstacles cannot be freed.
+    pub fn set_grid_blocked(&mut self, g: GridId, blocked: bool) -> Result<(), OperatorError> {
+        if g as usize >= self.map.len() {
+            return Err(OperatorError::UnknownGrid(g));
+        }
+        if self.base_map.is_blocked(g) {
+            return Err(OperatorError::StaticObstacle(g));
+        }
+        if self.map.is_blocked(g) != blocked {
             self.map.set_blocked(g, blocked);
             self.guidance.rebuild(&self.map);
         }
+        Ok(())
+    }
+
+    /// Operator control: pauses (true) or resumes one AGV. A paused AGV
+    /// brakes to the nearest grid center within its claims and holds there;
+    /// the others route around it. Takes effect at the next step.
+    pub fn set_paused(&mut self, agv: u32, paused: bool) -> Result<(), OperatorError> {
+        *self
+            .held
+            .get_mut(agv as usize)
+            .ok_or(OperatorError::UnknownAgv(agv))? = paused;
+        Ok(())
+    }
+
+    /// Operator control: pauses or resumes the whole fleet.
+    pub fn set_pause_all(&mut self, paused: bool) {
+        self.pause_all = paused;
+    }
+
+    /// Operator control: takes an AGV out of service (it stops, holds, and
+    /// loses its goal) or puts it back (without a goal).
+    pub fn set_out_of_service(&mut self, agv: u32, out: bool) -> Result<(), OperatorError> {
+        let slot = self
+            .out_of_service
+            .get_mut(agv as usize)
+            .ok_or(OperatorError::UnknownAgv(agv))?;
+        *slot = out;
+        if out {
+            self.clear_goal(agv);
+        }
+        Ok(())
+    }
+
+    /// True while `agv` is held by an operator (paused, fleet paused, or out
+    /// of service).
+    pub fn is_operator_held(&self, agv: u32) -> bool {
+        let i = agv as usize;
+        self.pause_all
+            || self.held.get(i).copied().unwrap_or(false)
+            || self.out_of_service.get(i).copied().unwrap_or(false)
     }
 
     /// One HR-step: `states[i]` is AGV i's state after HR-step `t`; fills
@@ -428,14 +507,11 @@ impl Controller {
     fn ingest(&mut self, t: u64, states: &[AgvState], stats: &mut StepStats) {
         self.faults.clear();
         for (i, s) in states.iter().enumerate() {
-            match validate::decode(&self.map, s, i as u32, t) {
+            match validate::decode(&self.base_map, s, i as u32, t) {
                 Ok(v) => {
                     self.views[i] = Some(v);
-                    self.status[i] = if is_held(s) {
-                        Status::Held
-                    } else {
-                        Status::Active
-                    };
+                    let held = is_held(s) || self.is_operator_held(i as u32);
+                    self.status[i] = if held { Status::Held } else { Status::Active };
                 }
                 Err(e) => {
                     self.views[i] = None;
@@ -447,11 +523,16 @@ impl Controller {
         }
     }
 
+    /// Stall clocks; they stand still while an AGV is held (paused,
+    /// faulted), so a fleet-wide pause does not age everyone at once.
     fn track_progress(&mut self) {
         for i in 0..self.n {
             let (Some(v), goal) = (self.views[i], self.goal[i]) else {
                 continue;
             };
+            if self.status[i] != Status::Active {
+                continue;
+            }
             let d = if goal == NONE_ID {
                 u32::MAX
             } else {
@@ -676,7 +757,11 @@ impl Controller {
     }
 
     fn resting(&self, agv: u32) -> bool {
-        self.views[agv as usize].is_some_and(|o| o.motion.velocity == 0)
+        self.views
+            .get(agv as usize)
+            .copied()
+            .flatten()
+            .is_some_and(|o| o.motion.velocity == 0)
     }
 
     fn request_cruise(&mut self, i: usize, v: &AgvView) {
@@ -854,13 +939,9 @@ impl Controller {
         };
         let stop_grid = v.ahead(&self.map, v.span()).unwrap_or(v.rear);
         if self.status[i] != Status::Active {
-            let flags = command_flags::STOP
-                | if self.status[i] == Status::Held {
-                    command_flags::PAUSE
-                } else {
-                    0
-                };
-            return brake_command(&v, stop_grid, flags, base);
+            // STOP, not PAUSE: a vehicle reports `paused` only for its own
+            // (local) pause, which the controller then honours as a hold.
+            return brake_command(&v, stop_grid, command_flags::STOP, base);
         }
         let r = self.requests[i];
         let (motion, heading, limit) = match v.motion.decision_point() {

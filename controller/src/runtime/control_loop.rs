@@ -17,7 +17,7 @@ use crate::dvc::{Controller, StepError};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shm_types::{AgvCommand, AgvState, NONE_ID, state_flags};
+use shm_types::{AgvCommand, AgvState, NONE_ID, command_flags, state_flags};
 use std::ops::Range;
 use std::time::{Duration, Instant};
 
@@ -373,6 +373,19 @@ impl Fleet {
         }
     }
 
+    /// The decision core answers a FAULT state with STOP | PAUSE, and a
+    /// vehicle that reports PAUSED is held again: a latch. The loop's own
+    /// holds (lost driver, rejected element) are about stale data, not an
+    /// operator pause, so their commands keep STOP and drop PAUSE; the hold
+    /// ends with the next valid state.
+    fn unpause_held(&mut self) {
+        for (c, &h) in self.cmds.iter_mut().zip(&self.held) {
+            if h {
+                c.flags &= !command_flags::PAUSE;
+            }
+        }
+    }
+
     fn lost_drivers(&self) -> Vec<u32> {
         (0..self.drivers)
             .filter(|&d| self.slots[d as usize].status != Status::Live)
@@ -519,6 +532,7 @@ fn run_with(
         let c0 = Instant::now();
         let stats = ctl.step(t, &fleet.states, &mut fleet.cmds)?;
         let control_ns = c0.elapsed().as_nanos() as u64;
+        fleet.unpause_held();
         for (link, slot) in ports.links.iter().zip(&fleet.slots) {
             link.send_commands(t + 1, &fleet.cmds[slot.range.clone()])?;
         }

@@ -64,10 +64,23 @@ pub struct FastWeights {
     wx: Vec<f32>,
     bx: Vec<f32>,
     wh: Vec<f32>,
-    wp: Vec<f32>,
     bp: Vec<f32>,
-    wv: Vec<f32>,
     bv: Vec<f32>,
+    /// Both heads side by side, `[hidden][HEAD_COLS]`: logits, value, zeros.
+    whead: Vec<f32>,
+}
+
+/// Columns of the combined head matrix (logits, value, padding to a tile).
+const HEAD_COLS: usize = 16;
+
+fn head_matrix(wp: &[f32], wv: &[f32], hidden: usize) -> Vec<f32> {
+    let mut m = vec![0.0; hidden * HEAD_COLS];
+    for k in 0..hidden {
+        m[k * HEAD_COLS..k * HEAD_COLS + ACTIONS]
+            .copy_from_slice(&wp[k * ACTIONS..(k + 1) * ACTIONS]);
+        m[k * HEAD_COLS + ACTIONS] = wv[k];
+    }
+    m
 }
 
 fn read_linear(
@@ -123,7 +136,9 @@ impl FastWeights {
         let (wh, _) = read_linear(&net.lstm_h, "lstm_h", hidden, dims.gates())?;
         let (wp, bp) = read_linear(&net.pi, "pi", hidden, ACTIONS)?;
         let (wv, bv) = read_linear(&net.v, "v", hidden, 1)?;
+        let whead = head_matrix(&wp, &wv, hidden);
         Ok(FastWeights {
+            whead,
             dims,
             w1,
             b1,
@@ -134,9 +149,7 @@ impl FastWeights {
             wx,
             bx,
             wh,
-            wp,
             bp,
-            wv,
             bv,
         })
     }
@@ -210,6 +223,7 @@ pub struct FastNet {
     c: Vec<f32>,
     logits: Vec<f32>,
     value: Vec<f32>,
+    head: Vec<f32>,
 }
 
 /// Why a batch was refused.
@@ -247,7 +261,13 @@ impl FastNet {
             c: vec![0.0; b * d.hidden],
             logits: vec![0.0; b * ACTIONS],
             value: vec![0.0; b],
+            head: vec![0.0; b * HEAD_COLS],
         }
+    }
+
+    /// Uses the portable kernels even when the CPU has AVX2 (for tests).
+    pub fn force_portable(&mut self) {
+        self.simd = false;
     }
 
     /// The weights in use.
@@ -389,13 +409,7 @@ impl FastNet {
             .zip(self.enc1.chunks_exact_mut(wh))
             .take(n)
         {
-            let mut count = 0;
-            for (i, &v) in row[..WINDOW_LEN].iter().enumerate() {
-                if v != 0.0 {
-                    nz[count] = (i as u16, v);
-                    count += 1;
-                }
-            }
+            let count = nonzeros(self.simd, &row[..WINDOW_LEN], &mut nz);
             sparse_rows(self.simd, &nz[..count], &self.w.w1, &self.w.b1, out);
             relu_in_place(out);
         }
@@ -470,25 +484,27 @@ impl FastNet {
     #[inline(always)]
     fn heads(&mut self, n: usize, valid: &[[bool; ACTIONS]]) {
         let hd = self.hidden();
-        for (((h, out), v), ok) in self
-            .h
-            .chunks_exact(hd)
+        self.head[..n * HEAD_COLS].fill(0.0);
+        gemm_acc(
+            self.simd,
+            Mat::new(&self.h, n, hd, hd),
+            &self.w.whead,
+            HEAD_COLS,
+            &mut self.head,
+            HEAD_COLS,
+        );
+        for (((hrow, out), v), ok) in self
+            .head
+            .chunks_exact(HEAD_COLS)
             .zip(self.logits.chunks_exact_mut(ACTIONS))
             .zip(self.value.iter_mut())
             .zip(valid)
             .take(n)
         {
-            out.copy_from_slice(&self.w.bp);
-            for (wrow, &hk) in self.w.wp.chunks_exact(ACTIONS).zip(h) {
-                axpy(hk, wrow, out);
+            for (((l, &x), &b), &ok) in out.iter_mut().zip(hrow).zip(&self.w.bp).zip(ok) {
+                *l = if ok { x + b } else { MASK_LOGIT };
             }
-            for (l, &ok) in out.iter_mut().zip(ok.iter()) {
-                if !ok {
-                    *l = MASK_LOGIT;
-                }
-            }
-            let dot: f32 = h.iter().zip(&self.w.wv).map(|(a, b)| a * b).sum();
-            *v = dot + self.w.bv[0];
+            *v = hrow[ACTIONS] + self.w.bv[0];
         }
     }
 }
@@ -578,6 +594,30 @@ fn simd_available() -> bool {
     }
 }
 
+/// Writes the (index, value) pairs of the non-zero (or NaN) entries of `row`
+/// into `out` (at least as long as `row`) and returns their number.
+#[inline(always)]
+fn nonzeros(simd: bool, row: &[f32], out: &mut [(u16, f32)]) -> usize {
+    if out.len() < row.len() {
+        return 0;
+    }
+    let mut count = 0;
+    let mut start = 0;
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: AVX2 present; `out` holds `row.len()` pairs (checked).
+        (count, start) = unsafe { kernels::nonzeros(row, out) };
+    }
+    let _ = simd;
+    for (i, &v) in row.iter().enumerate().skip(start) {
+        if v != 0.0 {
+            out[count] = (i as u16, v);
+            count += 1;
+        }
+    }
+    count
+}
+
 /// out = bias + sum over `nz` of v * w[i] (rows of width `out.len()`).
 #[inline(always)]
 fn sparse_rows(simd: bool, nz: &[(u16, f32)], w: &[f32], bias: &[f32], out: &mut [f32]) {
@@ -660,6 +700,30 @@ fn gemm_scalar(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
 mod kernels {
     use super::Mat;
     use std::arch::x86_64::*;
+
+    /// Non-zero pairs of the first `8 * (row.len() / 8)` entries: returns their
+    /// number and the first entry not examined.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn nonzeros(row: &[f32], out: &mut [(u16, f32)]) -> (usize, usize) {
+        let mut count = 0;
+        let blocks = row.len() / 8;
+        // SAFETY: loads stay within `row`; at most row.len() pairs are
+        // written and `out` holds that many (checked by the caller).
+        unsafe {
+            let zero = _mm256_setzero_ps();
+            for b in 0..blocks {
+                let v = _mm256_loadu_ps(row.as_ptr().add(8 * b));
+                let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, zero)) as u32;
+                while bits != 0 {
+                    let i = 8 * b + bits.trailing_zeros() as usize;
+                    *out.get_unchecked_mut(count) = (i as u16, *row.get_unchecked(i));
+                    count += 1;
+                    bits &= bits - 1;
+                }
+            }
+        }
+        (count, 8 * blocks)
+    }
 
     /// out[j..j + 64] += sum over `nz` of v * w[i * width + j..][..64].
     #[target_feature(enable = "avx2,fma")]

@@ -265,7 +265,10 @@ mod tests {
             let h0: Vec<f32> = (0..n * hd).map(|_| rng.random_range(-1.0..1.0)).collect();
             let c0: Vec<f32> = (0..n * hd).map(|_| rng.random_range(-2.0..2.0)).collect();
             let mut fast = FastNet::new(FastWeights::from_net(&net).unwrap(), 64);
+            let mut portable = fast.clone();
+            portable.force_portable();
             fast.forward_from(&obs, &masks, &h0, &c0).unwrap();
+            portable.forward_from(&obs, &masks, &h0, &c0).unwrap();
             let flat: Vec<bool> = masks.iter().flatten().copied().collect();
             let out = net.step(
                 Tensor::from_data(TensorData::new(obs, [n, OBS_LEN]), &dev),
@@ -278,26 +281,25 @@ mod tests {
             let read = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
             let (logits, value) = (read(out.logits), read(out.value));
             let (h, c) = (read(out.state.h), read(out.state.c));
-            let mut fl = Vec::new();
-            let (mut fh, mut fc, mut fv) = (Vec::new(), Vec::new(), Vec::new());
-            for i in 0..n {
-                fl.extend_from_slice(fast.logits(i));
-                fv.push(fast.value(i));
-                fh.extend_from_slice(fast.state(i).0);
-                fc.extend_from_slice(fast.state(i).1);
+            for f in [&fast, &portable] {
+                let mut fl = Vec::new();
+                let (mut fh, mut fc, mut fv) = (Vec::new(), Vec::new(), Vec::new());
+                for i in 0..n {
+                    fl.extend_from_slice(f.logits(i));
+                    fv.push(f.value(i));
+                    fh.extend_from_slice(f.state(i).0);
+                    fc.extend_from_slice(f.state(i).1);
+                }
+                for (name, a, b) in [
+                    ("logits", &logits, &fl),
+                    ("value", &value, &fv),
+                    ("h", &h, &fh),
+                    ("c", &c, &fc),
+                ] {
+                    let d = max_diff(a, b);
+                    assert!(d <= 1e-4, "{name} differs by {d}");
+                }
             }
-            assert!(
-                max_diff(&logits, &fl) <= 1e-4,
-                "logits {}",
-                max_diff(&logits, &fl)
-            );
-            assert!(
-                max_diff(&value, &fv) <= 1e-4,
-                "value {}",
-                max_diff(&value, &fv)
-            );
-            assert!(max_diff(&h, &fh) <= 1e-4, "h {}", max_diff(&h, &fh));
-            assert!(max_diff(&c, &fc) <= 1e-4, "c {}", max_diff(&c, &fc));
         }
     }
 
