@@ -598,12 +598,14 @@ fn print_report(a: &DemoArgs, r: &serde_json::Value) {
         u("control_p99_us"),
         u("deadline_misses")
     );
-    println!(
-        "lockstep round trip (commands out -> all states in, drivers integrating) p50/p99/max {}/{}/{} us",
-        u("round_trip_p50_us"),
-        u("round_trip_p99_us"),
-        u("round_trip_max_us")
-    );
+    if r["clock"] == "lockstep" {
+        println!(
+            "lockstep round trip (commands out -> all states in, drivers integrating) p50/p99/max {}/{}/{} us",
+            u("round_trip_p50_us"),
+            u("round_trip_p99_us"),
+            u("round_trip_max_us")
+        );
+    }
     println!(
         "frame faults {}  state faults {}  drivers lost {}",
         u("frame_faults"),

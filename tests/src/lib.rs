@@ -112,10 +112,7 @@ impl Lines {
     }
     /// Next line within `timeout`; None on timeout or end of output.
     pub fn next(&self, timeout: Duration) -> Option<String> {
-        match self.0.recv_timeout(timeout) {
-            Ok(l) => Some(l),
-            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => None,
-        }
+        self.0.recv_timeout(timeout).ok()
     }
     /// Waits for a `progress N` line with N >= `step`.
     pub fn until_progress(&self, step: u64, timeout: Duration) -> bool {

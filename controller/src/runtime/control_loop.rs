@@ -534,7 +534,10 @@ fn run_with(
         let control_ns = c0.elapsed().as_nanos() as u64;
         fleet.unpause_held();
         for (link, slot) in ports.links.iter().zip(&fleet.slots) {
-            link.send_commands(t + 1, &fleet.cmds[slot.range.clone()])?;
+            link.publish_commands(t + 1, &fleet.cmds[slot.range.clone()])?;
+        }
+        for link in &ports.links {
+            link.wake()?;
         }
         let done = Instant::now();
         let latency_ns = done.duration_since(received).as_nanos() as u64;

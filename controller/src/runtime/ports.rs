@@ -158,6 +158,20 @@ fn send_frame<T: Debug + ZeroCopySend + Copy + 'static>(
     step: u64,
     items: &[T],
 ) -> Result<(), SendFrameError> {
+    publish_frame(publisher, driver, step, items)?;
+    notifier
+        .notify()
+        .map_err(|_| SendFrameError::Notify { driver })?;
+    Ok(())
+}
+
+/// Sends one slice frame without raising the event.
+fn publish_frame<T: Debug + ZeroCopySend + Copy + 'static>(
+    publisher: &Publisher<ipc::Service, [T], FrameHeader>,
+    driver: u32,
+    step: u64,
+    items: &[T],
+) -> Result<(), SendFrameError> {
     let mut sample =
         publisher
             .loan_slice_uninit(items.len())
@@ -174,9 +188,6 @@ fn send_frame<T: Debug + ZeroCopySend + Copy + 'static>(
     };
     let sample = sample.write_from_slice(items);
     sample.send().map_err(|_| SendFrameError::Send { driver })?;
-    notifier
-        .notify()
-        .map_err(|_| SendFrameError::Notify { driver })?;
     Ok(())
 }
 
@@ -204,6 +215,22 @@ impl DriverLink {
             step,
             cmds,
         )
+    }
+    /// Publishes the commands for `step` without waking the driver: the
+    /// loop publishes every driver's frame first and then calls
+    /// [`DriverLink::wake`] on each, so that woken drivers do not preempt
+    /// the controller halfway through publishing.
+    pub fn publish_commands(&self, step: u64, cmds: &[AgvCommand]) -> Result<(), SendFrameError> {
+        publish_frame(&self.commands, self.driver, step, cmds)
+    }
+    /// Raises the driver's command event.
+    pub fn wake(&self) -> Result<(), SendFrameError> {
+        self.commands_notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|_| SendFrameError::Notify {
+                driver: self.driver,
+            })
     }
     /// Sends the end-of-run frame.
     pub fn send_end(&self) -> Result<(), SendFrameError> {
