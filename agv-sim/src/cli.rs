@@ -5,7 +5,8 @@ use crate::scenario;
 use clap::{Args, Parser, Subcommand};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::spec::MapSpec;
-use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
+use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -68,7 +69,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "asy")]
     pub mode: Scheduler,
     /// Macro policy: greedy (heuristic baseline) or learned.
-    #[arg(long, default_value = "greedy")]
+    #[arg(long, default_value = "learned")]
     pub policy: PolicyName,
     /// Lifelong tasks to complete (warehouse maps).
     #[arg(long, default_value_t = 15_000)]
@@ -89,8 +90,11 @@ pub struct EvalArgs {
 pub enum PolicyName {
     /// Greedy descent of the shortest-path field (heuristic baseline).
     Greedy,
-    /// The shipped burn-trained actor-critic policy.
+    /// The shipped burn-trained policy; an AGV stalled for 150 HR-steps is
+    /// routed by the greedy heuristic until it makes progress (default).
     Learned,
+    /// The shipped burn-trained policy alone, no fallback.
+    LearnedOnly,
 }
 
 impl PolicyName {
@@ -98,7 +102,11 @@ impl PolicyName {
     pub fn make(self, agents: usize) -> Result<Box<dyn MacroPolicy>, Box<dyn std::error::Error>> {
         Ok(match self {
             PolicyName::Greedy => Box::new(GreedyGuidancePolicy::new()),
-            PolicyName::Learned => Box::new(LearnedPolicy::load_default(agents)?),
+            PolicyName::Learned => Box::new(LearnedWithFallback::new(
+                LearnedPolicy::load_default(agents)?,
+                FALLBACK_AFTER,
+            )),
+            PolicyName::LearnedOnly => Box::new(LearnedPolicy::load_default(agents)?),
         })
     }
     /// Lower-case name.
@@ -106,6 +114,7 @@ impl PolicyName {
         match self {
             PolicyName::Greedy => "greedy",
             PolicyName::Learned => "learned",
+            PolicyName::LearnedOnly => "learned-only",
         }
     }
 }

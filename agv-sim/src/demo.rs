@@ -70,6 +70,9 @@ pub struct ControlArgs {
     /// Print `progress <steps>` every this many steps (0: never).
     #[arg(long, default_value_t = 0)]
     pub progress_every: u64,
+    /// Macro policy: learned (default), learned-only or greedy.
+    #[arg(long, default_value = "learned")]
+    pub policy: crate::cli::PolicyName,
 }
 
 /// Errors of the controller process and the demo.
@@ -87,6 +90,9 @@ pub enum DemoError {
     /// The real-time loop.
     #[error(transparent)]
     Run(#[from] runtime::RunError),
+    /// The macro policy could not be loaded.
+    #[error("macro policy: {0}")]
+    Policy(String),
     /// Bad timing value.
     #[error("--driver-timeout {0} is not a positive number of seconds")]
     Timeout(f64),
@@ -268,6 +274,11 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
             scheduler: a.mode,
             ..ControllerConfig::default()
         })
+        .policy(
+            a.policy
+                .make(a.agents)
+                .map_err(|e| DemoError::Policy(e.to_string()))?,
+        )
         .build()?;
     let mut hook = SimHook::new(sc.map, sc.workload, a.agents, a.progress_every);
     let t0 = Instant::now();
@@ -346,6 +357,9 @@ pub struct DemoArgs {
     /// asy (Asy-DVC) or alt (Alt-DVC).
     #[arg(long, default_value = "asy")]
     pub mode: Scheduler,
+    /// Macro policy: learned (default), learned-only or greedy.
+    #[arg(long, default_value = "learned")]
+    pub policy: crate::cli::PolicyName,
     /// iceoryx2 prefix (default: unique per run).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -485,6 +499,8 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
         })
         .arg("--progress-every")
         .arg(progress_every.to_string())
+        .arg("--policy")
+        .arg(a.policy.label())
         .stdout(Stdio::piped());
     kids.spawn("controller".into(), &mut ctl_cmd)?;
     let stdout = kids.0[0]

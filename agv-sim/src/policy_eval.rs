@@ -60,7 +60,7 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         agents: a.sr2_agents,
         seed: a.seed,
         mode: Scheduler::Asy,
-        policy: PolicyName::Learned,
+        policy: PolicyName::LearnedOnly,
         tasks: 0,
         max_steps: 200_000,
         endurance: 3_000,

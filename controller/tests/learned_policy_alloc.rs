@@ -55,6 +55,7 @@ fn rows(map: &CoarseMap, n: usize, obs: &mut [f32]) -> Vec<BatchRow> {
                 pos,
                 goal,
                 waited: 0,
+                stall: 0,
                 valid,
             }
         })

@@ -652,6 +652,7 @@ impl Controller {
                 pos,
                 goal,
                 waited,
+                stall: self.waits.stall(i),
                 valid,
             });
             self.row_agent.push(i as u32);

@@ -9,9 +9,11 @@ use crate::guidance::GuidanceFields;
 use crate::map::{CoarseMap, GridId};
 use crate::observe::{ACTIONS, MacroAction, OBS_LEN};
 
+pub mod fallback;
 pub mod heuristic;
 pub mod learned;
 
+pub use fallback::LearnedWithFallback;
 pub use heuristic::GreedyGuidancePolicy;
 pub use learned::LearnedPolicy;
 
@@ -24,8 +26,10 @@ pub struct BatchRow {
     pub pos: GridId,
     /// Its goal grid.
     pub goal: GridId,
-    /// HR-steps it has been waiting without progress.
+    /// HR-steps it has been waiting at rest.
     pub waited: u32,
+    /// HR-steps since it last got closer to its goal than ever before.
+    pub stall: u32,
     /// Invalid-action mask: `valid[a]` false means action `a` must not be chosen.
     pub valid: [bool; ACTIONS],
 }

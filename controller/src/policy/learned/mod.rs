@@ -377,6 +377,7 @@ mod tests {
                 pos: 0,
                 goal: g0,
                 waited: 0,
+                stall: 0,
                 valid: v0,
             },
             BatchRow {
@@ -384,6 +385,7 @@ mod tests {
                 pos: 63,
                 goal: g1,
                 waited: 0,
+                stall: 0,
                 valid: v1,
             },
         ];
