@@ -90,6 +90,7 @@ mod tests {
             pos: 2,
             goal: 4,
             waited,
+            stall: 0,
             valid,
         }];
         let batch = MacroBatch {
