@@ -13,6 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
 /// A workload's task source.
+// One per run, moved once: boxing the larger variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Workload {
     /// One task per AGV.
     OneShot(OneShotTasks),

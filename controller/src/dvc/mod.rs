@@ -544,10 +544,10 @@ impl Controller {
 
     fn claim_all(&mut self, states: &[AgvState], stats: &mut StepStats) {
         self.claims.clear();
-        for i in 0..self.n {
+        for (i, state) in states.iter().enumerate() {
             let ok = match self.views[i] {
                 Some(v) => self.claims.claim_span(&self.map, i as u32, &v),
-                None => self.claims.claim_around(&self.map, i as u32, &states[i]),
+                None => self.claims.claim_around(&self.map, i as u32, state),
             };
             if let Err(other) = ok {
                 stats.claim_conflicts += 1;
@@ -908,7 +908,7 @@ impl Controller {
     }
 
     fn emit(&mut self, next: u64, commands: &mut [AgvCommand], stats: &mut StepStats) {
-        for i in 0..self.n {
+        for (i, slot) in commands.iter_mut().enumerate() {
             let cmd = self.command(i, next);
             if cmd.target_velocity > 0 {
                 stats.moving += 1;
@@ -920,7 +920,7 @@ impl Controller {
                 moved,
                 at_goal || self.goal[i] == NONE_ID || !self.at_rest(i),
             );
-            commands[i] = cmd;
+            *slot = cmd;
         }
     }
 
