@@ -6,7 +6,7 @@
 //! blocking each other do not mirror each other forever.
 
 use super::{MacroBatch, MacroPolicy};
-use crate::map::Dir;
+use crate::map::{CoarseMap, Dir, GridId};
 use crate::observe::MacroAction;
 
 /// Greedy descent of the guidance field with patience.
@@ -41,6 +41,20 @@ fn jitter(agv: u32, step: u64, d: Dir) -> u64 {
     (z ^ (z >> 31)) & 3
 }
 
+/// Tie-break among equally short moves: first along the axis with the larger
+/// remaining displacement. Paths become long straight runs (AGVs turn only at
+/// rest, so every turn costs a stop), and AGVs with different goals spread
+/// over different rows and columns instead of all taking the first `Dir`.
+fn axis_preference(map: &CoarseMap, pos: GridId, goal: GridId) -> impl Fn(Dir) -> u32 {
+    let (r, c) = map.row_col(pos);
+    let (gr, gc) = map.row_col(goal);
+    let (dr, dc) = ((gr - r).unsigned_abs(), (gc - c).unsigned_abs());
+    move |d: Dir| {
+        let along = if d.delta().0 != 0 { dr } else { dc };
+        u32::MAX - along
+    }
+}
+
 impl MacroPolicy for GreedyGuidancePolicy {
     fn name(&self) -> &str {
         "greedy-guidance"
@@ -57,10 +71,11 @@ impl MacroPolicy for GreedyGuidancePolicy {
                     .map_or(u32::MAX, |n| batch.guidance.distance(row.goal, n))
             };
             let here = batch.guidance.distance(row.goal, row.pos);
+            let axis = axis_preference(batch.map, row.pos, row.goal);
             let best = Dir::ALL
                 .into_iter()
                 .filter(|&d| dist(d) < here)
-                .min_by_key(|&d| dist(d));
+                .min_by_key(|&d| (dist(d), axis(d)));
             *a = match best {
                 Some(d) if row.valid[d as usize] => MacroAction::from_dir(d),
                 _ if row.waited < self.patience => MacroAction::Stay,
