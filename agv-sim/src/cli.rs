@@ -1,5 +1,6 @@
 //! Command line of `agv-sim`.
 
+use crate::faults::{FaultConfig, parse_fraction};
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario;
 use clap::{Args, Parser, Subcommand};
@@ -83,6 +84,39 @@ pub struct EvalArgs {
     /// Print one JSON object as the last line.
     #[arg(long)]
     pub json: bool,
+    /// HR-steps a vehicle may execute a command late; granted paths stay
+    /// claimed that long (`ControllerConfig::command_latency_steps`).
+    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
+    pub command_latency: u32,
+    /// Fault injection: this share of AGVs halts, starts late or (with
+    /// `--late`) executes commands late, e.g. `10%`.
+    #[arg(long)]
+    pub faults: Option<String>,
+    /// With `--faults`: a third of the faulty AGVs execute every command
+    /// this many HR-steps late (needs `--command-latency` >= K).
+    #[arg(long, default_value_t = 0)]
+    pub late: u32,
+}
+
+impl EvalArgs {
+    /// The fault layer's configuration, if `--faults` was given.
+    pub fn fault_config(&self) -> Result<Option<FaultConfig>, Box<dyn std::error::Error>> {
+        let Some(text) = self.faults.as_deref() else {
+            return Ok(None);
+        };
+        let mut c = FaultConfig::with_fraction(parse_fraction(text)?, self.seed);
+        c.late_steps = self.late;
+        c.validate()?;
+        if self.late > self.command_latency {
+            return Err(format!(
+                "--late {} needs --command-latency >= {0} (now {}): the controller \
+                 must keep granted paths claimed as long as a vehicle may lag",
+                self.late, self.command_latency
+            )
+            .into());
+        }
+        Ok(Some(c))
+    }
 }
 
 /// Selectable macro policies.
@@ -153,8 +187,10 @@ pub fn run_eval_recorded(
     let mut sc = scenario::build(&a.map, a.scen.as_deref(), a.agents, a.seed, a.tasks)?;
     let config = ControllerConfig {
         scheduler: a.mode,
+        command_latency_steps: a.command_latency,
         ..ControllerConfig::default()
     };
+    let faults = a.fault_config()?;
     let ctl = Controller::builder(sc.map.clone(), a.agents)
         .config(config)
         .policy(a.policy.make(a.agents)?)
@@ -169,6 +205,9 @@ pub fn run_eval_recorded(
     let mut episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
     if let Some(sink) = sink.as_mut() {
         episode = episode.with_recorder(sink);
+    }
+    if let Some(f) = faults {
+        episode = episode.with_faults(f);
     }
     let limits = EpisodeLimits {
         max_steps: a.max_steps,

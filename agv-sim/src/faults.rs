@@ -17,8 +17,15 @@
 //!   grid center it ignores start commands for `delay_steps` HR-steps before
 //!   it follows one. Staying at rest inside its own claim is always safe.
 //!
-//! Faults only ever make a vehicle stop earlier or start later, never move
-//! where it was not allowed to.
+//! - A **late** vehicle (only when `late_steps > 0`; then the faulty AGVs
+//!   are split in thirds) executes every command `late_steps` HR-steps
+//!   after the step it was meant for: a slow link or a busy vehicle
+//!   computer. It follows old plans, so it is safe only because the
+//!   controller keeps each granted path claimed for
+//!   `command_latency_steps >= late_steps` ([`controller::grants`]).
+//!
+//! Halts and delays only ever make a vehicle stop earlier or start later;
+//! a late vehicle still never passes the limit of the command it executes.
 
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -40,6 +47,10 @@ pub struct FaultConfig {
     pub spell_max: u32,
     /// HR-steps a delayer waits before each new move during a spell.
     pub delay_steps: u32,
+    /// When > 0, a third of the faulty AGVs are *late*: they execute every
+    /// command this many HR-steps after it was meant for. The controller
+    /// must be built with `command_latency_steps >= late_steps`.
+    pub late_steps: u32,
 }
 
 impl FaultConfig {
@@ -53,6 +64,7 @@ impl FaultConfig {
             spell_min: 20,
             spell_max: 100,
             delay_steps: 10,
+            late_steps: 0,
         }
     }
 
@@ -66,6 +78,9 @@ impl FaultConfig {
         }
         if self.spell_min == 0 || self.spell_min > self.spell_max {
             return Err(FaultError::Spell(self.spell_min, self.spell_max));
+        }
+        if self.late_steps > MAX_LATE_STEPS {
+            return Err(FaultError::Late(self.late_steps));
         }
         Ok(())
     }
@@ -83,7 +98,13 @@ pub enum FaultError {
     /// Empty spell range.
     #[error("fault spells must last 1 <= min ({0}) <= max ({1}) HR-steps")]
     Spell(u32, u32),
+    /// Lateness beyond what the controller can be configured to tolerate.
+    #[error("late vehicles lag {0} HR-steps; at most {MAX_LATE_STEPS} are supported")]
+    Late(u32),
 }
+
+/// Longest lateness of a late vehicle, HR-steps.
+pub const MAX_LATE_STEPS: u32 = 100;
 
 /// Parses `10%` (percentage) or `0.1` (fraction) into a fraction.
 pub fn parse_fraction(text: &str) -> Result<f64, FaultError> {
@@ -109,6 +130,8 @@ pub enum FaultKind {
     Halter,
     /// Executes moves late during spells.
     Delayer,
+    /// Executes every command `late_steps` HR-steps late.
+    Late,
 }
 
 /// Counts of what the fault layer did.
@@ -122,6 +145,8 @@ pub struct FaultStats {
     pub halted_steps: u64,
     /// Start commands ignored by delayers.
     pub delayed_starts: u64,
+    /// Commands executed late by late vehicles.
+    pub late_commands: u64,
 }
 
 /// The seeded fault layer of one episode.
@@ -133,6 +158,7 @@ pub struct FaultLayer {
     in_spell: Vec<bool>,
     waited: Vec<u32>,
     flagged: Vec<bool>,
+    late: LateLink,
     rng: ChaCha8Rng,
     stats: FaultStats,
 }
@@ -147,12 +173,17 @@ impl FaultLayer {
         let mut ids: Vec<usize> = (0..agents).collect();
         ids.shuffle(&mut rng);
         let mut kinds = vec![FaultKind::Healthy; agents];
+        let sorts = if config.late_steps > 0 { 3 } else { 2 };
+        let mut lateness = vec![0; agents];
         for (k, &i) in ids[..faulty].iter().enumerate() {
-            kinds[i] = if k % 2 == 0 {
-                FaultKind::Halter
-            } else {
-                FaultKind::Delayer
+            kinds[i] = match k % sorts {
+                0 => FaultKind::Halter,
+                1 => FaultKind::Delayer,
+                _ => FaultKind::Late,
             };
+            if kinds[i] == FaultKind::Late {
+                lateness[i] = config.late_steps;
+            }
         }
         FaultLayer {
             config,
@@ -161,6 +192,7 @@ impl FaultLayer {
             in_spell: vec![false; agents],
             waited: vec![0; agents],
             flagged: vec![false; agents],
+            late: LateLink::new(&lateness),
             rng,
             stats: FaultStats {
                 faulty,
@@ -179,8 +211,13 @@ impl FaultLayer {
     }
 
     /// Rewrites the commands for HR-step `step` of AGVs in a spell.
-    pub fn filter_commands(&mut self, _step: u64, states: &[AgvState], cmds: &mut [AgvCommand]) {
+    pub fn filter_commands(&mut self, step: u64, states: &[AgvState], cmds: &mut [AgvCommand]) {
         for i in 0..self.kinds.len().min(states.len()).min(cmds.len()) {
+            if self.kinds[i] == FaultKind::Late {
+                self.late.delay(i, step, &mut cmds[i]);
+                self.stats.late_commands += 1;
+                continue;
+            }
             if self.kinds[i] == FaultKind::Healthy {
                 continue;
             }
@@ -232,6 +269,62 @@ impl FaultLayer {
             self.waited[i] += 1;
             self.stats.delayed_starts += 1;
             force_stop(state, cmd);
+        }
+    }
+}
+
+/// A delay line per AGV: AGV i executes at step s the command the
+/// controller sent for step `s - lateness[i]`, restamped (the vehicle
+/// believes it is current). Before the first old command is due the vehicle
+/// gets nothing usable and its watchdog holds it. Buffers are sized at
+/// construction.
+#[derive(Debug, Clone)]
+pub struct LateLink {
+    lateness: Vec<u32>,
+    /// Start of AGV i's ring in `queue`.
+    offset: Vec<usize>,
+    queue: Vec<Option<AgvCommand>>,
+}
+
+impl LateLink {
+    /// AGV i lags `lateness[i]` HR-steps (0: on time).
+    pub fn new(lateness: &[u32]) -> LateLink {
+        let mut offset = Vec::with_capacity(lateness.len());
+        let mut total = 0;
+        for &k in lateness {
+            offset.push(total);
+            total += k as usize;
+        }
+        LateLink {
+            lateness: lateness.to_vec(),
+            offset,
+            queue: vec![None; total],
+        }
+    }
+
+    /// Replaces `cmd` (meant for `step`) by the one meant for
+    /// `step - lateness`, and queues `cmd`.
+    pub fn delay(&mut self, agv: usize, step: u64, cmd: &mut AgvCommand) {
+        let k = self.lateness[agv] as usize;
+        if k == 0 {
+            return;
+        }
+        let slot = self.offset[agv] + (step % k as u64) as usize;
+        let due = self.queue[slot].replace(*cmd);
+        *cmd = match due {
+            Some(old) => AgvCommand { step, ..old },
+            // Nothing due yet: a stale stamp trips the watchdog.
+            None => AgvCommand {
+                step: step.wrapping_sub(1),
+                ..*cmd
+            },
+        };
+    }
+
+    /// Applies [`LateLink::delay`] to a whole fleet.
+    pub fn delay_all(&mut self, step: u64, cmds: &mut [AgvCommand]) {
+        for (i, c) in cmds.iter_mut().enumerate().take(self.lateness.len()) {
+            self.delay(i, step, c);
         }
     }
 }
@@ -292,6 +385,63 @@ mod tests {
             assert!(r.safety.is_clean(), "seed {seed}: {:?}", r.safety);
             assert!(r.faults.spells > 0 && r.faults.faulty == 6);
         }
+    }
+
+    #[test]
+    fn late_link_delivers_each_command_k_steps_late() {
+        let mut link = LateLink::new(&[0, 2]);
+        let cmd = |step: u64| AgvCommand {
+            step,
+            target_velocity: step as u8,
+            ..AgvCommand::default()
+        };
+        for s in 1..10u64 {
+            let mut c = [cmd(s), cmd(s)];
+            link.delay_all(s, &mut c);
+            assert_eq!(c[0], cmd(s), "AGV 0 is on time");
+            if s <= 2 {
+                assert_ne!(c[1].step, s, "nothing due yet: stale, watchdog");
+            } else {
+                assert_eq!(c[1].step, s);
+                assert_eq!(c[1].target_velocity, (s - 2) as u8, "the command of s-2");
+            }
+        }
+    }
+
+    #[test]
+    fn late_vehicles_are_safe_with_matching_command_latency() {
+        use crate::runner::{Episode, EpisodeLimits};
+        use controller::dvc::{Controller, ControllerConfig};
+        let spec = controller::map::spec::MapSpec::Random {
+            size: 30,
+            density: 0.1,
+        };
+        let mut sc = crate::scenario::build(&spec, None, 90, 3, 0).unwrap();
+        let config = ControllerConfig {
+            command_latency_steps: 3,
+            ..ControllerConfig::default()
+        };
+        let ctl = Controller::builder(sc.map.clone(), 90)
+            .config(config)
+            .build()
+            .unwrap();
+        let mut faults = FaultConfig::with_fraction(1.0, 3);
+        faults.late_steps = 3;
+        let ep = Episode::new(ctl, &sc.starts, sc.workload.source(), true)
+            .unwrap()
+            .with_faults(faults);
+        let limits = EpisodeLimits {
+            max_steps: 6_000,
+            endurance_steps: 3_000,
+        };
+        let r = ep.run(limits).unwrap();
+        assert!(r.safety.is_clean(), "{:?}", r.safety);
+        assert!(r.faults.late_commands > 0);
+        assert!(
+            r.success > 45,
+            "the fleet kept moving: {} arrived",
+            r.success
+        );
     }
 
     #[test]

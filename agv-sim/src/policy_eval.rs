@@ -6,7 +6,7 @@
 
 use crate::cli::{EvalArgs, PolicyName, run_eval};
 use clap::Args;
-use controller::dvc::Scheduler;
+use controller::dvc::{ControllerConfig, Scheduler};
 use controller::map::spec::MapSpec;
 use controller::policy::LearnedPolicy;
 use controller::policy::learned::eval::single_agent_success;
@@ -65,6 +65,9 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         max_steps: 200_000,
         endurance: 3_000,
         json: false,
+        command_latency: ControllerConfig::default().command_latency_steps,
+        faults: None,
+        late: 0,
     };
     let r = run_eval(&eval)?;
     let sr2 = r.success as f64 / r.agents as f64;

@@ -134,7 +134,13 @@ fn plan_commanded(map: &CoarseMap, state: &AgvState, cmd: &AgvCommand) -> Plan {
     } else {
         reachable(v0, cmd.target_velocity)
     };
-    let velocity = cap_by_limit(v0, wanted, limit);
+    let mut velocity = cap_by_limit(v0, wanted, limit);
+    if velocity == 0 && v0 > 0 && offset_past_center(state, dir) != 0 {
+        // A command that would leave it standing between two centers (an
+        // old or inconsistent one): crawl on to the nearest center, which
+        // lies inside the stopping span the controller claims for it.
+        velocity = brake_to_nearest_center(state, dir, v0);
+    }
     let obeyed = !stop && velocity == cmd.target_velocity;
     let paused = cmd.has_flag(command_flags::PAUSE);
     let (mode, phase) = if obeyed {

@@ -25,9 +25,14 @@ const PER_AGV: usize = 6;
 impl ClaimTable {
     /// An empty table for `map` and `agents` AGVs.
     pub fn new(map: &CoarseMap, agents: usize) -> ClaimTable {
+        ClaimTable::with_extra(map, agents, 0)
+    }
+
+    /// Room for `extra` more grids per AGV (outstanding grants).
+    pub fn with_extra(map: &CoarseMap, agents: usize, extra: usize) -> ClaimTable {
         ClaimTable {
             owner: vec![NONE_ID; map.len()],
-            claimed: Vec::with_capacity(agents * PER_AGV),
+            claimed: Vec::with_capacity(agents * (PER_AGV + extra)),
         }
     }
 
@@ -64,7 +69,8 @@ impl ClaimTable {
         self.owner[g as usize] = agv;
     }
 
-    fn try_claim(&mut self, g: GridId, agv: u32) -> Result<(), u32> {
+    /// Claims `g` for `agv` unless another AGV holds it (returned).
+    pub fn try_claim(&mut self, g: GridId, agv: u32) -> Result<(), u32> {
         match self.owner[g as usize] {
             o if o == NONE_ID || o == agv => {
                 self.claim(g, agv);

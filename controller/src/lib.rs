@@ -6,6 +6,7 @@
 //! - [`velocity_modes`]: the Mvx, Mvv, Mvz, Mxx profiles.
 //! - [`validate`]: incoming states checked and decoded.
 //! - [`claims`]: exclusive grid claims, the safety invariant.
+//! - [`grants`]: outstanding grants, tolerance of late commands.
 //! - [`exclusion`]: exclusion zones and potential collisions.
 //! - [`priority`]: velocity, obstacle awareness, local flexibility.
 //! - [`micro`]: velocity-mode selection and active deceleration.
@@ -21,6 +22,7 @@ pub mod claims;
 pub mod deadlock;
 pub mod dvc;
 pub mod exclusion;
+pub mod grants;
 pub mod guidance;
 pub mod map;
 pub mod micro;

@@ -132,12 +132,23 @@ fn decode_fields(
         });
     }
     let heading = Dir::from_code(s.heading).ok_or(StateFault::Heading(s.heading))?;
-    let motion = decode_motion(s)?;
+    let mut motion = decode_motion(s)?;
     let (rear, offset) = locate(map, s, heading)?;
-    let stop_distance = match motion.mode {
+    let mut stop_distance = match motion.mode {
         VelocityMode::Brake | VelocityMode::Idle => brake_stop_distance(motion.velocity, offset),
         _ => motion.stop_distance(),
     };
+    if (offset + stop_distance).is_multiple_of(GRID_CELLS) {
+        let span = (offset + stop_distance) / GRID_CELLS;
+        if (1..=span).any(|k| grid_ahead(map, rear, heading, k).is_none_or(|g| map.is_blocked(g))) {
+            // A profile whose end lies in an obstacle was planned on stale
+            // or late information (the phase a late vehicle reports belongs
+            // to an older plan): the vehicle must brake now.
+            motion.mode = VelocityMode::Brake;
+            motion.phase = 0;
+            stop_distance = brake_stop_distance(motion.velocity, offset);
+        }
+    }
     let inconsistent = StateFault::Inconsistent {
         phase: s.mode_phase,
         offset,

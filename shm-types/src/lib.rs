@@ -175,7 +175,80 @@ pub struct FrameHeader {
     pub reserved: u32,
 }
 
+/// An operator's request to the controller (service
+/// [`service_names::operator`]): pause, resume, block a grid, take an AGV
+/// out of service. Applied before the next HR-step's decisions.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("hirad::OperatorCommand")]
+pub struct OperatorCommand {
+    /// Chosen by the sender; the reply carries it back.
+    pub request_id: u64,
+    /// AGV id or grid id (`row * width + col`), per [`operator_op`].
+    pub target: u32,
+    /// An [`operator_op`] code.
+    pub op: u8,
+    /// Keeps the layout free of implicit padding.
+    pub reserved: [u8; 3],
+}
+
+/// The controller's answer to one [`OperatorCommand`] (service
+/// [`service_names::operator_replies`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("hirad::OperatorReply")]
+pub struct OperatorReply {
+    /// The request's id.
+    pub request_id: u64,
+    /// HR-step whose decisions first honour the request.
+    pub effective_step: u64,
+    /// The request's target.
+    pub target: u32,
+    /// An [`operator_status`] code.
+    pub status: u8,
+    /// The request's op.
+    pub op: u8,
+    /// Keeps the layout free of implicit padding.
+    pub reserved: [u8; 2],
+}
+
+/// [`OperatorCommand::op`] codes.
+pub mod operator_op {
+    /// Pause AGV `target`: it brakes to a grid center and holds.
+    pub const PAUSE: u8 = 1;
+    /// Resume AGV `target`.
+    pub const RESUME: u8 = 2;
+    /// Pause the whole fleet (`target` ignored).
+    pub const PAUSE_ALL: u8 = 3;
+    /// Resume the whole fleet (`target` ignored).
+    pub const RESUME_ALL: u8 = 4;
+    /// Mark grid `target` blocked (maintenance zone).
+    pub const BLOCK_GRID: u8 = 5;
+    /// Mark grid `target` free again.
+    pub const UNBLOCK_GRID: u8 = 6;
+    /// Take AGV `target` out of service (holds, goal cleared).
+    pub const OUT_OF_SERVICE: u8 = 7;
+    /// Return AGV `target` to service.
+    pub const IN_SERVICE: u8 = 8;
+}
+
+/// [`OperatorReply::status`] codes.
+pub mod operator_status {
+    /// Applied.
+    pub const OK: u8 = 0;
+    /// `op` is not an [`super::operator_op`] code.
+    pub const UNKNOWN_OP: u8 = 1;
+    /// `target` is not an AGV of the fleet.
+    pub const UNKNOWN_AGV: u8 = 2;
+    /// `target` is not a grid of the map.
+    pub const UNKNOWN_GRID: u8 = 3;
+    /// `target` is a static obstacle.
+    pub const STATIC_OBSTACLE: u8 = 4;
+}
+
 const _: () = {
+    assert!(std::mem::size_of::<OperatorCommand>() == 16);
+    assert!(std::mem::size_of::<OperatorReply>() == 24);
     assert!(std::mem::size_of::<AgvState>() == 40);
     assert!(std::mem::align_of::<AgvState>() == 8);
     assert!(std::mem::size_of::<AgvCommand>() == 24);
@@ -221,6 +294,14 @@ pub mod service_names {
     /// Command service of driver `driver_id`.
     pub fn commands(prefix: &str, driver_id: u32) -> String {
         format!("{prefix}/commands/{driver_id}")
+    }
+    /// Operator requests to the controller.
+    pub fn operator(prefix: &str) -> String {
+        format!("{prefix}/operator")
+    }
+    /// The controller's replies to operator requests.
+    pub fn operator_replies(prefix: &str) -> String {
+        format!("{prefix}/operator/replies")
     }
 }
 

@@ -28,6 +28,9 @@ enum Command {
     /// Real-time controller process over iceoryx2 with one-shot goals
     /// (drivers: `agv-sim drive`).
     Run(controller::runtime::cli::RunArgs),
+    /// Operator controls of a running controller: pause/resume one AGV or
+    /// all, block/unblock grids, take AGVs out of service.
+    Operator(controller::runtime::cli::OperatorArgs),
 }
 
 #[derive(Args, Debug)]
@@ -115,6 +118,9 @@ fn main() -> ExitCode {
         Command::Train(a) => train(a),
         Command::Score(a) => score(a),
         Command::Run(a) => controller::runtime::cli::run_cli(&a).map_err(|e| e.to_string()),
+        Command::Operator(a) => {
+            controller::runtime::cli::operator_cli(&a).map_err(|e| e.to_string())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -26,6 +26,7 @@ pub mod asy;
 use crate::claims::ClaimTable;
 use crate::deadlock::{Demand, WaitTracker, pick_yield_move};
 use crate::exclusion::ExclusionZone;
+use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
 use crate::map::{CoarseMap, Dir, GridId};
 use crate::micro::{self, DistancesAhead};
@@ -73,6 +74,12 @@ pub struct ControllerConfig {
     /// Discrete stop-and-go baseline: every move is one Mvx, no cruising
     /// (how PRIMAL-style discrete methods run on real kinematics).
     pub stop_and_go: bool,
+    /// HR-steps by which a vehicle may execute a command late (link and
+    /// firmware latency, a stale or dropped state report). Every granted
+    /// path stays claimed this many HR-steps past its command, and while an
+    /// AGV is held (fault, lost driver, invalid state) its grants never
+    /// expire, so a late vehicle always moves inside its own claim.
+    pub command_latency_steps: u32,
 }
 
 impl Default for ControllerConfig {
@@ -83,6 +90,7 @@ impl Default for ControllerConfig {
             yield_after: 12,
             guidance_budget_bytes: 512 << 20,
             stop_and_go: false,
+            command_latency_steps: 1,
         }
     }
 }
@@ -180,6 +188,7 @@ impl ControllerBuilder {
         let policy = self
             .policy
             .unwrap_or_else(|| Box::new(GreedyGuidancePolicy::new()));
+        let grants = GrantLog::new(n, self.config.command_latency_steps);
         let obs_len = if policy.needs_observations() {
             n * OBS_LEN
         } else {
@@ -187,7 +196,8 @@ impl ControllerBuilder {
         };
         Ok(Controller {
             guidance: GuidanceFields::with_budget(&map, n, self.config.guidance_budget_bytes),
-            claims: ClaimTable::new(&map, n),
+            claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv()),
+            grants,
             sat: OccupancySat::new(&map),
             zone_top: asy::ZoneIndex::new(&map, n),
             waits: WaitTracker::new(n),
@@ -315,6 +325,8 @@ pub struct Controller {
     waits: WaitTracker,
     /// After stepping aside, an AGV stays away until this HR-step.
     away_until: Vec<u64>,
+    /// Paths of recent commands a late vehicle may still execute.
+    grants: GrantLog,
     // Per-step scratch, sized at construction.
     claims: ClaimTable,
     sat: OccupancySat,
@@ -553,6 +565,18 @@ impl Controller {
                 stats.claim_conflicts += 1;
                 self.status[i] = Status::Conflict;
                 self.status[other as usize] = Status::Conflict;
+            }
+        }
+        // Outstanding grants after every span: a late vehicle may still
+        // drive them, so nobody else may be granted them.
+        for i in 0..self.n {
+            let held = self.status[i] != Status::Active;
+            for g in self.grants.grids(i, held) {
+                if let Err(other) = self.claims.try_claim(g, i as u32) {
+                    stats.claim_conflicts += 1;
+                    self.status[i] = Status::Conflict;
+                    self.status[other as usize] = Status::Conflict;
+                }
             }
         }
         self.sat.reset(&self.map);
@@ -910,6 +934,12 @@ impl Controller {
     fn emit(&mut self, next: u64, commands: &mut [AgvCommand], stats: &mut StepStats) {
         for (i, slot) in commands.iter_mut().enumerate() {
             let cmd = self.command(i, next);
+            if let (Some(v), Status::Active, Some(h)) =
+                (self.views[i], self.status[i], Dir::from_code(cmd.heading))
+            {
+                self.grants
+                    .record(&self.map, i, &v, h, cmd.advance_limit_node);
+            }
             if cmd.target_velocity > 0 {
                 stats.moving += 1;
             }

@@ -200,3 +200,115 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     }
     Ok(())
 }
+
+/// Options of `hirad operator`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct OperatorArgs {
+    /// iceoryx2 prefix of the running controller.
+    #[arg(long, default_value = "hirad_")]
+    pub prefix: String,
+    /// Seconds to wait for the controller's reply.
+    #[arg(long, default_value_t = 2.0)]
+    pub timeout: f64,
+    /// What to do.
+    #[command(subcommand)]
+    pub action: OperatorAction,
+}
+
+/// One operator request.
+#[derive(clap::Subcommand, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OperatorAction {
+    /// Pause one AGV: it brakes to a grid center and holds.
+    Pause {
+        /// AGV id.
+        agv: u32,
+    },
+    /// Resume one AGV.
+    Resume {
+        /// AGV id.
+        agv: u32,
+    },
+    /// Pause the whole fleet.
+    PauseAll,
+    /// Resume the whole fleet.
+    ResumeAll,
+    /// Mark a grid blocked (maintenance zone).
+    Block {
+        /// Grid id, `row * width + col`.
+        grid: u32,
+    },
+    /// Mark a blocked grid free again.
+    Unblock {
+        /// Grid id, `row * width + col`.
+        grid: u32,
+    },
+    /// Take an AGV out of service (it holds and loses its goal).
+    OutOfService {
+        /// AGV id.
+        agv: u32,
+    },
+    /// Return an AGV to service.
+    InService {
+        /// AGV id.
+        agv: u32,
+    },
+}
+
+impl OperatorAction {
+    /// The wire op code and target.
+    pub fn request(self) -> (u8, u32) {
+        use shm_types::operator_op as op;
+        match self {
+            OperatorAction::Pause { agv } => (op::PAUSE, agv),
+            OperatorAction::Resume { agv } => (op::RESUME, agv),
+            OperatorAction::PauseAll => (op::PAUSE_ALL, 0),
+            OperatorAction::ResumeAll => (op::RESUME_ALL, 0),
+            OperatorAction::Block { grid } => (op::BLOCK_GRID, grid),
+            OperatorAction::Unblock { grid } => (op::UNBLOCK_GRID, grid),
+            OperatorAction::OutOfService { agv } => (op::OUT_OF_SERVICE, agv),
+            OperatorAction::InService { agv } => (op::IN_SERVICE, agv),
+        }
+    }
+}
+
+/// Errors of `hirad operator`.
+#[derive(Debug, thiserror::Error)]
+pub enum OperatorCliError {
+    /// Bad timeout.
+    #[error("--timeout {0} is not a positive number of seconds")]
+    Timeout(f64),
+    /// Configuration.
+    #[error(transparent)]
+    Config(#[from] super::RuntimeConfigError),
+    /// The request failed.
+    #[error("{action:?}: {source}")]
+    Request {
+        /// What was asked.
+        action: OperatorAction,
+        /// Why it failed.
+        source: super::operator::OperatorRequestError,
+    },
+}
+
+/// Runs `hirad operator`: sends one request, prints the controller's answer.
+pub fn operator_cli(a: &OperatorArgs) -> Result<(), OperatorCliError> {
+    if !(a.timeout.is_finite() && a.timeout > 0.0) {
+        return Err(OperatorCliError::Timeout(a.timeout));
+    }
+    // Fleet and drivers do not matter to the operator service.
+    let cfg = RuntimeConfig::builder(1, 1).prefix(&a.prefix).build()?;
+    let wrap = |source| OperatorCliError::Request {
+        action: a.action,
+        source,
+    };
+    let client = super::operator::OperatorClient::open(&cfg).map_err(wrap)?;
+    let (op, target) = a.action.request();
+    let reply = client
+        .request(op, target, Duration::from_secs_f64(a.timeout))
+        .map_err(wrap)?;
+    println!(
+        "{:?}: ok, effective from HR-step {}",
+        a.action, reply.effective_step
+    );
+    Ok(())
+}

@@ -55,6 +55,7 @@ pub mod clock;
 pub mod config;
 pub mod control_loop;
 pub mod frames;
+pub mod operator;
 pub mod ports;
 pub mod telemetry;
 

@@ -250,6 +250,8 @@ pub struct ControllerPorts {
     pub node: Node<ipc::Service>,
     /// One link per driver, index = driver id.
     pub links: Vec<DriverLink>,
+    /// Operator requests and replies.
+    pub operator: super::operator::OperatorPorts,
 }
 
 impl ControllerPorts {
@@ -286,7 +288,12 @@ impl ControllerPorts {
                     .map_err(|e| port_err("notifier", &cname, e))?,
             });
         }
-        Ok(ControllerPorts { node, links })
+        let operator = super::operator::OperatorPorts::open(&node, &cfg.prefix)?;
+        Ok(ControllerPorts {
+            node,
+            links,
+            operator,
+        })
     }
 }
 
@@ -349,5 +356,32 @@ impl DriverPorts {
             step,
             states,
         )
+    }
+}
+
+/// A diagnostic tool's view of a run: a subscriber on every driver's state
+/// service (the services allow a few subscribers besides the controller).
+pub struct ObserverPorts {
+    /// The tool's node.
+    pub node: Node<ipc::Service>,
+    /// State frames of driver d at index d.
+    pub states: Vec<Subscriber<ipc::Service, [AgvState], FrameHeader>>,
+}
+
+impl ObserverPorts {
+    /// Opens subscribers on the state services of the run `cfg`.
+    pub fn open(cfg: &RuntimeConfig, name: &str) -> Result<ObserverPorts, OpenError> {
+        let node = open_node(cfg, name)?;
+        let mut states = Vec::with_capacity(cfg.drivers as usize);
+        for d in 0..cfg.drivers {
+            let sname = service_names::states(&cfg.prefix, d);
+            let svc = pubsub::<AgvState>(&node, &sname, &cfg.limits)?;
+            states.push(
+                svc.subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("subscriber", &sname, e))?,
+            );
+        }
+        Ok(ObserverPorts { node, states })
     }
 }

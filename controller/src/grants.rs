@@ -1,0 +1,167 @@
+//! Outstanding grants: tolerance of command latency on top of the claims.
+//!
+//! The paper's loop assumes a vehicle executes the command of HR-step t+1
+//! during t+1. Real links are late: a command may be executed k HR-steps
+//! after it was meant for, a state report may be stale or lost, a driver
+//! may die after its last report. A vehicle never passes the
+//! `advance_limit_node` of the command it executes (its firmware), so it is
+//! safe exactly when the path of every command it may still execute stays
+//! claimed for it. This log keeps, per AGV, the paths of its last
+//! `depth + 1` commands, and [`crate::claims::ClaimTable`] holds them as
+//! claims beside the stopping span:
+//! - an **active** AGV, reporting a state at most `j` HR-steps old and
+//!   executing commands at most `k` late (`j + k <= depth`), may still
+//!   execute the commands sent in the last `j + k` steps: the newest
+//!   `depth` paths are claimed;
+//! - a **held** AGV (fault, lost driver, invalid state: no fresh report
+//!   since step r) may still execute every command sent from `r - k` to
+//!   `r`, which is `k + 1` commands: all `depth + 1` paths are claimed, and
+//!   the log is frozen (nothing is recorded, so nothing expires) until it
+//!   reports again as an active vehicle. With `depth = 0` this still keeps
+//!   the last command of a vehicle whose driver died.
+//!
+//! `depth = ControllerConfig::command_latency_steps`.
+
+use crate::map::{CoarseMap, Dir, GridId};
+use crate::validate::{AgvView, grid_ahead};
+
+/// Most grids on one command's path: a stopping span of up to 3 grids
+/// beyond the current one plus the 2 requested.
+pub const MAX_PATH: usize = 6;
+
+#[derive(Debug, Clone, Copy)]
+struct Path {
+    grids: [GridId; MAX_PATH],
+    len: u8,
+}
+
+impl Path {
+    const EMPTY: Path = Path {
+        grids: [0; MAX_PATH],
+        len: 0,
+    };
+}
+
+/// The paths of each AGV's last `depth + 1` commands, flat by AGV.
+pub struct GrantLog {
+    /// Ring slots per AGV: `depth + 1`.
+    slots: usize,
+    paths: Vec<Path>,
+    /// Next ring slot per AGV.
+    next: Vec<u8>,
+}
+
+impl GrantLog {
+    /// A log for `agents` AGVs and a tolerance of `depth` HR-steps.
+    pub fn new(agents: usize, depth: u32) -> GrantLog {
+        let slots = depth.min(u8::MAX as u32 - 1) as usize + 1;
+        GrantLog {
+            slots,
+            paths: vec![Path::EMPTY; agents * slots],
+            next: vec![0; agents],
+        }
+    }
+
+    /// Grids per AGV the log can hold (for sizing claim buffers).
+    pub fn grids_per_agv(&self) -> usize {
+        self.slots * MAX_PATH
+    }
+
+    /// Records the path of the command just sent to AGV `agv` in state `v`:
+    /// the grids from `v.rear` along `heading` up to `limit`. A limit not
+    /// on that line (a brake at rest) records the current grid only.
+    pub fn record(
+        &mut self,
+        map: &CoarseMap,
+        agv: usize,
+        v: &AgvView,
+        heading: Dir,
+        limit: GridId,
+    ) {
+        let mut p = Path::EMPTY;
+        for k in 0..MAX_PATH as u32 {
+            let Some(g) = grid_ahead(map, v.rear, heading, k) else {
+                break;
+            };
+            p.grids[p.len as usize] = g;
+            p.len += 1;
+            if g == limit {
+                break;
+            }
+        }
+        if p.grids[..p.len as usize].last() != Some(&limit) {
+            p.len = 1; // not on the line: the vehicle may only stand
+        }
+        let slot = self.next[agv] as usize;
+        self.paths[agv * self.slots + slot] = p;
+        self.next[agv] = ((slot + 1) % self.slots) as u8;
+    }
+
+    /// Every grid still granted to `agv`, possibly repeated: the newest
+    /// `depth` paths, or all `depth + 1` while it is `held`.
+    pub fn grids(&self, agv: usize, held: bool) -> impl Iterator<Item = GridId> + '_ {
+        let n = self.slots;
+        let oldest = self.next[agv] as usize;
+        self.paths[agv * n..agv * n + n]
+            .iter()
+            .enumerate()
+            .filter(move |&(k, _)| held || k != oldest)
+            .flat_map(|(_, p)| p.grids[..p.len as usize].iter().copied())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::velocity_modes::Motion;
+
+    fn at(rear: GridId) -> AgvView {
+        AgvView {
+            rear,
+            heading: Dir::Right,
+            offset: 0,
+            motion: Motion::REST,
+            stop_distance: 0,
+        }
+    }
+
+    #[test]
+    fn keeps_the_last_depth_paths_then_forgets() {
+        let m = CoarseMap::new_free("t", 8, 1).unwrap();
+        let mut log = GrantLog::new(1, 2);
+        log.record(&m, 0, &at(0), Dir::Right, 2);
+        let mut g: Vec<_> = log.grids(0, false).collect();
+        assert_eq!(g, vec![0, 1, 2]);
+        log.record(&m, 0, &at(1), Dir::Right, 1);
+        g = log.grids(0, false).collect();
+        g.sort();
+        g.dedup();
+        assert_eq!(g, vec![0, 1, 2], "both commands may still execute");
+        log.record(&m, 0, &at(1), Dir::Right, 1);
+        g = log.grids(0, false).collect();
+        g.dedup();
+        assert_eq!(g, vec![1], "the oldest path expired for an active AGV");
+        g = log.grids(0, true).collect();
+        g.sort();
+        g.dedup();
+        assert_eq!(g, vec![0, 1, 2], "a held AGV keeps one more");
+    }
+
+    #[test]
+    fn a_limit_off_the_line_keeps_only_the_current_grid() {
+        let m = CoarseMap::new_free("t", 8, 8).unwrap();
+        let mut log = GrantLog::new(1, 1);
+        log.record(&m, 0, &at(0), Dir::Right, 8 * 3);
+        assert_eq!(log.grids(0, false).collect::<Vec<_>>(), vec![0]);
+    }
+
+    #[test]
+    fn depth_zero_keeps_only_the_last_command_of_a_held_agv() {
+        let m = CoarseMap::new_free("t", 4, 1).unwrap();
+        let mut log = GrantLog::new(3, 0);
+        log.record(&m, 2, &at(0), Dir::Right, 3);
+        assert_eq!(log.grids(2, false).count(), 0);
+        assert_eq!(log.grids(2, true).collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+        assert_eq!(log.grids_per_agv(), MAX_PATH);
+    }
+}

@@ -1,0 +1,352 @@
+//! Operator controls over iceoryx2: pause and resume one AGV or all, block
+//! and free grids (maintenance zones), take AGVs out of service.
+//!
+//! The controller subscribes to [`service_names::operator`] and answers
+//! every request on [`service_names::operator_replies`]. The loop drains
+//! requests once per HR-step in its waiting phase, after the hook and
+//! before it collects the next states, so a request takes effect in the
+//! decisions of the next HR-step and never inside the real-time window.
+//! The decision core keeps the safety invariant for every control: a
+//! paused AGV brakes within its claims, a blocked grid is no longer granted
+//! (an AGV on it leaves), an out-of-service AGV holds like an obstacle.
+//!
+//! A client ([`OperatorClient`], `hirad operator ...`) sends one request
+//! and waits for the reply with its `request_id`.
+//!
+//! ```no_run
+//! use controller::runtime::RuntimeConfig;
+//! use controller::runtime::operator::OperatorClient;
+//! use shm_types::operator_op;
+//! use std::time::Duration;
+//!
+//! let cfg = RuntimeConfig::builder(64, 2).prefix("hirad_").build().unwrap();
+//! let client = OperatorClient::open(&cfg).unwrap();
+//! let reply = client.request(operator_op::PAUSE, 7, Duration::from_secs(2)).unwrap();
+//! println!("AGV 7 held from HR-step {}", reply.effective_step);
+//! ```
+
+use super::config::RuntimeConfig;
+use super::ports::{OpenError, open_node};
+use crate::dvc::{Controller, OperatorError};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shm_types::{OperatorCommand, OperatorReply, operator_op, operator_status, service_names};
+use std::time::{Duration, Instant};
+
+/// Requests buffered between two HR-steps.
+const REQUEST_BUFFER: usize = 64;
+/// Operator tools that may be connected at once.
+const MAX_CLIENTS: usize = 4;
+
+fn open_services(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    create: bool,
+) -> Result<
+    (
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            OperatorCommand,
+            (),
+        >,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            OperatorReply,
+            (),
+        >,
+    ),
+    OpenError,
+> {
+    let svc_err = |name: &str, e: &dyn std::fmt::Debug| OpenError::Service {
+        service: name.into(),
+        reason: format!("{e:?}"),
+    };
+    let req = service_names::operator(prefix);
+    let rep = service_names::operator_replies(prefix);
+    let req_name: ServiceName = req.as_str().try_into().map_err(|e| svc_err(&req, &e))?;
+    let rep_name: ServiceName = rep.as_str().try_into().map_err(|e| svc_err(&rep, &e))?;
+    let rb = node
+        .service_builder(&req_name)
+        .publish_subscribe::<OperatorCommand>()
+        .max_publishers(MAX_CLIENTS)
+        .max_subscribers(2)
+        .max_nodes(MAX_CLIENTS + 2)
+        .subscriber_max_buffer_size(REQUEST_BUFFER);
+    let requests = if create {
+        rb.open_or_create().map_err(|e| svc_err(&req, &e))?
+    } else {
+        rb.open().map_err(|e| svc_err(&req, &e))?
+    };
+    let pb = node
+        .service_builder(&rep_name)
+        .publish_subscribe::<OperatorReply>()
+        .max_publishers(2)
+        .max_subscribers(MAX_CLIENTS)
+        .max_nodes(MAX_CLIENTS + 2)
+        .subscriber_max_buffer_size(REQUEST_BUFFER);
+    let replies = if create {
+        pb.open_or_create().map_err(|e| svc_err(&rep, &e))?
+    } else {
+        pb.open().map_err(|e| svc_err(&rep, &e))?
+    };
+    Ok((requests, replies))
+}
+
+fn port_err(port: &'static str, service: String, e: impl std::fmt::Debug) -> OpenError {
+    OpenError::Port {
+        port,
+        service,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// The controller's end of the operator service.
+pub struct OperatorPorts {
+    requests: Subscriber<ipc::Service, OperatorCommand, ()>,
+    replies: Publisher<ipc::Service, OperatorReply, ()>,
+}
+
+impl OperatorPorts {
+    /// Opens (or creates) the operator services on the controller's node.
+    pub fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<OperatorPorts, OpenError> {
+        let (req, rep) = open_services(node, prefix, true)?;
+        Ok(OperatorPorts {
+            requests: req
+                .subscriber_builder()
+                .create()
+                .map_err(|e| port_err("subscriber", service_names::operator(prefix), e))?,
+            replies: rep
+                .publisher_builder()
+                .create()
+                .map_err(|e| port_err("publisher", service_names::operator_replies(prefix), e))?,
+        })
+    }
+
+    /// Applies every pending request to `ctl`, effective from HR-step
+    /// `next`, and answers each. Returns the requests handled.
+    pub fn drain(&self, ctl: &mut Controller, next: u64) -> u32 {
+        let mut handled = 0;
+        while let Ok(Some(sample)) = self.requests.receive() {
+            let req = *sample;
+            drop(sample);
+            let status = apply(ctl, &req);
+            let _ = self.replies.send_copy(OperatorReply {
+                request_id: req.request_id,
+                effective_step: next,
+                target: req.target,
+                status,
+                op: req.op,
+                reserved: [0; 2],
+            });
+            handled += 1;
+        }
+        handled
+    }
+}
+
+/// Applies one request to the decision core; returns an [`operator_status`].
+pub fn apply(ctl: &mut Controller, req: &OperatorCommand) -> u8 {
+    let t = req.target;
+    let r = match req.op {
+        operator_op::PAUSE => ctl.set_paused(t, true),
+        operator_op::RESUME => ctl.set_paused(t, false),
+        operator_op::PAUSE_ALL => {
+            ctl.set_pause_all(true);
+            Ok(())
+        }
+        operator_op::RESUME_ALL => {
+            ctl.set_pause_all(false);
+            Ok(())
+        }
+        operator_op::BLOCK_GRID => ctl.set_grid_blocked(t, true),
+        operator_op::UNBLOCK_GRID => ctl.set_grid_blocked(t, false),
+        operator_op::OUT_OF_SERVICE => ctl.set_out_of_service(t, true),
+        operator_op::IN_SERVICE => ctl.set_out_of_service(t, false),
+        _ => return operator_status::UNKNOWN_OP,
+    };
+    match r {
+        Ok(()) => operator_status::OK,
+        Err(OperatorError::UnknownAgv(_)) => operator_status::UNKNOWN_AGV,
+        Err(OperatorError::UnknownGrid(_)) => operator_status::UNKNOWN_GRID,
+        Err(OperatorError::StaticObstacle(_)) => operator_status::STATIC_OBSTACLE,
+    }
+}
+
+/// Errors of [`OperatorClient::request`].
+#[derive(Debug, thiserror::Error)]
+pub enum OperatorRequestError {
+    /// The services could not be opened: is a controller running under
+    /// this prefix?
+    #[error("no controller reachable under prefix {prefix:?}: {source}")]
+    Open {
+        /// The run prefix.
+        prefix: String,
+        /// Cause.
+        source: OpenError,
+    },
+    /// The request could not be sent.
+    #[error("sending the request failed: {0}")]
+    Send(String),
+    /// No reply in time.
+    #[error("the controller did not answer within {0:?}")]
+    Timeout(Duration),
+    /// The controller refused the request.
+    #[error("refused: {0}")]
+    Refused(&'static str),
+}
+
+/// Text of an [`operator_status`] code.
+pub fn status_text(status: u8) -> &'static str {
+    match status {
+        operator_status::OK => "ok",
+        operator_status::UNKNOWN_OP => "unknown operation",
+        operator_status::UNKNOWN_AGV => "no such AGV in the fleet",
+        operator_status::UNKNOWN_GRID => "no such grid on the map",
+        operator_status::STATIC_OBSTACLE => "the grid is a static obstacle",
+        _ => "unknown status",
+    }
+}
+
+/// An operator tool's end of the service.
+pub struct OperatorClient {
+    _node: Node<ipc::Service>,
+    requests: Publisher<ipc::Service, OperatorCommand, ()>,
+    replies: Subscriber<ipc::Service, OperatorReply, ()>,
+}
+
+impl OperatorClient {
+    /// Connects to the controller of the run `cfg` (which must be running).
+    pub fn open(cfg: &RuntimeConfig) -> Result<OperatorClient, OperatorRequestError> {
+        let wrap = |source| OperatorRequestError::Open {
+            prefix: cfg.prefix.clone(),
+            source,
+        };
+        let node =
+            open_node(cfg, &format!("hirad-operator-{}", std::process::id())).map_err(wrap)?;
+        let (req, rep) = open_services(&node, &cfg.prefix, false).map_err(wrap)?;
+        let replies = rep.subscriber_builder().create().map_err(|e| {
+            wrap(port_err(
+                "subscriber",
+                service_names::operator_replies(&cfg.prefix),
+                e,
+            ))
+        })?;
+        let requests = req.publisher_builder().create().map_err(|e| {
+            wrap(port_err(
+                "publisher",
+                service_names::operator(&cfg.prefix),
+                e,
+            ))
+        })?;
+        Ok(OperatorClient {
+            _node: node,
+            requests,
+            replies,
+        })
+    }
+
+    /// Sends one request and waits up to `timeout` for its reply.
+    pub fn request(
+        &self,
+        op: u8,
+        target: u32,
+        timeout: Duration,
+    ) -> Result<OperatorReply, OperatorRequestError> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let request_id = (std::process::id() as u64) << 32 ^ nanos;
+        self.requests
+            .send_copy(OperatorCommand {
+                request_id,
+                target,
+                op,
+                reserved: [0; 3],
+            })
+            .map_err(|e| OperatorRequestError::Send(format!("{e:?}")))?;
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            while let Ok(Some(r)) = self.replies.receive() {
+                if r.request_id == request_id {
+                    return match r.status {
+                        operator_status::OK => Ok(*r),
+                        s => Err(OperatorRequestError::Refused(status_text(s))),
+                    };
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Err(OperatorRequestError::Timeout(timeout))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::CoarseMap;
+
+    fn req(op: u8, target: u32) -> OperatorCommand {
+        OperatorCommand {
+            request_id: 1,
+            target,
+            op,
+            reserved: [0; 3],
+        }
+    }
+
+    #[test]
+    fn requests_reach_the_decision_core_or_name_what_is_wrong() {
+        let mut blocked = vec![false; 16];
+        blocked[5] = true;
+        let map = CoarseMap::from_blocked("t", 4, 4, blocked).unwrap();
+        let mut ctl = Controller::builder(map, 3).build().unwrap();
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::PAUSE, 2)),
+            operator_status::OK
+        );
+        assert!(ctl.is_operator_held(2));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::RESUME, 2)),
+            operator_status::OK
+        );
+        assert!(!ctl.is_operator_held(2));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::PAUSE_ALL, 0)),
+            operator_status::OK
+        );
+        assert!(ctl.is_operator_held(0) && ctl.is_operator_held(1));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::RESUME_ALL, 0)),
+            operator_status::OK
+        );
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::BLOCK_GRID, 6)),
+            operator_status::OK
+        );
+        assert!(ctl.map().is_blocked(6));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::UNBLOCK_GRID, 6)),
+            operator_status::OK
+        );
+        assert!(!ctl.map().is_blocked(6));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::OUT_OF_SERVICE, 1)),
+            operator_status::OK
+        );
+        assert!(ctl.is_operator_held(1));
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::PAUSE, 3)),
+            operator_status::UNKNOWN_AGV
+        );
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::BLOCK_GRID, 16)),
+            operator_status::UNKNOWN_GRID
+        );
+        assert_eq!(
+            apply(&mut ctl, &req(operator_op::UNBLOCK_GRID, 5)),
+            operator_status::STATIC_OBSTACLE
+        );
+        assert_eq!(apply(&mut ctl, &req(99, 0)), operator_status::UNKNOWN_OP);
+    }
+}
