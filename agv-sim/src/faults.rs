@@ -312,9 +312,11 @@ impl LateLink {
         let slot = self.offset[agv] + (step % k as u64) as usize;
         let due = self.queue[slot].replace(*cmd);
         *cmd = match due {
-            Some(old) => AgvCommand { step, ..old },
-            // Nothing due yet: a stale stamp trips the watchdog.
-            None => AgvCommand {
+            // Only the command meant for exactly `step - k` (after skipped
+            // steps the slot may hold an older one).
+            Some(old) if old.step + k as u64 == step => AgvCommand { step, ..old },
+            // Nothing due: a stale stamp trips the watchdog.
+            _ => AgvCommand {
                 step: step.wrapping_sub(1),
                 ..*cmd
             },

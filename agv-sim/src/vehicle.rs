@@ -14,7 +14,9 @@
 //! The function is pure: faults (halts, delays) are layered on top later.
 
 use controller::map::{CoarseMap, Dir, GridId};
-use controller::velocity_modes::{brake_stop_distance, brake_velocity, min_stop_distance};
+use controller::velocity_modes::{
+    Motion, VelocityMode, brake_stop_distance, brake_velocity, min_stop_distance,
+};
 use shm_types::{
     AgvCommand, AgvState, HR_RESOLUTION, MAX_VELOCITY, NONE_ID, command_flags, operating_mode,
     state_flags, velocity_mode,
@@ -141,7 +143,9 @@ fn plan_commanded(map: &CoarseMap, state: &AgvState, cmd: &AgvCommand) -> Plan {
         // lies inside the stopping span the controller claims for it.
         velocity = brake_to_nearest_center(state, dir, v0);
     }
-    let obeyed = !stop && velocity == cmd.target_velocity;
+    let obeyed = !stop
+        && velocity == cmd.target_velocity
+        && fits_profile(state, dir, velocity, cmd.velocity_mode, cmd.mode_phase);
     let paused = cmd.has_flag(command_flags::PAUSE);
     let (mode, phase) = if obeyed {
         (cmd.velocity_mode, cmd.mode_phase)
@@ -154,6 +158,29 @@ fn plan_commanded(map: &CoarseMap, state: &AgvState, cmd: &AgvCommand) -> Plan {
         mode,
         phase,
         flags: if paused { state_flags::PAUSED } else { 0 },
+    }
+}
+
+/// True when, after moving `velocity` cells, the vehicle is where the
+/// commanded profile phase says it is (its remainder ends on a center). A
+/// late vehicle executing an old plan from a different place would
+/// otherwise report a phase that contradicts its position; it then reports
+/// its own braking instead.
+fn fits_profile(state: &AgvState, dir: Dir, velocity: u8, mode: u8, phase: u8) -> bool {
+    let Some(mode) = VelocityMode::from_code(mode) else {
+        return false;
+    };
+    let offset = offset_past_center(state, dir) + velocity as u32;
+    match mode {
+        VelocityMode::Idle | VelocityMode::Brake => true,
+        _ => {
+            let m = Motion {
+                mode,
+                phase,
+                velocity,
+            };
+            (offset + m.stop_distance()).is_multiple_of(HR_RESOLUTION as u32)
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use agv_sim::monitor::{SafetyMonitor, ViolationKind};
 use agv_sim::vehicle::{integrate, rest_state};
 use common::{Scripted, run_fleet};
 use controller::map::{CoarseMap, Dir, GridId};
-use controller::velocity_modes::{MVX, MXX, ModeChoice, min_stop_distance};
+use controller::velocity_modes::{MVX, MXX, ModeChoice, Motion, VelocityMode, min_stop_distance};
 use proptest::prelude::*;
 use shm_types::{
     AgvCommand, AgvState, NONE_ID, command_flags, heading, state_flags, velocity_mode,
@@ -20,6 +20,23 @@ fn map() -> CoarseMap {
 
 /// A command for `s` at `step`: heading `dir`, velocity `v`, claim up to `limit`.
 fn cmd(s: &AgvState, step: u64, dir: Dir, v: u8, limit: GridId) -> AgvCommand {
+    // The Mvv phase of velocity v whose remainder ends on a center from
+    // where the vehicle will be (cruising at 5: phase 5 or 6).
+    let along = if dir.delta().0 != 0 { s.y_cells } else { s.x_cells };
+    let sign = if matches!(dir, Dir::Left | Dir::Up) { -1 } else { 1 };
+    let after = (sign * along - 5 + v as i32).rem_euclid(10) as u32;
+    let phase = [5u8, 6]
+        .into_iter()
+        .filter(|_| v == 5)
+        .find(|&p| {
+            let m = Motion {
+                mode: VelocityMode::Mvv,
+                phase: p,
+                velocity: 5,
+            };
+            (after + m.stop_distance()).is_multiple_of(10)
+        })
+        .unwrap_or(v.min(4));
     AgvCommand {
         step,
         agv_id: s.agv_id,
@@ -27,7 +44,7 @@ fn cmd(s: &AgvState, step: u64, dir: Dir, v: u8, limit: GridId) -> AgvCommand {
         heading: dir.code(),
         target_velocity: v,
         velocity_mode: velocity_mode::MVV,
-        mode_phase: 1,
+        mode_phase: phase,
         ..AgvCommand::default()
     }
 }
@@ -262,8 +279,12 @@ fn an_infeasible_limit_brakes_as_hard_as_allowed() {
     let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 7);
     assert_eq!((s.velocity, s.x_cells), (5, 30));
     let (end, vs) = push_to(&m, s, lane(&m, 3));
-    assert_eq!(vs, [4, 3, 2, 1, 0], "5 cells cannot absorb v = 5");
-    assert_eq!(end.x_cells, 40, "stops as early as physics allows");
+    assert_eq!(vs[..4], [4, 3, 2, 1], "5 cells cannot absorb v = 5: hardest brake");
+    assert!(vs[4..].iter().all(|&v| v <= 1), "then it crawls: {vs:?}");
+    assert_eq!(
+        end.x_cells, 45,
+        "it never rests between two centers: on to the next one, inside its stopping span"
+    );
     // A limit already behind: hard brake too.
     let step = s.step + 1;
     let n = integrate(

@@ -39,25 +39,14 @@ const REQUEST_BUFFER: usize = 64;
 /// Operator tools that may be connected at once.
 const MAX_CLIENTS: usize = 4;
 
+type Factory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
 fn open_services(
     node: &Node<ipc::Service>,
     prefix: &str,
     create: bool,
-) -> Result<
-    (
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-            ipc::Service,
-            OperatorCommand,
-            (),
-        >,
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-            ipc::Service,
-            OperatorReply,
-            (),
-        >,
-    ),
-    OpenError,
-> {
+) -> Result<(Factory<OperatorCommand>, Factory<OperatorReply>), OpenError> {
     let svc_err = |name: &str, e: &dyn std::fmt::Debug| OpenError::Service {
         service: name.into(),
         reason: format!("{e:?}"),

@@ -3,8 +3,9 @@
 //! ring drops the event and counts it, never blocks); the telemetry thread
 //! pops them, records per-step latency (state received -> commands
 //! published), control-step time and lockstep round trip in HDR
-//! histograms, counts deadline misses, faults and driver events, and
-//! prints faults naming driver, AGV and field.
+//! histograms, counts deadline misses, faults, driver events, repeated
+//! frames and command retransmits, and prints faults naming driver, AGV
+//! and field.
 
 use super::frames::FrameFault;
 use crate::validate::StateError;
@@ -81,6 +82,24 @@ pub enum Event {
         step: u64,
         /// The driver.
         driver: u32,
+    },
+    /// A live driver repeated the frame it last delivered (a duplicated
+    /// sample or a heartbeat); ignored.
+    Repeat {
+        /// Controller step.
+        step: u64,
+        /// The driver.
+        driver: u32,
+    },
+    /// Lockstep: a driver repeated its previous frame, so it never got the
+    /// commands for `step`; they were published again.
+    Retransmit {
+        /// The step of the commands.
+        step: u64,
+        /// The driver.
+        driver: u32,
+        /// False when publishing failed.
+        sent: bool,
     },
     /// Wall clock: a live driver had no fresh frame at the tick.
     Stale {
@@ -161,6 +180,12 @@ pub struct TelemetryReport {
     pub drivers_joined: u64,
     /// Wall clock: driver frames missing at a tick.
     pub stale_frames: u64,
+    /// Repeated frames (duplicates, heartbeats) ignored.
+    pub repeated_frames: u64,
+    /// Command frames published again to a driver that missed them.
+    pub retransmits: u64,
+    /// Retransmits that could not be published.
+    pub retransmit_failures: u64,
     /// Events dropped on a full ring.
     pub dropped_events: u64,
     /// The first faults, formatted (at most [`MAX_KEPT`]).
@@ -272,6 +297,17 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 }
             }
             Event::Stale { .. } => r.stale_frames += 1,
+            Event::Repeat { .. } => r.repeated_frames += 1,
+            Event::Retransmit { step, driver, sent } => {
+                r.retransmits += 1;
+                if !sent {
+                    r.retransmit_failures += 1;
+                    note(
+                        &mut r,
+                        format!("step {step}: driver {driver}: retransmitting commands failed"),
+                    );
+                }
+            }
             Event::End { dropped } => {
                 r.dropped_events = dropped;
                 break;
@@ -324,6 +360,17 @@ mod tests {
             agv: NONE_ID,
             fault: FrameFault::Version { got: 3 },
         });
+        tx.send(Event::Repeat { step: 4, driver: 1 });
+        tx.send(Event::Retransmit {
+            step: 5,
+            driver: 1,
+            sent: true,
+        });
+        tx.send(Event::Retransmit {
+            step: 6,
+            driver: 0,
+            sent: false,
+        });
         tx.finish();
         let r = h.join().unwrap();
         assert_eq!(r.steps, 4);
@@ -334,6 +381,9 @@ mod tests {
         assert!(r.step_max_us >= 3_990 && r.step_max_us <= 4_010);
         assert!(r.first_faults[0].contains("AGV 7") && r.first_faults[0].contains("heading"));
         assert!(r.first_faults[1].contains("protocol_version"));
+        assert_eq!((r.repeated_frames, r.retransmits), (1, 2));
+        assert_eq!(r.retransmit_failures, 1);
+        assert!(r.first_faults[2].contains("driver 0") && r.first_faults[2].contains("retransmit"));
     }
 
     #[test]
