@@ -7,17 +7,33 @@
 //!   [`crate::runner::Episode`] (one HR-step later: the hook runs after the
 //!   commands are published, outside the latency window), and runs the
 //!   [`SafetyMonitor`] over every HR-step transition of the whole fleet. It
-//!   prints `progress <steps>` lines and, last, one JSON report.
+//!   prints `progress <step>` lines, `checkpoint step=.. collisions=..`
+//!   lines (at every progress line and whenever a monitor total changes)
+//!   and, last, one JSON report.
+//!   With `--ledger FILE` every change of the task source is journaled
+//!   ([`crate::journal`]); an existing journal is replayed first, so a
+//!   restarted controller continues the task stream where it ended, and the
+//!   runtime takes over the running drivers at their step. The monitor
+//!   starts at that step; the one transition between the killed
+//!   predecessor's last check and the new start is not observed.
 //! - `agv-sim demo`: the orchestrator. It starts `control` and `--drivers`
 //!   `drive` processes (this same executable, `std::env::current_exe()`)
 //!   under a fresh iceoryx2 prefix, shows a progress bar, prints the
 //!   report, stops every process it started (also on Ctrl-C or error) and
-//!   removes the run's iceoryx2 files.
+//!   removes the run's iceoryx2 files. Chaos for soak runs:
+//!   `--kill-controller-every N` / `--kill-driver-every N` SIGKILL the
+//!   controller / a driver (round-robin) each N HR-steps of progress and
+//!   restart it with the same arguments (drivers resume from
+//!   `--vehicle-state`, the controller from the journal); the run ends when
+//!   the requested steps ran in total. The report sums the monitor totals
+//!   of every controller run (a killed run's from its last checkpoint) and
+//!   carries VmRSS of the controller and drivers at start and end.
 //!
 //! The controller crate cannot depend on the simulator, hence this split:
 //! `hirad run` serves static one-shot goals, `agv-sim control` everything
 //! that needs the simulator's task sources and monitor.
 
+use crate::journal::{self, JournalError, JournalEvent, JournalHeader, JournalWriter, Recovered};
 use crate::monitor::SafetyMonitor;
 use crate::scenario::{self, Workload};
 use crate::tasks::{Arrival, TaskSource};
@@ -29,6 +45,7 @@ use shm_types::AgvState;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Options of `agv-sim control`.
@@ -73,11 +90,29 @@ pub struct ControlArgs {
     /// Macro policy: learned (default), learned-only or greedy.
     #[arg(long, default_value = "learned")]
     pub policy: crate::cli::PolicyName,
+    /// Task journal: replayed on start if it exists (the run continues
+    /// where the journal ends), appended to while running.
+    #[arg(long)]
+    pub ledger: Option<PathBuf>,
+    /// HR-steps a vehicle may execute a command late
+    /// (`ControllerConfig::command_latency_steps`).
+    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
+    pub command_latency: u32,
 }
 
 /// Errors of the controller process and the demo.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
+    /// Late vehicles beyond what the controller is told to tolerate.
+    #[error(
+        "--late {late} needs --command-latency >= {late} (now {latency}): the controller must keep granted paths claimed as long as a vehicle may lag"
+    )]
+    Latency {
+        /// Vehicle lateness.
+        late: u32,
+        /// Controller tolerance.
+        latency: u32,
+    },
     /// Scenario.
     #[error("scenario: {0}")]
     Scenario(#[from] scenario::ScenarioError),
@@ -113,6 +148,17 @@ pub enum DemoError {
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; every started process was stopped")]
     Interrupted,
+    /// The task journal is unusable.
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+    /// A demo file or directory could not be created.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// Cause.
+        source: std::io::Error,
+    },
 }
 
 /// The controller-side hook of a simulated run: task dispatch + monitor.
@@ -126,7 +172,19 @@ pub struct SimHook {
     arrived_at: Vec<Option<u64>>,
     /// Cells moved by non-held AGVs while some AGV was held.
     pub moved_while_held: u64,
+    /// Which AGVs were held at the previous step.
+    prev_held: Vec<bool>,
+    /// AGVs that came back from a hold (lost driver, rejected element,
+    /// driver behind at start): their unobserved transition is checked
+    /// for collisions at the new place only, not for kinematics.
+    pub rejoins: u64,
     progress_every: u64,
+    journal: Option<JournalWriter>,
+    recovered: Recovered,
+    /// Step the run started at (the drivers' step after a restart).
+    start_step: u64,
+    /// Monitor totals of the last `checkpoint` line.
+    last_checkpoint: [u64; 4],
 }
 
 impl SimHook {
@@ -139,9 +197,84 @@ impl SimHook {
             cur: Vec::with_capacity(agents),
             arrived_at: vec![None; agents],
             moved_while_held: 0,
+            prev_held: vec![false; agents],
+            rejoins: 0,
             map,
             workload,
             progress_every,
+            journal: None,
+            recovered: Recovered::default(),
+            start_step: 0,
+            last_checkpoint: [0; 4],
+        }
+    }
+
+    /// Journals the task source to `path`; an existing journal is
+    /// replayed first, so the source continues where it ended.
+    pub fn with_journal(
+        mut self,
+        path: &Path,
+        header: &JournalHeader,
+    ) -> Result<SimHook, JournalError> {
+        let (w, r) = journal::open(path, header, self.workload.source())?;
+        for c in self.workload.source().completed() {
+            let first = &mut self.arrived_at[c.agv as usize];
+            first.get_or_insert(c.completed_at);
+        }
+        self.journal = Some(w);
+        self.recovered = r;
+        Ok(self)
+    }
+
+    /// What the journal replay rebuilt (all zero without a journal).
+    pub fn recovered(&self) -> Recovered {
+        self.recovered
+    }
+
+    /// Step the run started at.
+    pub fn start_step(&self) -> u64 {
+        self.start_step
+    }
+
+    /// The task source's ledger (journal history included).
+    pub fn ledger(&self) -> crate::tasks::Ledger {
+        match &self.workload {
+            Workload::OneShot(t) => t.ledger(),
+            Workload::Lifelong(t) => t.ledger(),
+        }
+    }
+
+    /// Ends journaling: drains, fsyncs and returns the writer's totals.
+    pub fn finish_journal(&mut self) -> Option<journal::WriterStats> {
+        self.journal.take().map(JournalWriter::finish)
+    }
+
+    fn record(&mut self, ev: Option<JournalEvent>) {
+        if let (Some(w), Some(ev)) = (self.journal.as_mut(), ev) {
+            w.push(ev);
+        }
+    }
+
+    /// Prints `checkpoint` at progress lines and whenever a monitor total
+    /// changes, so that the demo can account for a run that gets killed.
+    fn checkpoint(&mut self, done: u64, progress: bool) {
+        let c = self.monitor.totals();
+        let counts = [
+            c.collisions,
+            c.kinematic_violations,
+            c.obstacle_hits,
+            c.off_map,
+        ];
+        if progress || counts != self.last_checkpoint {
+            println!(
+                "checkpoint step={done} collisions={} kinematic={} obstacle={} off_map={} completed={}",
+                counts[0],
+                counts[1],
+                counts[2],
+                counts[3],
+                self.tasks_completed()
+            );
+            self.last_checkpoint = counts;
         }
     }
 
@@ -151,10 +284,7 @@ impl SimHook {
     }
     /// Tasks completed.
     pub fn tasks_completed(&self) -> u64 {
-        match &self.workload {
-            Workload::OneShot(t) => t.ledger().completed,
-            Workload::Lifelong(t) => t.ledger().completed,
-        }
+        self.ledger().completed
     }
     /// AGVs that reached their (first) goal.
     pub fn arrived(&self) -> usize {
@@ -171,10 +301,10 @@ impl SimHook {
             .collect()
     }
 
-    /// Mirrors `Episode::dispatch`, skipping AGVs held as obstacles.
+    /// Mirrors `Episode::dispatch`, skipping AGVs held as obstacles;
+    /// journals every change of the task source.
     fn dispatch(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<(), HookError> {
         let t = view.step;
-        let tasks = self.workload.source();
         for (i, s) in view.states.iter().enumerate() {
             if view.held[i] || s.velocity != 0 || !s.at_grid_center() {
                 continue;
@@ -183,7 +313,9 @@ impl SimHook {
                 continue;
             };
             let agv = i as u32;
-            if let Arrival::Completed(_) = tasks.arrive(agv, g, t) {
+            let arrival = self.workload.source().arrive(agv, g, t);
+            self.record(JournalEvent::of_arrival(arrival, agv, g, t));
+            if let Arrival::Completed(_) = arrival {
                 if self.arrived_at[i].is_none() {
                     self.arrived_at[i] = Some(t);
                 }
@@ -191,14 +323,22 @@ impl SimHook {
                     ctl.clear_goal(agv);
                 }
             }
+            let tasks = self.workload.source();
             if tasks.target(agv).is_none() && (!self.one_shot || self.arrived_at[i].is_none()) {
-                tasks.assign(agv, t)?;
+                let issued = tasks.assign(agv, t)?;
+                self.record(issued.map(|task| JournalEvent::Issued { step: t, agv, task }));
             }
-            if let Some(target) = tasks.target(agv)
-                && ctl.goal(agv) != Some(target)
-            {
-                ctl.set_goal(agv, target)?;
-            }
+            self.steer(agv, ctl)?;
+        }
+        Ok(())
+    }
+
+    /// Points the controller at `agv`'s current target.
+    fn steer(&mut self, agv: u32, ctl: &mut Controller) -> Result<(), HookError> {
+        if let Some(target) = self.workload.source().target(agv)
+            && ctl.goal(agv) != Some(target)
+        {
+            ctl.set_goal(agv, target)?;
         }
         Ok(())
     }
@@ -206,19 +346,32 @@ impl SimHook {
 
 impl StepHook for SimHook {
     fn on_start(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
+        self.start_step = view.step;
         self.prev.clear();
         self.prev.extend_from_slice(view.states);
+        self.prev_held.copy_from_slice(view.held);
+        // After a restart AGVs may be under way with a replayed task:
+        // steer them at once, not only when they next come to rest.
+        for agv in 0..view.states.len() as u32 {
+            self.steer(agv, ctl)?;
+        }
         self.dispatch(view, ctl)?;
         Ok(Flow::Continue)
     }
 
     fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
-        // States of step 0 were seen at start; the monitor checks t-1 -> t.
-        if view.step > 0 {
+        // States of the start step were seen at start; the monitor checks
+        // t-1 -> t.
+        if view.step > self.start_step {
             self.cur.clear();
             self.cur.extend_from_slice(view.states);
             let mut any_held = false;
             for i in 0..self.cur.len() {
+                if self.prev_held[i] && !view.held[i] {
+                    // Steps passed unseen since the last known state.
+                    self.rejoins += 1;
+                    self.prev[i] = self.cur[i];
+                }
                 if view.held[i] {
                     // Held at its last known place: a parked disc, still
                     // checked for collisions with everybody else.
@@ -238,10 +391,13 @@ impl StepHook for SimHook {
                     .sum::<u64>();
             }
             std::mem::swap(&mut self.prev, &mut self.cur);
+            self.prev_held.copy_from_slice(view.held);
         }
         self.dispatch(view, ctl)?;
         let done = view.step + 1;
-        if self.progress_every > 0 && done.is_multiple_of(self.progress_every) {
+        let progress = self.progress_every > 0 && done.is_multiple_of(self.progress_every);
+        self.checkpoint(done, progress);
+        if progress {
             println!("progress {done}");
         }
         if self.one_shot
@@ -272,6 +428,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
     let mut ctl = Controller::builder(sc.map.clone(), a.agents)
         .config(ControllerConfig {
             scheduler: a.mode,
+            command_latency_steps: a.command_latency,
             ..ControllerConfig::default()
         })
         .policy(
@@ -280,26 +437,69 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
                 .map_err(|e| DemoError::Policy(e.to_string()))?,
         )
         .build()?;
+    let header = JournalHeader {
+        agents: a.agents,
+        seed: a.seed,
+        workload: if sc.workload.is_one_shot() {
+            "one-shot"
+        } else {
+            "lifelong"
+        }
+        .into(),
+        tasks: a.tasks,
+        map: a.map.to_string(),
+    };
     let mut hook = SimHook::new(sc.map, sc.workload, a.agents, a.progress_every);
+    if let Some(path) = &a.ledger {
+        hook = hook.with_journal(path, &header)?;
+    }
     let t0 = Instant::now();
-    let r = runtime::run(&cfg, &mut ctl, &mut hook)?;
+    let run = runtime::run(&cfg, &mut ctl, &mut hook);
+    // Drained and fsynced even if the run failed.
+    let journal = hook.finish_journal();
+    let r = run?;
     let runtime_s = t0.elapsed().as_secs_f64();
     let safety = hook.monitor().totals();
     let tel = &r.telemetry;
-    let tasks = hook.tasks_completed();
+    let ledger = hook.ledger();
+    let recovered = hook.recovered();
+    let tasks = ledger.completed;
+    let this_run = tasks - recovered.completed;
     let throughput = if r.steps > 0 {
-        tasks as f64 * 1000.0 / r.steps as f64
+        this_run as f64 * 1000.0 / r.steps as f64
     } else {
         0.0
     };
-    let j = serde_json::json!({
+    let journal = journal.unwrap_or_default();
+    let base = serde_json::json!({
         "map": a.map.to_string(),
         "agents": a.agents,
         "drivers": a.drivers,
         "clock": a.clock.label(),
         "steps": r.steps,
+        "start_step": hook.start_step(),
+        "end_step": hook.start_step() + r.steps,
         "end": format!("{:?}", r.end),
         "tasks_completed": tasks,
+    });
+    let ledger_j = serde_json::json!({
+        "completed_this_run": this_run,
+        "tasks_issued": ledger.issued,
+        "tasks_in_progress": ledger.in_progress,
+        "ledger_consistent": ledger.is_consistent(),
+        "ledger": a.ledger.as_ref().map(|p| p.display().to_string()),
+        "recovered_from_journal": recovered.events,
+        "recovered_issued": recovered.issued,
+        "recovered_completed": recovered.completed,
+        "recovered_in_progress": recovered.in_progress,
+        "journal_torn_bytes": recovered.torn_bytes,
+        "journal_last_step": recovered.last_step,
+        "journal_events_written": journal.written,
+        "journal_events_dropped": journal.dropped,
+        "journal_fsyncs": journal.fsyncs,
+        "journal_error": journal.error,
+    });
+    let mut j = serde_json::json!({
         "throughput_per_1000_steps": throughput,
         "arrived": hook.arrived(),
         "not_arrived": hook.not_arrived(),
@@ -320,17 +520,30 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
         "frame_faults": tel.frame_faults,
         "state_faults": tel.state_faults,
         "stale_frames": tel.stale_frames,
+        "repeated_frames": tel.repeated_frames,
+        "retransmits": tel.retransmits,
+        "retransmit_failures": tel.retransmit_failures,
         "drivers_lost": tel.drivers_lost,
         "drivers_joined": tel.drivers_joined,
         "lost_at_end": r.lost_drivers,
         "moved_while_held": hook.moved_while_held,
+        "monitor_rejoins": hook.rejoins,
         "dropped_events": tel.dropped_events,
         "first_faults": tel.first_faults,
         "runtime_s": runtime_s,
     });
+    merge(&mut j, base);
+    merge(&mut j, ledger_j);
     println!("{j}");
     let _ = std::io::stdout().flush();
     Ok(ExitCode::SUCCESS)
+}
+
+/// Adds the keys of object `extra` to object `j`.
+fn merge(j: &mut serde_json::Value, extra: serde_json::Value) {
+    if let (Some(j), serde_json::Value::Object(extra)) = (j.as_object_mut(), extra) {
+        j.extend(extra);
+    }
 }
 
 /// Options of `agv-sim demo`.
@@ -345,7 +558,7 @@ pub struct DemoArgs {
     /// Driver processes.
     #[arg(long, default_value_t = 4)]
     pub drivers: u32,
-    /// HR-steps.
+    /// HR-steps (in total, across controller restarts).
     #[arg(long, default_value_t = 3_000)]
     pub steps: u64,
     /// Seed.
@@ -366,9 +579,48 @@ pub struct DemoArgs {
     /// Print one JSON object as the last line.
     #[arg(long)]
     pub json: bool,
+    /// Task journal of the controller (default: a temp file of this run,
+    /// removed at the end). An existing FILE is continued.
+    #[arg(long, value_name = "FILE")]
+    pub ledger: Option<PathBuf>,
+    /// SIGKILL the controller every N HR-steps and restart it with the
+    /// same journal and prefix (0: never).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub kill_controller_every: u64,
+    /// SIGKILL a driver (round-robin) every N HR-steps and restart it with
+    /// the same arguments; it resumes its vehicles (0: never).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub kill_driver_every: u64,
+    /// Faulty AGVs per driver, `10%` or `0.1` (passed to every driver).
+    #[arg(long, value_parser = crate::faults::parse_fraction)]
+    pub faults: Option<f64>,
+    /// With --faults: late vehicles execute commands K HR-steps late.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub late: u32,
+    /// Probability that a driver does not publish a state frame.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub drop_states: f64,
+    /// Probability that a driver publishes a state frame twice.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub dup_states: f64,
+    /// Probability that a driver discards a command frame as lost.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub drop_commands: f64,
+    /// HR-steps a vehicle may execute a command late (to the controller).
+    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps, value_name = "K")]
+    pub command_latency: u32,
 }
 
-/// Child processes, killed (SIGKILL) and reaped on drop unless they exited.
+/// Parses a probability in 0..=1.
+fn probability(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("`{text}` is not a probability in 0..1")),
+    }
+}
+
+/// Child processes, killed (SIGKILL) and reaped on drop unless they
+/// exited. Index 0 is the controller, 1 + d driver d.
 struct Children(Vec<(String, Child)>);
 
 impl Children {
@@ -379,6 +631,20 @@ impl Children {
         })?;
         self.0.push((what, child));
         Ok(())
+    }
+    /// SIGKILLs child `i`, reaps it and starts `cmd` in its place.
+    fn restart(&mut self, i: usize, cmd: &mut Command) -> Result<(), DemoError> {
+        let (what, c) = &mut self.0[i];
+        let _ = c.kill();
+        let _ = c.wait();
+        *c = cmd.spawn().map_err(|source| DemoError::Spawn {
+            what: format!("restarting {what}"),
+            source,
+        })?;
+        Ok(())
+    }
+    fn pids(&self) -> Vec<u32> {
+        self.0.iter().map(|(_, c)| c.id()).collect()
     }
     /// Waits up to `grace` for every child to exit, then kills the rest.
     fn stop(&mut self, grace: Duration) {
@@ -446,6 +712,12 @@ pub fn remove_run_files(prefix: &str) -> usize {
 
 /// Runs the multi-process demo.
 pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
+    if a.late > a.command_latency {
+        return Err(DemoError::Latency {
+            late: a.late,
+            latency: a.command_latency,
+        });
+    }
     let prefix = a
         .prefix
         .clone()
@@ -462,6 +734,267 @@ pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
     result
 }
 
+/// The demo's files: a temp directory (removed on drop) for the drivers'
+/// vehicle states and, unless `--ledger` names one, the task journal.
+struct DemoFiles {
+    dir: PathBuf,
+    ledger: PathBuf,
+}
+
+impl DemoFiles {
+    fn new(a: &DemoArgs) -> Result<DemoFiles, DemoError> {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let dir = std::env::temp_dir().join(format!("hirad-demo-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|source| DemoError::Io {
+            what: format!("creating {}", dir.display()),
+            source,
+        })?;
+        let ledger = a
+            .ledger
+            .clone()
+            .unwrap_or_else(|| dir.join("tasks.journal"));
+        Ok(DemoFiles { dir, ledger })
+    }
+    fn vehicle_state(&self, d: u32) -> PathBuf {
+        self.dir.join(format!("driver-{d}.state"))
+    }
+}
+
+impl Drop for DemoFiles {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// What the demo learned about one controller process.
+#[derive(Debug, Clone, Default)]
+struct ControllerRun {
+    pid: u32,
+    /// SIGKILLed by the demo (its totals come from `checkpoint` lines).
+    killed: bool,
+    first_progress: Option<u64>,
+    last_progress: u64,
+    /// Last `checkpoint`: collisions, kinematic, obstacle, off-map.
+    counts: [u64; 4],
+    completed: u64,
+    report: Option<serde_json::Value>,
+}
+
+impl ControllerRun {
+    /// Takes in one stdout line; returns the step of a progress line.
+    fn line(&mut self, line: &str) -> Option<u64> {
+        if let Some(n) = line.strip_prefix("progress ") {
+            let n = n.trim().parse::<u64>().ok()?;
+            self.first_progress.get_or_insert(n);
+            self.last_progress = n;
+            return Some(n);
+        }
+        if let Some(rest) = line.strip_prefix("checkpoint ") {
+            for kv in rest.split(' ') {
+                let Some((k, v)) = kv.split_once('=') else {
+                    continue;
+                };
+                let v = v.parse::<u64>().unwrap_or(0);
+                match k {
+                    "collisions" => self.counts[0] = v,
+                    "kinematic" => self.counts[1] = v,
+                    "obstacle" => self.counts[2] = v,
+                    "off_map" => self.counts[3] = v,
+                    "completed" => self.completed = v,
+                    _ => {}
+                }
+            }
+        } else if line.starts_with('{') {
+            self.report = serde_json::from_str(line).ok();
+        }
+        None
+    }
+
+    /// Monitor totals: the report's for a run that ended, else the last
+    /// checkpoint's.
+    fn totals(&self) -> [u64; 4] {
+        match &self.report {
+            Some(r) => [
+                "collisions",
+                "kinematic_violations",
+                "obstacle_hits",
+                "off_map",
+            ]
+            .map(|k| r[k].as_u64().unwrap_or(0)),
+            None => self.counts,
+        }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let c = self.totals();
+        serde_json::json!({
+            "pid": self.pid,
+            "killed": self.killed,
+            "first_progress": self.first_progress,
+            "last_progress": self.last_progress,
+            "start_step": self.report.as_ref().map(|r| r["start_step"].clone()),
+            "collisions": c[0],
+            "kinematic_violations": c[1],
+            "obstacle_hits": c[2],
+            "off_map": c[3],
+            "tasks_completed": self.report.as_ref().and_then(|r| r["tasks_completed"].as_u64()).unwrap_or(self.completed),
+        })
+    }
+}
+
+/// Resident set size of `pid` in kB (VmRSS of /proc/<pid>/status).
+fn rss_kb(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// VmRSS of every child (controller first), kB.
+fn sample_rss(kids: &Children) -> Vec<Option<u64>> {
+    kids.pids().into_iter().map(rss_kb).collect()
+}
+
+/// Spawns and restarts the demo's processes.
+struct Launcher<'a> {
+    a: &'a DemoArgs,
+    cfg: &'a RuntimeConfig,
+    exe: PathBuf,
+    files: &'a DemoFiles,
+    progress_every: u64,
+    lines: std::sync::mpsc::Sender<(usize, String)>,
+}
+
+impl Launcher<'_> {
+    fn common(&self, c: &mut Command) {
+        let a = self.a;
+        c.arg("--prefix")
+            .arg(&self.cfg.prefix)
+            .arg("--map")
+            .arg(a.map.to_string())
+            .arg("--agents")
+            .arg(a.agents.to_string())
+            .arg("--drivers")
+            .arg(a.drivers.to_string())
+            .arg("--seed")
+            .arg(a.seed.to_string());
+    }
+
+    fn controller(&self) -> Command {
+        let a = self.a;
+        let mut c = Command::new(&self.exe);
+        c.arg("control");
+        self.common(&mut c);
+        c.arg("--steps")
+            .arg(a.steps.to_string())
+            .arg("--clock")
+            .arg(a.clock.label())
+            .arg("--mode")
+            .arg(match a.mode {
+                Scheduler::Alt => "alt",
+                Scheduler::Asy => "asy",
+            })
+            .arg("--progress-every")
+            .arg(self.progress_every.to_string())
+            .arg("--policy")
+            .arg(a.policy.label())
+            .arg("--ledger")
+            .arg(&self.files.ledger)
+            .arg("--command-latency")
+            .arg(a.command_latency.to_string())
+            .stdout(Stdio::piped());
+        c
+    }
+
+    fn driver(&self, d: u32) -> Command {
+        let a = self.a;
+        let mut c = Command::new(&self.exe);
+        c.arg("drive");
+        self.common(&mut c);
+        c.arg("--driver")
+            .arg(d.to_string())
+            .arg("--vehicle-state")
+            .arg(self.files.vehicle_state(d));
+        if let Some(f) = a.faults {
+            c.arg("--faults").arg(f.to_string());
+        }
+        for (flag, p) in [
+            ("--drop-states", a.drop_states),
+            ("--dup-states", a.dup_states),
+            ("--drop-commands", a.drop_commands),
+        ] {
+            if p > 0.0 {
+                c.arg(flag).arg(p.to_string());
+            }
+        }
+        if a.late > 0 {
+            c.arg("--late").arg(a.late.to_string());
+        }
+        c.stdout(Stdio::null());
+        c
+    }
+
+    /// Forwards the stdout lines of controller run `run` to the channel.
+    fn read_stdout(&self, kids: &mut Children, run: usize) -> Result<JoinHandle<()>, DemoError> {
+        let stdout = kids.0[0]
+            .1
+            .stdout
+            .take()
+            .ok_or_else(|| DemoError::Controller("no stdout pipe".into()))?;
+        let tx = self.lines.clone();
+        Ok(std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send((run, line)).is_err() {
+                    break;
+                }
+            }
+        }))
+    }
+}
+
+/// When to kill what, in HR-steps as seen in progress lines.
+struct Chaos {
+    controller_every: u64,
+    driver_every: u64,
+    steps: u64,
+    controller_at: u64,
+    driver_at: u64,
+    next_driver: u32,
+    drivers: u32,
+    controller_restarts: u64,
+    driver_restarts: u64,
+}
+
+/// A kill the demo decided on.
+enum Strike {
+    Controller,
+    Driver(u32),
+}
+
+impl Chaos {
+    /// At most one kill per progress line; none in the last half period,
+    /// so that a run is not killed while it delivers its report.
+    fn strike(&mut self, step: u64) -> Option<Strike> {
+        let due = |every: u64, at: u64| {
+            every > 0 && step >= at + every && self.steps.saturating_sub(step) >= every / 2
+        };
+        if due(self.controller_every, self.controller_at) {
+            self.controller_at = step;
+            self.controller_restarts += 1;
+            return Some(Strike::Controller);
+        }
+        if due(self.driver_every, self.driver_at) {
+            self.driver_at = step;
+            self.driver_restarts += 1;
+            let d = self.next_driver;
+            self.next_driver = (d + 1) % self.drivers;
+            return Some(Strike::Driver(d));
+        }
+        None
+    }
+}
+
 fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
     let exe = std::env::current_exe().map_err(|source| DemoError::Spawn {
         what: "locating the agv-sim executable".into(),
@@ -469,60 +1002,43 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
     })?;
     // A node of our own only for SIGINT/SIGTERM handling while we wait.
     let signals = runtime::ports::open_node(cfg, "hirad-demo")?;
-    let map = a.map.to_string();
-    let common = |c: &mut Command| {
-        c.arg("--prefix")
-            .arg(&cfg.prefix)
-            .arg("--map")
-            .arg(&map)
-            .arg("--agents")
-            .arg(a.agents.to_string())
-            .arg("--drivers")
-            .arg(a.drivers.to_string())
-            .arg("--seed")
-            .arg(a.seed.to_string());
+    let files = DemoFiles::new(a)?;
+    let mut every = a.steps / 200;
+    for n in [a.kill_controller_every, a.kill_driver_every] {
+        if n > 0 {
+            every = every.min(n / 10);
+        }
+    }
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, String)>();
+    let launch = Launcher {
+        a,
+        cfg,
+        exe,
+        files: &files,
+        progress_every: every.max(1),
+        lines: tx,
     };
     let mut kids = Children(Vec::new());
-    let progress_every = (a.steps / 200).max(1);
-    let mut ctl_cmd = Command::new(&exe);
-    ctl_cmd.arg("control");
-    common(&mut ctl_cmd);
-    ctl_cmd
-        .arg("--steps")
-        .arg(a.steps.to_string())
-        .arg("--clock")
-        .arg(a.clock.label())
-        .arg("--mode")
-        .arg(match a.mode {
-            Scheduler::Alt => "alt",
-            Scheduler::Asy => "asy",
-        })
-        .arg("--progress-every")
-        .arg(progress_every.to_string())
-        .arg("--policy")
-        .arg(a.policy.label())
-        .stdout(Stdio::piped());
-    kids.spawn("controller".into(), &mut ctl_cmd)?;
-    let stdout = kids.0[0]
-        .1
-        .stdout
-        .take()
-        .ok_or_else(|| DemoError::Controller("no stdout pipe".into()))?;
+    kids.spawn("controller".into(), &mut launch.controller())?;
+    let mut reader = launch.read_stdout(&mut kids, 0)?;
+    let mut runs = vec![ControllerRun {
+        pid: kids.0[0].1.id(),
+        ..ControllerRun::default()
+    }];
     for d in 0..a.drivers {
-        let mut c = Command::new(&exe);
-        c.arg("drive");
-        common(&mut c);
-        c.arg("--driver").arg(d.to_string()).stdout(Stdio::null());
-        kids.spawn(format!("driver {d}"), &mut c)?;
+        kids.spawn(format!("driver {d}"), &mut launch.driver(d))?;
     }
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let reader = std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let mut chaos = Chaos {
+        controller_every: a.kill_controller_every,
+        driver_every: a.kill_driver_every,
+        steps: a.steps,
+        controller_at: 0,
+        driver_at: 0,
+        next_driver: 0,
+        drivers: a.drivers,
+        controller_restarts: 0,
+        driver_restarts: 0,
+    };
     let bar = indicatif::ProgressBar::new(a.steps);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -530,16 +1046,48 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let mut report: Option<serde_json::Value> = None;
+    let (mut rss_start, mut rss_end, mut rss_at) = (None, Vec::new(), Instant::now());
     let status = loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(line) => {
-                if let Some(n) = line.strip_prefix("progress ") {
-                    if let Ok(n) = n.trim().parse::<u64>() {
-                        bar.set_position(n);
+            Ok((run, line)) => {
+                let mut fresh = runs[run].line(&line).is_some() && run + 1 == runs.len();
+                // Act on the newest progress: take in every line already there.
+                while let Ok((run, line)) = rx.try_recv() {
+                    fresh |= runs[run].line(&line).is_some() && run + 1 == runs.len();
+                }
+                let cur = runs.len() - 1;
+                let step = runs[cur].last_progress;
+                bar.set_position(step);
+                // Never kill a controller that is ending (report out or exited).
+                let ending =
+                    runs[cur].report.is_some() || matches!(kids.0[0].1.try_wait(), Ok(Some(_)));
+                if !fresh || ending {
+                    continue;
+                }
+                if rss_start.is_none() || rss_at.elapsed() > Duration::from_millis(500) {
+                    rss_end = sample_rss(&kids);
+                    rss_start.get_or_insert_with(|| rss_end.clone());
+                    rss_at = Instant::now();
+                }
+                match chaos.strike(step) {
+                    Some(Strike::Controller) => {
+                        runs[cur].killed = true;
+                        kids.restart(0, &mut launch.controller())?;
+                        let _ = reader.join();
+                        reader = launch.read_stdout(&mut kids, runs.len())?;
+                        runs.push(ControllerRun {
+                            pid: kids.0[0].1.id(),
+                            ..ControllerRun::default()
+                        });
+                        bar.set_message(format!(
+                            "controller restarts {}",
+                            chaos.controller_restarts
+                        ));
                     }
-                } else if line.starts_with('{') {
-                    report = serde_json::from_str(&line).ok();
+                    Some(Strike::Driver(d)) => {
+                        kids.restart(1 + d as usize, &mut launch.driver(d))?;
+                    }
+                    None => {}
                 }
                 continue;
             }
@@ -558,23 +1106,45 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
         }
     };
     let _ = reader.join();
-    while let Ok(line) = rx.try_recv() {
-        if line.starts_with('{') {
-            report = serde_json::from_str(&line).ok();
-        }
+    drop(launch);
+    let last = runs.len() - 1;
+    while let Ok((run, line)) = rx.try_recv() {
+        runs[run].line(&line);
     }
     bar.finish_and_clear();
     // Drivers end on the end-of-run frame; give them a moment.
     kids.stop(Duration::from_secs(5));
     drop(signals);
-    let Some(r) = report.filter(|_| status.success()) else {
+    let Some(mut r) = runs[last].report.clone().filter(|_| status.success()) else {
         return Err(DemoError::Controller(format!(
             "exited with {status} without a report"
         )));
     };
+    let totals = runs
+        .iter()
+        .map(ControllerRun::totals)
+        .fold([0; 4], |acc, c| {
+            [acc[0] + c[0], acc[1] + c[1], acc[2] + c[2], acc[3] + c[3]]
+        });
+    let rss =
+        |v: &[Option<u64>]| serde_json::json!({"controller": v.first(), "drivers": v.get(1..)});
+    merge(
+        &mut r,
+        serde_json::json!({
+            "controller_restarts": chaos.controller_restarts,
+            "driver_restarts": chaos.driver_restarts,
+            "controller_runs": runs.iter().map(ControllerRun::json).collect::<Vec<_>>(),
+            "collisions_all_runs": totals[0],
+            "kinematic_violations_all_runs": totals[1],
+            "obstacle_hits_all_runs": totals[2],
+            "off_map_all_runs": totals[3],
+            "rss_start_kb": rss(rss_start.as_deref().unwrap_or_default()),
+            "rss_end_kb": rss(&rss_end),
+            "ledger_kept": a.ledger.is_some(),
+        }),
+    );
     print_report(a, &r);
-    let safe = r["collisions"].as_u64() == Some(0);
-    Ok(if safe {
+    Ok(if totals[0] == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
@@ -589,12 +1159,20 @@ fn print_report(a: &DemoArgs, r: &serde_json::Value) {
         r["map"].as_str().unwrap_or("?"),
         u("drivers"),
         r["clock"].as_str().unwrap_or("?"),
-        u("steps"),
+        u("end_step"),
         r["runtime_s"].as_f64().unwrap_or(0.0)
     );
+    if u("start_step") > 0 {
+        println!(
+            "last controller run: HR-steps {}..{} (took over at the drivers' step); the figures below are this run's unless marked otherwise",
+            u("start_step"),
+            u("end_step")
+        );
+    }
     println!(
-        "tasks completed {}  throughput {:.1} tasks / 1,000 HR-steps",
+        "tasks completed {} in total, {} in this run  throughput {:.1} tasks / 1,000 HR-steps",
         u("tasks_completed"),
+        u("completed_this_run"),
         r["throughput_per_1000_steps"].as_f64().unwrap_or(0.0)
     );
     println!(
@@ -627,6 +1205,33 @@ fn print_report(a: &DemoArgs, r: &serde_json::Value) {
         u("frame_faults"),
         u("state_faults"),
         u("drivers_lost")
+    );
+    println!(
+        "tasks: issued {}  completed {}  in progress {}  (ledger consistent: {}; {} events recovered from the journal, {} journal events dropped)",
+        u("tasks_issued"),
+        u("tasks_completed"),
+        u("tasks_in_progress"),
+        r["ledger_consistent"],
+        u("recovered_from_journal"),
+        u("journal_events_dropped")
+    );
+    if u("controller_restarts") + u("driver_restarts") > 0 {
+        println!(
+            "chaos: controller restarts {}  driver restarts {}; over all controller runs: collisions {}  kinematic violations {}  obstacle hits {}  off-map {}",
+            u("controller_restarts"),
+            u("driver_restarts"),
+            u("collisions_all_runs"),
+            u("kinematic_violations_all_runs"),
+            u("obstacle_hits_all_runs"),
+            u("off_map_all_runs")
+        );
+    }
+    println!(
+        "RSS kB at start / end: controller {} / {}  drivers {} / {}",
+        r["rss_start_kb"]["controller"],
+        r["rss_end_kb"]["controller"],
+        r["rss_start_kb"]["drivers"],
+        r["rss_end_kb"]["drivers"]
     );
     if a.json {
         println!("{r}");

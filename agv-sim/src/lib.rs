@@ -18,6 +18,7 @@ pub mod cli;
 pub mod demo;
 pub mod driver;
 pub mod faults;
+pub mod journal;
 pub mod monitor;
 pub mod plot;
 pub mod policy_eval;

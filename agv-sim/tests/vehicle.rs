@@ -22,8 +22,16 @@ fn map() -> CoarseMap {
 fn cmd(s: &AgvState, step: u64, dir: Dir, v: u8, limit: GridId) -> AgvCommand {
     // The Mvv phase of velocity v whose remainder ends on a center from
     // where the vehicle will be (cruising at 5: phase 5 or 6).
-    let along = if dir.delta().0 != 0 { s.y_cells } else { s.x_cells };
-    let sign = if matches!(dir, Dir::Left | Dir::Up) { -1 } else { 1 };
+    let along = if dir.delta().0 != 0 {
+        s.y_cells
+    } else {
+        s.x_cells
+    };
+    let sign = if matches!(dir, Dir::Left | Dir::Up) {
+        -1
+    } else {
+        1
+    };
     let after = (sign * along - 5 + v as i32).rem_euclid(10) as u32;
     let phase = [5u8, 6]
         .into_iter()
@@ -279,7 +287,11 @@ fn an_infeasible_limit_brakes_as_hard_as_allowed() {
     let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 7);
     assert_eq!((s.velocity, s.x_cells), (5, 30));
     let (end, vs) = push_to(&m, s, lane(&m, 3));
-    assert_eq!(vs[..4], [4, 3, 2, 1], "5 cells cannot absorb v = 5: hardest brake");
+    assert_eq!(
+        vs[..4],
+        [4, 3, 2, 1],
+        "5 cells cannot absorb v = 5: hardest brake"
+    );
     assert!(vs[4..].iter().all(|&v| v <= 1), "then it crawls: {vs:?}");
     assert_eq!(
         end.x_cells, 45,

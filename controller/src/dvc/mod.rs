@@ -220,6 +220,7 @@ impl ControllerBuilder {
             held: vec![false; n],
             out_of_service: vec![false; n],
             pause_all: false,
+            hold_until: 0,
             map,
             n,
         })
@@ -317,6 +318,8 @@ pub struct Controller {
     held: Vec<bool>,
     out_of_service: Vec<bool>,
     pause_all: bool,
+    /// Everyone is held for decisions of steps before this one.
+    hold_until: u64,
     n: usize,
     config: ControllerConfig,
     policy: Box<dyn MacroPolicy>,
@@ -456,6 +459,14 @@ impl Controller {
         Ok(())
     }
 
+    /// Holds every AGV (brake, hold, nothing granted) for the decisions of
+    /// HR-steps before `step`. A controller taking over a running fleet
+    /// calls it so that commands of its predecessor a late vehicle may
+    /// still execute are spent before it grants anything.
+    pub fn hold_all_until(&mut self, step: u64) {
+        self.hold_until = step;
+    }
+
     /// Operator control: pauses or resumes the whole fleet.
     pub fn set_pause_all(&mut self, paused: bool) {
         self.pause_all = paused;
@@ -522,7 +533,7 @@ impl Controller {
             match validate::decode(&self.base_map, s, i as u32, t) {
                 Ok(v) => {
                     self.views[i] = Some(v);
-                    let held = is_held(s) || self.is_operator_held(i as u32);
+                    let held = is_held(s) || self.is_operator_held(i as u32) || t < self.hold_until;
                     self.status[i] = if held { Status::Held } else { Status::Active };
                 }
                 Err(e) => {

@@ -6,6 +6,32 @@
 //! the loop allocates nothing and takes no lock of its own (iceoryx2's
 //! `send`/`notify` are lock-free shared-memory operations; the WaitSet wait
 //! and the periodic dead-node scan happen before, in the waiting phase).
+//!
+//! # Lost and repeated samples
+//! A live driver's frame for a step the loop already has from it (same
+//! header step as the last accepted one) is a *repeat*: a duplicated
+//! sample, or the driver's heartbeat (`agv-sim drive` re-publishes its last
+//! state frame when no new command arrived for 200 ms). Repeats are
+//! ignored and counted ([`Event::Repeat`]), with one exception. In
+//! lockstep, a repeat from a driver that has not yet delivered the step
+//! being collected, arriving at least [`RESEND_AFTER`] after the loop
+//! began collecting it (its commands went out then), means the driver
+//! never got the commands for this step (lost command frame): [`Fleet::intake`] publishes that driver's
+//! command frame for the step again ([`Event::Retransmit`]), at most once
+//! per [`RESEND_AFTER`]. `fleet.cmds` still holds exactly those commands
+//! (they change only in the next control step), so nothing is copied.
+//! This happens in the waiting phase: the driver has not delivered, so
+//! the real-time window has not begun. A lost state frame needs nothing
+//! here: the driver's heartbeat delivers it. Repeats do not refresh the
+//! driver's liveness: a driver that keeps repeating and never delivers is
+//! lost after the driver timeout like a silent one. The wall clock does
+//! not retransmit: the next tick's commands supersede a lost frame.
+//!
+//! A driver that rejoins (lockstep) with a frame for an earlier step than
+//! the one being collected then answers the commands published while it
+//! was lost: frames after its join frame and before the step being
+//! collected are catch-up, ignored like repeats (and remembered as its last
+//! step, so that a repeat of them still triggers a retransmit).
 
 use super::clock::Clock;
 use super::config::RuntimeConfig;
@@ -20,6 +46,13 @@ use iceoryx2::waitset::WaitSetRunResult;
 use shm_types::{AgvCommand, AgvState, NONE_ID, command_flags, state_flags};
 use std::ops::Range;
 use std::time::{Duration, Instant};
+
+/// A repeat of a driver's last frame arriving this long after the loop
+/// began collecting the step (i.e. after that step's commands went out) is
+/// the heartbeat of a driver still waiting for its commands; a duplicate,
+/// or a heartbeat that crossed the commands, arrives sooner. Also the
+/// shortest time between two retransmits to one driver.
+pub const RESEND_AFTER: Duration = Duration::from_millis(50);
 
 /// Error type of hooks.
 pub type HookError = Box<dyn std::error::Error + Send + Sync>;
@@ -47,8 +80,9 @@ pub struct StepView<'a> {
 
 /// Called by [`run`] around the control steps, in the controller process.
 pub trait StepHook {
-    /// Once, with the first frames of every driver (step 0), before the
-    /// first control step: set the initial goals here.
+    /// Once, with the first frames of every driver, before the first
+    /// control step: set the initial goals here. `view.step` is 0 on a
+    /// fresh run and the drivers' step when taking over a running fleet.
     fn on_start(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
     /// After the commands for `view.step + 1` were published.
     fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
@@ -133,6 +167,20 @@ struct Slot {
     /// A frame for the step being collected was accepted.
     fresh: bool,
     last_seen: Instant,
+    /// Last retransmit of commands to this driver.
+    resent_at: Option<Instant>,
+}
+
+/// What [`Fleet::accept`] made of a valid frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Accepted {
+    /// Its states were taken.
+    Used,
+    /// A repeat of the last accepted frame: ignored.
+    Repeat,
+    /// A repeat from a driver waiting for the commands of the step being
+    /// collected: send them again.
+    Resend,
 }
 
 /// Loop state, every buffer sized at construction.
@@ -145,6 +193,10 @@ struct Fleet {
     held: Vec<bool>,
     /// Instant the last needed frame of the current step arrived.
     complete_at: Instant,
+    /// Step of the last `intake` call, and when its collection began
+    /// (just after its commands were published).
+    collecting: Option<u64>,
+    collecting_since: Instant,
 }
 
 impl Fleet {
@@ -160,6 +212,7 @@ impl Fleet {
                     last_step: None,
                     fresh: false,
                     last_seen: now,
+                    resent_at: None,
                 })
                 .collect(),
             states: (0..cfg.agents)
@@ -172,6 +225,8 @@ impl Fleet {
             cmds: vec![AgvCommand::default(); cfg.agents],
             held: vec![true; cfg.agents],
             complete_at: now,
+            collecting: None,
+            collecting_since: now,
         }
     }
 
@@ -193,6 +248,10 @@ impl Fleet {
 
     /// Drains driver `d`'s subscriber, accepting or rejecting each frame.
     fn intake(&mut self, ports: &ControllerPorts, d: u32, t: u64, tel: &mut TelemetryTx) {
+        if self.collecting != Some(t) {
+            self.collecting = Some(t);
+            self.collecting_since = Instant::now();
+        }
         let link = &ports.links[d as usize];
         loop {
             let sample = match link.states.receive() {
@@ -210,14 +269,61 @@ impl Fleet {
             };
             let header = *sample.user_header();
             let payload = sample.payload();
-            if let Err(fault) = self.accept(d, t, &header, payload, tel) {
-                tel.send(Event::Frame {
+            match self.accept(d, t, &header, payload, tel) {
+                Ok(Accepted::Used) => {}
+                Ok(Accepted::Repeat) => tel.send(Event::Repeat { step: t, driver: d }),
+                Ok(Accepted::Resend) => self.resend(link, d, t, tel),
+                Err(fault) => tel.send(Event::Frame {
                     step: t,
                     driver: d,
                     agv: NONE_ID,
                     fault,
-                });
+                }),
             }
+        }
+    }
+
+    /// Publishes driver `d`'s command frame for step `t` again: the one the
+    /// last control step published, still in `self.cmds`.
+    fn resend(&self, link: &super::ports::DriverLink, d: u32, t: u64, tel: &mut TelemetryTx) {
+        let range = self.slots[d as usize].range.clone();
+        let sent = link.send_commands(t, &self.cmds[range]).is_ok();
+        tel.send(Event::Retransmit {
+            step: t,
+            driver: d,
+            sent,
+        });
+    }
+
+    /// Lockstep, after a rejoin: the driver answers the commands the loop
+    /// published while it was lost, so it reports steps after its join
+    /// frame but before the one being collected. They are not faults.
+    fn catching_up(&self, d: u32, t: u64, step: u64) -> bool {
+        self.clock == Clock::Lockstep
+            && step < t
+            && self.slots[d as usize].last_step.is_some_and(|l| step > l)
+    }
+
+    /// A live driver repeated its last accepted frame: a duplicate, or (see
+    /// the module docs) a driver that never got the commands for `t`.
+    fn repeat(&mut self, d: u32, t: u64) -> Accepted {
+        let now = Instant::now();
+        let lockstep = self.clock == Clock::Lockstep;
+        let quiet = |since: Instant| now.duration_since(since) >= RESEND_AFTER;
+        // A heartbeat sent just before the commands arrived crosses them:
+        // only a repeat well after they went out means they were lost.
+        let commands_out_long_ago = quiet(self.collecting_since);
+        let slot = &mut self.slots[d as usize];
+        let waiting = lockstep
+            && t > 0
+            && !slot.fresh
+            && commands_out_long_ago
+            && slot.resent_at.is_none_or(quiet);
+        if waiting {
+            slot.resent_at = Some(now);
+            Accepted::Resend
+        } else {
+            Accepted::Repeat
         }
     }
 
@@ -228,13 +334,17 @@ impl Fleet {
         header: &shm_types::FrameHeader,
         payload: &[AgvState],
         tel: &mut TelemetryTx,
-    ) -> Result<(), FrameFault> {
+    ) -> Result<Accepted, FrameFault> {
         let slot = &self.slots[d as usize];
         check_header(header, payload.len(), d, &slot.range)?;
         let joining = slot.status != Status::Live;
         if !joining {
             if slot.last_step == Some(header.step) {
-                return Ok(()); // duplicate (a repeated hello)
+                return Ok(self.repeat(d, t));
+            }
+            if self.catching_up(d, t, header.step) {
+                self.slots[d as usize].last_step = Some(header.step);
+                return Ok(Accepted::Repeat);
             }
             match self.clock {
                 Clock::Lockstep if header.step != t => {
@@ -288,7 +398,7 @@ impl Fleet {
             slot.status = Status::Live;
             tel.send(Event::DriverJoined { step: t, driver: d });
         }
-        Ok(())
+        Ok(Accepted::Used)
     }
 
     /// Last known state of AGV `i`, restamped for step `t`, flagged FAULT.
@@ -319,8 +429,22 @@ impl Fleet {
     /// drivers' AGVs held at their last states; (wall clock) live drivers
     /// without a fresh frame keep their last states, restamped.
     fn prepare(&mut self, t: u64, tel: &mut TelemetryTx) {
+        self.prepare_within(t, tel, u64::MAX);
+    }
+
+    /// [`Fleet::prepare`], and a live driver whose newest frame is more
+    /// than `tolerance` HR-steps old has its AGVs held: the decision core
+    /// keeps their granted paths claimed for `command_latency_steps` only,
+    /// so older positions may no longer be trusted as current.
+    fn prepare_within(&mut self, t: u64, tel: &mut TelemetryTx, tolerance: u64) {
         for d in 0..self.slots.len() {
             let (status, fresh) = (self.slots[d].status, self.slots[d].fresh);
+            let age = t.saturating_sub(self.slots[d].last_step.unwrap_or(0));
+            if status == Status::Live && age > tolerance {
+                for i in self.slots[d].range.clone() {
+                    self.hold(i, t);
+                }
+            }
             if status == Status::Live && fresh {
                 continue;
             }
@@ -484,13 +608,30 @@ fn run_with(
     let mut fleet = Fleet::new(cfg);
     let slice = Duration::from_millis(50);
 
-    // Startup: every driver's first frame.
+    // Startup: every driver's newest frame, whatever its step, so that a
+    // restarted controller takes over running drivers. Nodes of a killed
+    // predecessor are removed first so that its ports do not linger.
+    // Once every driver reported, the steps must stay unchanged this long
+    // (two driver heartbeats, 200 ms each) before the newest is adopted:
+    // a command a killed predecessor published just before dying has then
+    // been applied and reported.
+    const STARTUP_SETTLE: Duration = Duration::from_millis(450);
+    ports.node.try_cleanup_dead_nodes();
     let start = Instant::now();
+    let mut changed_at = Instant::now();
     loop {
+        let before: Vec<Option<u64>> = fleet.slots.iter().map(|s| s.last_step).collect();
         for d in 0..cfg.drivers {
-            fleet.intake(ports, d, 0, tel);
+            // A command of the predecessor may still be in flight: a live
+            // driver's next frame may be one step on.
+            let next = fleet.slots[d as usize].last_step.map_or(0, |s| s + 1);
+            fleet.intake(ports, d, next, tel);
         }
-        if fleet.slots.iter().all(|s| s.status == Status::Live) {
+        if fleet.slots.iter().map(|s| s.last_step).ne(before) {
+            changed_at = Instant::now();
+        }
+        let all_live = fleet.slots.iter().all(|s| s.status == Status::Live);
+        if all_live && changed_at.elapsed() >= STARTUP_SETTLE {
             break;
         }
         if start.elapsed() > cfg.startup_timeout {
@@ -506,15 +647,41 @@ fn run_with(
             return Ok((0, EndReason::Signal, fleet.lost_drivers()));
         }
     }
-    fleet.prepare(0, tel);
+    // The newest step any driver reports. A driver behind it (predecessor
+    // killed mid-publish, driver restarted from older vehicle states) runs
+    // the missing steps under its vehicles' watchdog: its AGVs are held as
+    // obstacles until it reports the step they are really at.
+    let t0 = fleet
+        .slots
+        .iter()
+        .filter_map(|s| s.last_step)
+        .max()
+        .unwrap_or(0);
+    for s in &mut fleet.states {
+        s.step = t0;
+    }
+    for d in 0..fleet.slots.len() {
+        if fleet.slots[d].last_step.is_some_and(|s| s < t0) {
+            for i in fleet.slots[d].range.clone() {
+                fleet.hold(i, t0);
+            }
+        }
+    }
+    fleet.prepare(t0, tel);
+    // The settle wait is not step latency: the first step counts from here.
+    fleet.complete_at = Instant::now();
     let view = StepView {
-        step: 0,
+        step: t0,
         states: &fleet.states,
         held: &fleet.held,
     };
     let mut stop = hook.on_start(&view, ctl).map_err(RunError::Hook)? == Flow::Stop;
 
-    let mut t = 0u64;
+    // A vehicle may still execute up to `command_latency_steps` commands
+    // of a previous controller, whose grants this one never saw: grant
+    // nothing until they are spent.
+    ctl.hold_all_until(t0 + ctl.config().command_latency_steps as u64 + 1);
+    let mut t = t0;
     let mut last_scan = Instant::now();
     let mut last_live = Instant::now();
     let mut published_at: Option<Instant> = None;
@@ -584,6 +751,8 @@ fn run_with(
         for s in &mut fleet.slots {
             s.fresh = false;
         }
+        // Operator requests: honoured by the decisions of step t.
+        ports.operator.drain(ctl, t);
 
         // ---- waiting phase: collect the frames of step t ----
         loop {
@@ -620,6 +789,119 @@ fn run_with(
                 break;
             }
         }
-        fleet.prepare(t, tel);
+        fleet.prepare_within(t, tel, ctl.config().command_latency_steps as u64);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::{FrameHeader, PROTOCOL_VERSION};
+
+    /// Driver 0's frame (AGVs 0..2 of a fleet of 4) for `step`.
+    fn frame(step: u64) -> (FrameHeader, Vec<AgvState>) {
+        let header = FrameHeader {
+            protocol_version: PROTOCOL_VERSION,
+            driver_id: 0,
+            step,
+            count: 2,
+            reserved: 0,
+        };
+        let states = (0..2)
+            .map(|i| AgvState {
+                agv_id: i,
+                step,
+                ..AgvState::default()
+            })
+            .collect();
+        (header, states)
+    }
+
+    fn fleet(clock: Clock) -> Fleet {
+        let cfg = RuntimeConfig::builder(4, 2).clock(clock).build().unwrap();
+        Fleet::new(&cfg)
+    }
+
+    fn offer(
+        f: &mut Fleet,
+        t: u64,
+        step: u64,
+        tel: &mut TelemetryTx,
+    ) -> Result<Accepted, FrameFault> {
+        let (h, p) = frame(step);
+        f.accept(0, t, &h, &p, tel)
+    }
+
+    /// The loop stepped: collecting `t`, whose commands just went out.
+    fn next_step(f: &mut Fleet, t: u64) {
+        f.slots[0].fresh = false;
+        f.collecting = Some(t);
+        f.collecting_since = Instant::now();
+    }
+
+    #[test]
+    fn lockstep_repeat_long_after_the_commands_went_out_is_a_retransmit() {
+        let (mut tel, h) = telemetry::start(64, false);
+        let mut f = fleet(Clock::Lockstep);
+        assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Used));
+        assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Repeat), "fresh");
+        next_step(&mut f, 5);
+        // A duplicate, or a heartbeat that crossed the commands: ignored.
+        assert_eq!(offer(&mut f, 5, 4, &mut tel), Ok(Accepted::Repeat));
+        f.collecting_since -= RESEND_AFTER;
+        assert_eq!(offer(&mut f, 5, 4, &mut tel), Ok(Accepted::Resend));
+        assert_eq!(
+            offer(&mut f, 5, 4, &mut tel),
+            Ok(Accepted::Repeat),
+            "rate limit"
+        );
+        f.slots[0].resent_at = f.slots[0].resent_at.map(|r| r - RESEND_AFTER);
+        assert_eq!(offer(&mut f, 5, 4, &mut tel), Ok(Accepted::Resend));
+        assert_eq!(offer(&mut f, 5, 5, &mut tel), Ok(Accepted::Used));
+        assert_eq!(offer(&mut f, 5, 5, &mut tel), Ok(Accepted::Repeat));
+        assert!(f.slots[0].fresh && f.slots[0].last_step == Some(5));
+        tel.finish();
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn wall_clock_ignores_repeats_without_retransmitting() {
+        let (mut tel, h) = telemetry::start(64, false);
+        let mut f = fleet(Clock::WallClock {
+            period: Duration::from_millis(100),
+        });
+        assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Used));
+        next_step(&mut f, 5);
+        f.collecting_since -= RESEND_AFTER;
+        assert_eq!(offer(&mut f, 5, 4, &mut tel), Ok(Accepted::Repeat));
+        tel.finish();
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn rejoined_driver_catching_up_is_ignored_not_a_fault() {
+        let (mut tel, h) = telemetry::start(64, false);
+        let mut f = fleet(Clock::Lockstep);
+        // Rejoins at step 10 with its frame of step 7.
+        assert_eq!(offer(&mut f, 10, 7, &mut tel), Ok(Accepted::Used));
+        assert_eq!(f.states[1].step, 10, "taken as current");
+        next_step(&mut f, 11);
+        // Answers to commands 8..=10, published while it was lost.
+        assert_eq!(offer(&mut f, 11, 9, &mut tel), Ok(Accepted::Repeat));
+        assert_eq!(offer(&mut f, 11, 10, &mut tel), Ok(Accepted::Repeat));
+        assert_eq!(f.slots[0].last_step, Some(10));
+        assert!(!f.slots[0].fresh, "catch-up frames are not step 11");
+        // A repeat of the newest catch-up frame can still ask for step 11.
+        f.collecting_since -= RESEND_AFTER;
+        assert_eq!(offer(&mut f, 11, 10, &mut tel), Ok(Accepted::Resend));
+        assert_eq!(offer(&mut f, 11, 11, &mut tel), Ok(Accepted::Used));
+        next_step(&mut f, 12);
+        assert_eq!(
+            offer(&mut f, 12, 9, &mut tel),
+            Err(FrameFault::StepUnexpected { got: 9, want: 12 }),
+            "going back is still a fault"
+        );
+        tel.finish();
+        h.join().unwrap();
     }
 }

@@ -1,0 +1,372 @@
+//! Controller kill + restart with the task journal (`agv-sim control
+//! --ledger`): real processes over iceoryx2 on the lifelong warehouse
+//! stream. A SIGKILLed controller is restarted with the same journal and
+//! prefix; it must take over the running drivers at their step and finish
+//! the run without losing or duplicating a task. Needs the binaries built
+//! first: `cargo build --release --workspace --bins`.
+
+use agv_sim::journal::{self, JournalEvent};
+use hirad_tests::{Lines, Proc, bin, leftovers, run_args, unique_prefix};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const MAP: &str = "warehouse-a:g1";
+const AGENTS: usize = 24;
+const DRIVERS: u32 = 2;
+const SEED: u64 = 3;
+
+fn u(r: &serde_json::Value, k: &str) -> u64 {
+    r[k].as_u64()
+        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(unique_prefix(tag));
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+fn control(prefix: &str, ledger: &Path, steps: u64) -> (Proc, Lines) {
+    let mut args = vec!["control".to_string()];
+    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
+    args.extend(
+        [
+            "--steps",
+            &steps.to_string(),
+            "--progress-every",
+            "10",
+            "--policy",
+            "greedy",
+            "--ledger",
+            &ledger.display().to_string(),
+        ]
+        .map(String::from),
+    );
+    let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
+    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
+    (p, lines)
+}
+
+fn driver(prefix: &str, d: u32) -> Proc {
+    let mut args = vec!["drive".to_string()];
+    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
+    // A 1 ms vehicle-link delay makes the run slow enough to kill mid-way.
+    args.extend(["--driver", &d.to_string(), "--delay-ms", "1"].map(String::from));
+    Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
+}
+
+/// Last `checkpoint` values of a run: (step, collisions, completed).
+#[derive(Debug, Default, Clone, Copy)]
+struct Checkpoint {
+    step: u64,
+    collisions: u64,
+    kinematic: u64,
+    completed: u64,
+}
+
+fn parse_checkpoint(line: &str) -> Option<Checkpoint> {
+    let rest = line.strip_prefix("checkpoint ")?;
+    let mut c = Checkpoint::default();
+    for kv in rest.split(' ') {
+        let (k, v) = kv.split_once('=')?;
+        let v: u64 = v.parse().ok()?;
+        match k {
+            "step" => c.step = v,
+            "collisions" => c.collisions = v,
+            "kinematic" => c.kinematic = v,
+            "completed" => c.completed = v,
+            _ => {}
+        }
+    }
+    Some(c)
+}
+
+/// Reads checkpoints until `completed >= tasks` (None on timeout).
+fn until_completed(lines: &Lines, tasks: u64, timeout: Duration) -> Option<Checkpoint> {
+    let until = std::time::Instant::now() + timeout;
+    while std::time::Instant::now() < until {
+        if let Some(c) = lines
+            .next(Duration::from_millis(100))
+            .as_deref()
+            .and_then(parse_checkpoint)
+            && c.completed >= tasks
+        {
+            return Some(c);
+        }
+    }
+    None
+}
+
+/// Waits until the journal file holds at least `n` completion lines.
+fn journaled_completions(path: &Path, n: usize, timeout: Duration) -> bool {
+    let until = std::time::Instant::now() + timeout;
+    while std::time::Instant::now() < until {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        if text.lines().filter(|l| l.starts_with("C ")).count() >= n {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+/// Same as multiprocess.rs: nothing of the prefix may be left (the
+/// killed controller's node included: its successor cleaned it up).
+fn assert_clean(prefix: &str) {
+    let left: Vec<_> = leftovers(prefix)
+        .into_iter()
+        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+    agv_sim::demo::remove_run_files(prefix);
+    assert!(leftovers(prefix).is_empty());
+}
+
+/// The journal's own account, checked event by event: every id issued
+/// once, completed at most once and only after its issue, at most one
+/// task in progress per AGV. Returns (issued, completed, in progress,
+/// completions at or after `after`).
+fn audit(path: &Path, after: u64) -> (u64, u64, u64, u64) {
+    let j = journal::read(path)
+        .expect("journal readable")
+        .expect("journal has a header");
+    let mut issued: BTreeMap<u32, u32> = BTreeMap::new(); // task -> AGV
+    let mut done: BTreeSet<u32> = BTreeSet::new();
+    let mut busy: BTreeMap<u32, u32> = BTreeMap::new(); // AGV -> task
+    let mut late = 0;
+    for (line, ev) in &j.events {
+        match *ev {
+            JournalEvent::Issued { agv, task, .. } => {
+                assert!(
+                    issued.insert(task.id, agv).is_none(),
+                    "line {line}: task {} issued twice",
+                    task.id
+                );
+                assert!(
+                    busy.insert(agv, task.id).is_none(),
+                    "line {line}: AGV {agv} got a second task"
+                );
+            }
+            JournalEvent::PickedUp { agv, task, .. } => {
+                assert_eq!(busy.get(&agv), Some(&task), "line {line}: pick-up");
+            }
+            JournalEvent::Completed {
+                step, agv, task, ..
+            } => {
+                assert_eq!(busy.remove(&agv), Some(task), "line {line}: completion");
+                assert!(
+                    done.insert(task),
+                    "line {line}: task {task} completed twice"
+                );
+                late += u64::from(step >= after);
+            }
+        }
+    }
+    let ids: BTreeSet<u32> = issued.keys().copied().collect();
+    let open: BTreeSet<u32> = busy.values().copied().collect();
+    assert_eq!(
+        ids,
+        done.union(&open).copied().collect(),
+        "every issued task is completed or in progress"
+    );
+    (ids.len() as u64, done.len() as u64, open.len() as u64, late)
+}
+
+#[test]
+fn killed_controller_restarts_without_losing_or_duplicating_a_task() {
+    let prefix = unique_prefix("restart");
+    let dir = temp_dir("restart");
+    let ledger = dir.join("tasks.journal");
+    let steps = 2_500;
+    let (mut ctl, lines) = control(&prefix, &ledger, steps);
+    let mut d0 = driver(&prefix, 0);
+    let mut d1 = driver(&prefix, 1);
+    let before = until_completed(&lines, 5, Duration::from_secs(120))
+        .expect("first controller completed 5 tasks");
+    // Some completions are on disk (the newest may still be in flight:
+    // that lost tail is part of what the restart must cope with).
+    assert!(
+        journaled_completions(&ledger, 3, Duration::from_secs(30)),
+        "journal has completions"
+    );
+    ctl.kill(); // SIGKILL mid-run
+    let mut last = before;
+    while let Some(l) = lines.next(Duration::from_millis(200)) {
+        if let Some(c) = parse_checkpoint(&l) {
+            last = c;
+        }
+    }
+    assert_eq!(last.collisions, 0, "no collision before the kill");
+    assert_eq!(last.kinematic, 0, "no kinematic violation before the kill");
+    assert!(last.step < steps, "killed mid-run, at {}", last.step);
+
+    let (mut ctl2, lines2) = control(&prefix, &ledger, steps);
+    let r = lines2
+        .report(Duration::from_secs(180))
+        .expect("restarted controller printed a report");
+    let status = ctl2
+        .wait_for(Duration::from_secs(30))
+        .expect("controller exits");
+    assert!(status.success(), "restarted controller failed: {status}");
+    for d in [&mut d0, &mut d1] {
+        let s = d.wait_for(Duration::from_secs(15)).expect("driver exits");
+        assert!(s.success(), "{} ended on end-of-run: {s}", d.name);
+    }
+
+    let start = u(&r, "start_step");
+    assert!(
+        start >= last.step,
+        "took over at the drivers' step {start}, not step 0 (killed after {})",
+        last.step
+    );
+    assert_eq!(u(&r, "end_step"), steps, "{r}");
+    assert_eq!(u(&r, "steps"), steps - start, "{r}");
+    assert_eq!(u(&r, "drivers_lost"), 0, "{r}");
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    assert_eq!(u(&r, "kinematic_violations"), 0, "{r}");
+    assert!(u(&r, "recovered_from_journal") > 0, "{r}");
+    assert!(u(&r, "recovered_completed") >= 3, "{r}");
+    assert!(u(&r, "completed_this_run") > 0, "fleet kept moving: {r}");
+    assert_eq!(r["ledger_consistent"], true, "{r}");
+    assert_eq!(u(&r, "journal_events_dropped"), 0, "{r}");
+
+    let (issued, completed, open, after) = audit(&ledger, start);
+    assert_eq!(issued, u(&r, "tasks_issued"), "{r}");
+    assert_eq!(completed, u(&r, "tasks_completed"), "{r}");
+    assert_eq!(open, u(&r, "tasks_in_progress"), "{r}");
+    assert_eq!(issued, completed + open);
+    assert!(after > 0, "tasks completed after the restart");
+    drop((d0, d1));
+    assert_clean(&prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn garbled_journal_is_refused_with_file_and_line() {
+    let dir = temp_dir("garbled");
+    let ledger = dir.join("tasks.journal");
+    // A well-formed header for this scenario, then a garbled event line.
+    let spec = MAP.parse().expect("map spec");
+    let mut sc = agv_sim::scenario::build(&spec, None, AGENTS, SEED, 1_000_000).unwrap();
+    let (mut w, _) = journal::open(
+        &ledger,
+        &journal::JournalHeader {
+            agents: AGENTS,
+            seed: SEED,
+            workload: "lifelong".into(),
+            tasks: 1_000_000,
+            map: MAP.into(),
+        },
+        sc.workload.source(),
+    )
+    .expect("journal created");
+    w.push(JournalEvent::Completed {
+        step: 1,
+        agv: 0,
+        task: 0,
+        grid: 0,
+    });
+    w.finish();
+    let mut text = std::fs::read_to_string(&ledger).unwrap();
+    text = text.replacen("C 1 0", "C 7 0", 1);
+    std::fs::write(&ledger, text).unwrap();
+    let mut args = vec!["control".to_string()];
+    args.extend(run_args(
+        &unique_prefix("garbled"),
+        MAP,
+        AGENTS,
+        DRIVERS,
+        SEED,
+    ));
+    args.extend(["--policy", "greedy", "--ledger"].map(String::from));
+    args.push(ledger.display().to_string());
+    let out = std::process::Command::new(bin("agv-sim"))
+        .args(&args)
+        .output()
+        .expect("agv-sim runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "refused: {err}");
+    assert!(
+        err.contains(&format!("{}:2:", ledger.display())) && err.contains("checksum"),
+        "error names file:line and the cause: {err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn demo_with_controller_kills_keeps_every_task_and_stays_safe() {
+    let prefix = unique_prefix("chaos");
+    let dir = temp_dir("chaos");
+    let ledger = dir.join("tasks.journal");
+    let steps = 3_000u64;
+    let mut demo = Proc::start(
+        "demo",
+        &bin("agv-sim"),
+        &[
+            "demo",
+            "--map",
+            MAP,
+            "--agents",
+            &AGENTS.to_string(),
+            "--drivers",
+            "2",
+            "--steps",
+            &steps.to_string(),
+            "--seed",
+            "3",
+            "--policy",
+            "greedy",
+            "--kill-controller-every",
+            "800",
+            "--ledger",
+            &ledger.display().to_string(),
+            "--json",
+            "--prefix",
+            &prefix,
+        ]
+        .map(String::from),
+        true,
+    );
+    let lines = Lines::new(demo.child.stdout.take().unwrap());
+    let r = lines
+        .report(Duration::from_secs(240))
+        .expect("demo printed a JSON report");
+    let status = demo.wait_for(Duration::from_secs(30)).expect("demo exits");
+    assert!(status.success(), "demo failed: {status}");
+    assert!(u(&r, "controller_restarts") >= 2, "{r}");
+    assert_eq!(
+        u(&r, "end_step"),
+        steps,
+        "ran the requested steps in total: {r}"
+    );
+    assert!(
+        u(&r, "start_step") > 0,
+        "last controller took over mid-run: {r}"
+    );
+    assert_eq!(u(&r, "collisions_all_runs"), 0, "{r}");
+    assert_eq!(u(&r, "kinematic_violations_all_runs"), 0, "{r}");
+    let runs = r["controller_runs"].as_array().expect("controller_runs");
+    assert_eq!(runs.len() as u64, u(&r, "controller_restarts") + 1, "{r}");
+    assert!(runs.iter().all(|run| run["collisions"] == 0), "{r}");
+    assert_eq!(r["ledger_consistent"], true, "{r}");
+    assert!(u(&r, "completed_this_run") > 0, "{r}");
+    for k in ["rss_start_kb", "rss_end_kb"] {
+        assert!(
+            r[k]["controller"].as_u64().is_some_and(|kb| kb > 0),
+            "{k}: {r}"
+        );
+    }
+    let (issued, completed, open, _) = audit(&ledger, 0);
+    assert_eq!(
+        (issued, completed, open),
+        (
+            u(&r, "tasks_issued"),
+            u(&r, "tasks_completed"),
+            u(&r, "tasks_in_progress")
+        )
+    );
+    assert_clean(&prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+}
