@@ -101,9 +101,6 @@ pub struct SuiteArgs {
     /// Macro policies of the HiRAD methods: greedy, learned.
     #[arg(long, value_delimiter = ',', default_value = "greedy")]
     pub policies: Vec<PolicyName>,
-    /// Fault variant: this share of AGVs is delayed or halts, e.g. `10%`.
-    #[arg(long)]
-    pub faults: Option<String>,
 }
 
 /// One run of a suite.
@@ -241,7 +238,8 @@ fn run_cell(cell: &Cell, eval: &EvalArgs, fault: Option<f64>) -> Result<EpisodeR
     };
     let faults = match fault {
         Some(f) => {
-            let c = FaultConfig::with_fraction(f, cell.seed);
+            let mut c = FaultConfig::with_fraction(f, cell.seed);
+            c.late_steps = eval.late;
             c.validate()?;
             Some(c)
         }
@@ -260,6 +258,7 @@ fn run_cell(cell: &Cell, eval: &EvalArgs, fault: Option<f64>) -> Result<EpisodeR
     let config = ControllerConfig {
         scheduler,
         stop_and_go,
+        command_latency_steps: eval.command_latency,
         ..ControllerConfig::default()
     };
     let policy = cell.policy.unwrap_or(PolicyName::Greedy);
@@ -288,7 +287,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
     if !(0.0..1.0).contains(&a.density) {
         return Err(format!("--density {} is not in [0, 1)", a.density).into());
     }
-    let fault = a.faults.as_deref().map(parse_fraction).transpose()?;
+    let fault = eval.faults.as_deref().map(parse_fraction).transpose()?;
     let cells = cells(name, eval, a)?;
     let mut out = SuiteOutput::new(name.label(), fault, &a.out)?;
     let started = Instant::now();

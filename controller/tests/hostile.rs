@@ -178,3 +178,46 @@ fn wrong_fleet_size_is_an_error_not_a_panic() {
     let mut cmds = vec![AgvCommand::default(); 3];
     assert!(ctl.step(0, &[AgvState::default(); 2], &mut cmds).is_err());
 }
+
+/// Any bytes at all as a state frame (header + elements): the runtime's
+/// frame checks accept it or name the fault; never a panic.
+mod frames {
+    use controller::runtime::frames::{check_element, check_header};
+    use proptest::prelude::*;
+    use shm_types::{AgvState, FrameHeader};
+
+    fn from_bytes<T: Default + Copy>(b: &[u8]) -> T {
+        let mut v = T::default();
+        let n = std::mem::size_of::<T>().min(b.len());
+        // SAFETY: T is a #[repr(C)] plain-old-data wire type made of
+        // integers and byte arrays only, so every bit pattern is a valid T;
+        // at most size_of::<T>() bytes are copied into it.
+        unsafe { std::ptr::copy_nonoverlapping(b.as_ptr(), &mut v as *mut T as *mut u8, n) };
+        v
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #[test]
+        fn garbage_frames_are_rejected_with_a_named_fault(
+            header in proptest::collection::vec(any::<u8>(), 24),
+            elems in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 40), 0..6),
+            driver in 0u32..4,
+            start in 0usize..10,
+        ) {
+            let h: FrameHeader = from_bytes(&header);
+            let states: Vec<AgvState> = elems.iter().map(|e| from_bytes(e)).collect();
+            let range = start..start + 3;
+            match check_header(&h, states.len(), driver, &range) {
+                Err(f) => prop_assert!(!f.to_string().is_empty()),
+                Ok(()) => {
+                    for (k, s) in states.iter().enumerate() {
+                        if let Err(f) = check_element(s, k, &h, &range) {
+                            prop_assert!(!f.to_string().is_empty());
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

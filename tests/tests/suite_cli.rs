@@ -1,0 +1,122 @@
+//! The experiment harness end to end: `agv-sim eval --suite` writes CSV,
+//! JSON and Markdown with every row collision-free, and `agv-sim plot`
+//! turns them into PNG + SVG figures and a results page.
+
+use hirad_tests::bin;
+use std::path::Path;
+use std::process::Command;
+
+fn run(args: &[&str]) -> String {
+    let out = Command::new(bin("agv-sim"))
+        .args(args)
+        .output()
+        .expect("agv-sim runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "agv-sim {args:?} failed:\n{text}");
+    text
+}
+
+#[test]
+fn suite_writes_results_and_plot_draws_them() {
+    let dir = std::env::temp_dir().join(format!("hirad-suite-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let results = dir.join("results");
+    let random = results.join("random");
+    let r = random.to_str().unwrap();
+    run(&[
+        "eval",
+        "--suite",
+        "random",
+        "--worlds",
+        "40",
+        "--fleets",
+        "16,32",
+        "--maps",
+        "2",
+        "--methods",
+        "asy,alt,pibt",
+        "--policies",
+        "greedy",
+        "--out",
+        r,
+    ]);
+    run(&[
+        "eval",
+        "--suite",
+        "random",
+        "--worlds",
+        "40",
+        "--fleets",
+        "16",
+        "--maps",
+        "1",
+        "--methods",
+        "asy",
+        "--faults",
+        "25%",
+        "--out",
+        r,
+    ]);
+    for f in [
+        "random.csv",
+        "random.json",
+        "random.md",
+        "random-faults25.json",
+    ] {
+        assert!(random.join(f).is_file(), "{f} written");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(random.join("random.json")).unwrap())
+            .unwrap();
+    let rows = json["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 2 * 2 * 3, "fleets x maps x methods");
+    for row in rows {
+        assert_eq!(row["collisions"].as_u64(), Some(0), "{row}");
+        assert_eq!(row["kinematic"].as_u64(), Some(0), "{row}");
+    }
+    let faulty: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(random.join("random-faults25.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(faulty["faults_pct"].as_f64(), Some(25.0), "{faulty}");
+    assert!(
+        faulty["rows"][0]["fault_spells"].as_u64().is_some(),
+        "{faulty}"
+    );
+    let md = std::fs::read_to_string(random.join("random.md")).unwrap();
+    assert!(md.contains("| random:40:0.1 | 16 | asy |"), "{md}");
+
+    let docs = dir.join("docs");
+    let fonts = [
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    ];
+    if !fonts.iter().any(|f| Path::new(f).exists()) {
+        eprintln!("skipping the plot half: no TrueType font on this machine");
+        return;
+    }
+    run(&[
+        "plot",
+        "--in",
+        results.to_str().unwrap(),
+        "--out",
+        docs.to_str().unwrap(),
+    ]);
+    for f in [
+        "makespan_random_40.png",
+        "makespan_random_40.svg",
+        "latency_p99.png",
+        "results.md",
+    ] {
+        let p = docs.join(f);
+        assert!(
+            p.is_file() && p.metadata().unwrap().len() > 200,
+            "{f} drawn"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
