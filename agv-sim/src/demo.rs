@@ -174,6 +174,8 @@ pub struct SimHook {
     pub moved_while_held: u64,
     /// Which AGVs were held at the previous step.
     prev_held: Vec<bool>,
+    /// Per AGV: its motion this step was observed (kinematics checkable).
+    observed: Vec<bool>,
     /// AGVs that came back from a hold (lost driver, rejected element,
     /// driver behind at start): their unobserved transition is checked
     /// for collisions at the new place only, not for kinematics.
@@ -198,6 +200,7 @@ impl SimHook {
             arrived_at: vec![None; agents],
             moved_while_held: 0,
             prev_held: vec![false; agents],
+            observed: vec![true; agents],
             rejoins: 0,
             map,
             workload,
@@ -367,20 +370,24 @@ impl StepHook for SimHook {
             self.cur.extend_from_slice(view.states);
             let mut any_held = false;
             for i in 0..self.cur.len() {
+                self.observed[i] = true;
                 if self.prev_held[i] && !view.held[i] {
                     // Steps passed unseen since the last known state.
                     self.rejoins += 1;
                     self.prev[i] = self.cur[i];
+                    self.observed[i] = false;
                 }
                 if view.held[i] {
                     // Held at its last known place: a parked disc, still
-                    // checked for collisions with everybody else.
+                    // checked for collisions with everybody else, but its
+                    // motion is not observed (no kinematic rules).
                     any_held = true;
-                    self.cur[i].velocity = 0;
                     self.prev[i] = self.cur[i];
+                    self.observed[i] = false;
                 }
             }
-            self.monitor.check(&self.prev, &self.cur);
+            self.monitor
+                .check_observed(&self.prev, &self.cur, &self.observed);
             if any_held {
                 self.moved_while_held += view
                     .states
@@ -1047,6 +1054,9 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let (mut rss_start, mut rss_end, mut rss_at) = (None, Vec::new(), Instant::now());
+    // After a tenth of the run: lazily grown pools (guidance fields, task
+    // stations) have settled; growth after this point would be a leak.
+    let mut rss_warm: Option<Vec<Option<u64>>> = None;
     let status = loop {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok((run, line)) => {
@@ -1067,6 +1077,9 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
                 if rss_start.is_none() || rss_at.elapsed() > Duration::from_millis(500) {
                     rss_end = sample_rss(&kids);
                     rss_start.get_or_insert_with(|| rss_end.clone());
+                    if step >= a.steps / 10 {
+                        rss_warm.get_or_insert_with(|| rss_end.clone());
+                    }
                     rss_at = Instant::now();
                 }
                 match chaos.strike(step) {
@@ -1139,6 +1152,7 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
             "obstacle_hits_all_runs": totals[2],
             "off_map_all_runs": totals[3],
             "rss_start_kb": rss(rss_start.as_deref().unwrap_or_default()),
+            "rss_warm_kb": rss(rss_warm.as_deref().unwrap_or_default()),
             "rss_end_kb": rss(&rss_end),
             "ledger_kept": a.ledger.is_some(),
         }),

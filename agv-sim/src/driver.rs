@@ -491,6 +491,12 @@ impl<'a> Driver<'a> {
                     saved.step
                 );
                 states = saved.states;
+                // The fault layer restarts with the process and re-decides
+                // who is halted; a FAULT flag of the old layer would
+                // otherwise stick forever (nobody left to clear it).
+                for v in &mut states {
+                    v.flags &= !shm_types::state_flags::FAULT;
+                }
                 own = Some(saved.step);
                 report.resumed_from = Some(saved.step);
             }

@@ -287,6 +287,21 @@ impl SafetyMonitor {
 
     /// Checks the transition `prev` -> `next` (same AGVs, same order).
     pub fn check(&mut self, prev: &[AgvState], next: &[AgvState]) -> StepReport {
+        self.check_observed(prev, next, &[])
+    }
+
+    /// [`SafetyMonitor::check`] where `observed[i] == false` marks an AGV
+    /// whose motion during the step was not seen (its driver was lost, or
+    /// it just rejoined): it is still checked for collisions, obstacles and
+    /// the map along `prev[i] -> next[i]`, but not for the kinematic rules,
+    /// which need two consecutive observations. Missing entries count as
+    /// observed.
+    pub fn check_observed(
+        &mut self,
+        prev: &[AgvState],
+        next: &[AgvState],
+        observed: &[bool],
+    ) -> StepReport {
         let mut report = StepReport::default();
         let n = prev.len().min(next.len());
         if prev.len() != next.len() {
@@ -294,9 +309,11 @@ impl SafetyMonitor {
             report.push(single(step, ViolationKind::InputMismatch, NONE_ID));
         }
         self.segs.clear();
-        for (p, q) in prev[..n].iter().zip(&next[..n]) {
+        for (i, (p, q)) in prev[..n].iter().zip(&next[..n]).enumerate() {
             let seg = if p.agv_id == q.agv_id {
-                check_kinematics(p, q, &mut report);
+                if observed.get(i).copied().unwrap_or(true) {
+                    check_kinematics(p, q, &mut report);
+                }
                 Seg::of(p, q)
             } else {
                 report.push(single(q.step, ViolationKind::InputMismatch, q.agv_id));
