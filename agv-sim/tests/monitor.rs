@@ -333,3 +333,20 @@ fn correct_mode_driving_has_zero_violations() {
     let moved_far = end[2].last_node_id != map.id(8, 0).unwrap();
     assert!(moved_far || history.iter().any(|f| f[2].velocity == 5));
 }
+
+#[test]
+fn unobserved_motion_skips_kinematics_but_not_collisions() {
+    let mut m = SafetyMonitor::new(&free_map(), 2);
+    // AGV 1 "jumps" 30 cells at v = 0 (its driver was lost in between):
+    // a kinematic violation if observed, none if not.
+    let prev = [agv(1, 25, 25, 1, 0, 0), agv(2, 85, 85, 1, 0, 0)];
+    let next = [moved(&prev[0], 30, 0, 0), moved(&prev[1], 0, 0, 0)];
+    assert!(m.check(&prev, &next).counts.kinematic_violations > 0);
+    let r = m.check_observed(&prev, &next, &[false, true]);
+    assert_eq!(r.counts.kinematic_violations, 0);
+    assert!(r.is_clean());
+    // Unobserved is not unchecked: a parked disc 5 cells from another collides.
+    let close = [agv(1, 25, 25, 1, 0, 0), agv(2, 30, 25, 1, 0, 0)];
+    let r = m.check_observed(&close, &close, &[false, false]);
+    assert_eq!(r.counts.collisions, 1);
+}
