@@ -919,10 +919,12 @@ impl Launcher<'_> {
         let mut c = Command::new(&self.exe);
         c.arg("drive");
         self.common(&mut c);
-        c.arg("--driver")
-            .arg(d.to_string())
-            .arg("--vehicle-state")
-            .arg(self.files.vehicle_state(d));
+        c.arg("--driver").arg(d.to_string());
+        if a.kill_driver_every > 0 {
+            // Only a restarted driver needs its vehicles' last states; the
+            // file costs a write per HR-step.
+            c.arg("--vehicle-state").arg(self.files.vehicle_state(d));
+        }
         if let Some(f) = a.faults {
             c.arg("--faults").arg(f.to_string());
         }
