@@ -9,33 +9,18 @@
 //! and an adversarial policy. Without outstanding grants (`K = 0`) the same
 //! fleets do collide: the grants are what makes lateness safe.
 
+mod common;
+
 use agv_sim::faults::LateLink;
 use agv_sim::monitor::SafetyMonitor;
 use agv_sim::vehicle::{integrate, rest_state};
+use common::RandomPolicy;
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::random::{random_map, random_start_goals};
-use controller::observe::MacroAction;
-use controller::policy::{GreedyGuidancePolicy, MacroBatch, MacroPolicy};
+use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, AgvState, state_flags};
-
-/// Picks uniformly among all five actions, ignoring the mask.
-struct RandomPolicy(ChaCha8Rng);
-
-impl MacroPolicy for RandomPolicy {
-    fn name(&self) -> &str {
-        "random"
-    }
-    fn needs_observations(&self) -> bool {
-        false
-    }
-    fn decide(&mut self, _batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
-        for a in out {
-            *a = MacroAction::from_index(self.0.random_range(0..5));
-        }
-    }
-}
 
 struct Case {
     size: u32,

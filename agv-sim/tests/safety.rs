@@ -3,32 +3,18 @@
 //! adversarial policy that picks random actions (masked-out ones included);
 //! the safety monitor checks every HR-step and must count nothing.
 
+mod common;
+
 use agv_sim::monitor::SafetyMonitor;
 use agv_sim::vehicle::{integrate, rest_state};
+use common::RandomPolicy;
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::map::random::{random_map, random_start_goals};
 use controller::observe::MacroAction;
-use controller::policy::{GreedyGuidancePolicy, MacroBatch, MacroPolicy};
+use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, heading};
-
-/// Picks uniformly among all five actions, ignoring the mask.
-struct RandomPolicy(ChaCha8Rng);
-
-impl MacroPolicy for RandomPolicy {
-    fn name(&self) -> &str {
-        "random"
-    }
-    fn needs_observations(&self) -> bool {
-        false
-    }
-    fn decide(&mut self, _batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
-        for a in out {
-            *a = MacroAction::from_index(self.0.random_range(0..5));
-        }
-    }
-}
 
 struct Case {
     size: u32,

@@ -85,3 +85,26 @@ pub fn run_fleet(
     }
     history
 }
+
+/// An adversarial macro policy: picks uniformly among all five actions,
+/// ignoring the mask.
+pub struct RandomPolicy(pub rand_chacha::ChaCha8Rng);
+
+impl controller::policy::MacroPolicy for RandomPolicy {
+    fn name(&self) -> &str {
+        "random"
+    }
+    fn needs_observations(&self) -> bool {
+        false
+    }
+    fn decide(
+        &mut self,
+        _batch: &controller::policy::MacroBatch<'_>,
+        out: &mut [controller::observe::MacroAction],
+    ) {
+        use rand::Rng;
+        for a in out {
+            *a = controller::observe::MacroAction::from_index(self.0.random_range(0..5));
+        }
+    }
+}
