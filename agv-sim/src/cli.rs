@@ -1,6 +1,6 @@
 //! Command line of `agv-sim`.
 
-use crate::faults::{FaultConfig, parse_fraction};
+use crate::faults::{FaultConfig, check_tolerated, parse_fraction};
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario;
 use clap::{Args, Parser, Subcommand};
@@ -107,14 +107,7 @@ impl EvalArgs {
         let mut c = FaultConfig::with_fraction(parse_fraction(text)?, self.seed);
         c.late_steps = self.late;
         c.validate()?;
-        if self.late > self.command_latency {
-            return Err(format!(
-                "--late {} needs --command-latency >= {0} (now {}): the controller \
-                 must keep granted paths claimed as long as a vehicle may lag",
-                self.late, self.command_latency
-            )
-            .into());
-        }
+        check_tolerated(self.late, self.command_latency)?;
         Ok(Some(c))
     }
 }

@@ -104,15 +104,8 @@ pub struct ControlArgs {
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
     /// Late vehicles beyond what the controller is told to tolerate.
-    #[error(
-        "--late {late} needs --command-latency >= {late} (now {latency}): the controller must keep granted paths claimed as long as a vehicle may lag"
-    )]
-    Latency {
-        /// Vehicle lateness.
-        late: u32,
-        /// Controller tolerance.
-        latency: u32,
-    },
+    #[error(transparent)]
+    Latency(#[from] crate::faults::FaultError),
     /// Scenario.
     #[error("scenario: {0}")]
     Scenario(#[from] scenario::ScenarioError),
@@ -719,12 +712,7 @@ pub fn remove_run_files(prefix: &str) -> usize {
 
 /// Runs the multi-process demo.
 pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
-    if a.late > a.command_latency {
-        return Err(DemoError::Latency {
-            late: a.late,
-            latency: a.command_latency,
-        });
-    }
+    crate::faults::check_tolerated(a.late, a.command_latency)?;
     let prefix = a
         .prefix
         .clone()

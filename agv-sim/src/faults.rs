@@ -101,6 +101,28 @@ pub enum FaultError {
     /// Lateness beyond what the controller can be configured to tolerate.
     #[error("late vehicles lag {0} HR-steps; at most {MAX_LATE_STEPS} are supported")]
     Late(u32),
+    /// Vehicles lag more than the controller is told to tolerate.
+    #[error(
+        "--late {late} needs --command-latency >= {late} (now {latency}): the controller must keep granted paths claimed as long as a vehicle may lag"
+    )]
+    Untolerated {
+        /// Vehicle lateness, HR-steps.
+        late: u32,
+        /// The controller's `command_latency_steps`.
+        latency: u32,
+    },
+}
+
+/// Late vehicles are safe only when the controller keeps granted paths
+/// claimed at least as long as they lag.
+pub fn check_tolerated(late: u32, command_latency: u32) -> Result<(), FaultError> {
+    if late > command_latency {
+        return Err(FaultError::Untolerated {
+            late,
+            latency: command_latency,
+        });
+    }
+    Ok(())
 }
 
 /// Longest lateness of a late vehicle, HR-steps.
@@ -454,5 +476,15 @@ mod tests {
         assert!(c.validate().is_err());
         c = FaultConfig::with_fraction(2.0, 1);
         assert!(c.validate().is_err());
+        c = FaultConfig::with_fraction(0.1, 1);
+        c.late_steps = MAX_LATE_STEPS + 1;
+        assert_eq!(c.validate(), Err(FaultError::Late(MAX_LATE_STEPS + 1)));
+        assert_eq!(check_tolerated(2, 2), Ok(()));
+        let e = check_tolerated(3, 1).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("--late 3 needs --command-latency >= 3"),
+            "{e}"
+        );
     }
 }

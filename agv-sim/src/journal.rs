@@ -3,8 +3,8 @@
 //! process can be restarted without losing or duplicating a task.
 //!
 //! # Format
-//! One event per line, each ending in ` *` and the FNV-1a 32-bit checksum
-//! (8 hex digits) of the text before it:
+//! One event per line, each ending in ` *` and the CRC-32 (8 hex digits)
+//! of the text before it:
 //!
 //! ```text
 //! hirad-task-journal v1 agents=30 seed=1 workload=lifelong tasks=1000000 map=warehouse-a:g1 *1a2b3c4d
@@ -308,11 +308,9 @@ pub enum JournalError {
     },
 }
 
-/// FNV-1a, 32 bits: cheap detection of a garbled line.
+/// CRC-32: detection of a garbled line.
 fn checksum(s: &str) -> u32 {
-    s.bytes().fold(0x811c_9dc5u32, |h, b| {
-        (h ^ b as u32).wrapping_mul(0x0100_0193)
-    })
+    crc32fast::hash(s.as_bytes())
 }
 
 fn seal(body: &str) -> String {

@@ -14,10 +14,8 @@ mod common;
 use agv_sim::faults::LateLink;
 use agv_sim::monitor::SafetyMonitor;
 use agv_sim::vehicle::{integrate, rest_state};
-use common::RandomPolicy;
-use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::random::{random_map, random_start_goals};
-use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
+use common::random_fleet;
+use controller::dvc::{ControllerConfig, Scheduler};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, AgvState, state_flags};
@@ -41,29 +39,17 @@ struct Case {
 
 /// Runs one case; returns the collisions and other violations counted.
 fn run_case(c: &Case) -> u64 {
-    let map = random_map(c.size, c.density, c.seed).unwrap();
-    let agents = c.agents.min(map.free_count() / 2).max(1);
-    let Ok(pairs) = random_start_goals(&map, agents, c.seed) else {
-        return 0;
-    };
-    let policy: Box<dyn MacroPolicy> = if c.random_policy {
-        Box::new(RandomPolicy(ChaCha8Rng::seed_from_u64(c.seed)))
-    } else {
-        Box::new(GreedyGuidancePolicy::new())
-    };
     let config = ControllerConfig {
         scheduler: c.scheduler,
         command_latency_steps: c.tolerance,
         ..ControllerConfig::default()
     };
-    let mut ctl = Controller::builder(map.clone(), agents)
-        .config(config)
-        .policy(policy)
-        .build()
-        .unwrap();
-    for (i, p) in pairs.iter().enumerate() {
-        ctl.set_goal(i as u32, p.goal).unwrap();
-    }
+    let Some((map, mut ctl, pairs)) =
+        random_fleet(c.size, c.density, c.agents, c.seed, c.random_policy, config)
+    else {
+        return 0;
+    };
+    let agents = pairs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x1a7e);
     let lateness: Vec<u32> = (0..agents)
         .map(|_| rng.random_range(0..=c.max_late))

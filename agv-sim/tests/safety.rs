@@ -7,11 +7,9 @@ mod common;
 
 use agv_sim::monitor::SafetyMonitor;
 use agv_sim::vehicle::{integrate, rest_state};
-use common::RandomPolicy;
-use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::random::{random_map, random_start_goals};
+use common::random_fleet;
+use controller::dvc::{ControllerConfig, Scheduler};
 use controller::observe::MacroAction;
-use controller::policy::{GreedyGuidancePolicy, MacroPolicy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, heading};
@@ -28,30 +26,17 @@ struct Case {
 }
 
 fn run_case(c: &Case) {
-    let map = random_map(c.size, c.density, c.seed).unwrap();
-    let free = map.free_count();
-    let agents = c.agents.min(free / 2).max(1);
-    let Ok(pairs) = random_start_goals(&map, agents, c.seed) else {
-        return;
-    };
-    let policy: Box<dyn MacroPolicy> = if c.random_policy {
-        Box::new(RandomPolicy(ChaCha8Rng::seed_from_u64(c.seed)))
-    } else {
-        Box::new(GreedyGuidancePolicy::new())
-    };
     let config = ControllerConfig {
         scheduler: c.scheduler,
         passive_zones: c.passive_zones,
         ..ControllerConfig::default()
     };
-    let mut ctl = Controller::builder(map.clone(), agents)
-        .config(config)
-        .policy(policy)
-        .build()
-        .unwrap();
-    for (i, p) in pairs.iter().enumerate() {
-        ctl.set_goal(i as u32, p.goal).unwrap();
-    }
+    let Some((map, mut ctl, pairs)) =
+        random_fleet(c.size, c.density, c.agents, c.seed, c.random_policy, config)
+    else {
+        return;
+    };
+    let agents = pairs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x5eed);
     let mut states: Vec<_> = pairs
         .iter()

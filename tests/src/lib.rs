@@ -41,6 +41,28 @@ pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
     agv_sim::demo::run_files(prefix)
 }
 
+/// After every process of a run ended: no service, port or node file of the
+/// run may be left (killed processes' included: their peers or successors
+/// cleaned them up). iceoryx2 keeps one per-prefix `*.global_mgmt` file that
+/// no process removes; the demo removes it, here the test does, and then
+/// nothing of the prefix may remain.
+pub fn assert_clean(prefix: &str) {
+    let left: Vec<_> = leftovers(prefix)
+        .into_iter()
+        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+    agv_sim::demo::remove_run_files(prefix);
+    let left = leftovers(prefix);
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+/// Unsigned field `k` of a JSON report; panics naming the key if absent.
+pub fn u(r: &serde_json::Value, k: &str) -> u64 {
+    r[k].as_u64()
+        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
+}
+
 /// A child process that is killed and reaped when dropped.
 pub struct Proc {
     /// What it is, for messages.

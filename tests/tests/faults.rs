@@ -8,7 +8,7 @@
 //! iceoryx2 prefix and checks that nothing of it is left behind. Needs the
 //! binaries: `cargo build --release --workspace --bins`.
 
-use hirad_tests::{Lines, Proc, bin, leftovers, run_args, unique_prefix};
+use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
 use serde_json::Value;
 use std::sync::OnceLock;
 use std::time::Duration;
@@ -18,11 +18,6 @@ const AGENTS: usize = 24;
 const DRIVERS: u32 = 2;
 const SEED: u64 = 3;
 const REPORT_WAIT: Duration = Duration::from_secs(180);
-
-fn u(r: &Value, k: &str) -> u64 {
-    r[k].as_u64()
-        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
-}
 
 /// Sum of `k` over the drivers' summaries.
 fn sum(drivers: &[Value], k: &str) -> u64 {
@@ -60,19 +55,6 @@ fn finish(p: &mut Proc, lines: &Lines) -> Value {
         .unwrap_or_else(|| panic!("{} exits", p.name));
     assert!(status.success(), "{} failed: {status}", p.name);
     r
-}
-
-/// After every process ended: nothing of the prefix may be left (see
-/// `assert_clean` in multiprocess.rs; the `*.global_mgmt` file is removed
-/// here, as the demo does).
-fn assert_clean(prefix: &str) {
-    let left: Vec<_> = leftovers(prefix)
-        .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
-    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
-    agv_sim::demo::remove_run_files(prefix);
-    assert!(leftovers(prefix).is_empty());
 }
 
 /// Controller report and driver summaries of one run in which driver `d`

@@ -5,15 +5,10 @@
 //! /tmp/iceoryx2 afterwards. Needs the binaries built first:
 //! `cargo build --release --workspace --bins && cargo test --release -p hirad-tests`.
 
-use hirad_tests::{Lines, Proc, bin, leftovers, run_args, unique_prefix};
+use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
 use std::time::Duration;
 
 const MAP: &str = "random:20:0.1";
-
-fn u(r: &serde_json::Value, k: &str) -> u64 {
-    r[k].as_u64()
-        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
-}
 
 fn control(prefix: &str, agents: usize, drivers: u32, extra: &[&str]) -> (Proc, Lines) {
     let mut args = vec!["control".to_string()];
@@ -30,22 +25,6 @@ fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> 
     args.extend(["--driver".to_string(), d.to_string()]);
     args.extend(extra.iter().map(|s| s.to_string()));
     Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
-}
-
-/// After every process of the run ended: no service, port or node file of
-/// the run may be left (the SIGKILLed driver's included: the controller
-/// cleaned it up). iceoryx2 keeps one per-prefix `*.global_mgmt` file that no
-/// process removes; the demo removes it, here the test does, and then
-/// nothing of the prefix may remain.
-fn assert_clean(prefix: &str) {
-    let left: Vec<_> = leftovers(prefix)
-        .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
-    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
-    agv_sim::demo::remove_run_files(prefix);
-    let left = leftovers(prefix);
-    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
 
 #[test]

@@ -6,7 +6,7 @@
 //! first: `cargo build --release --workspace --bins`.
 
 use agv_sim::journal::{self, JournalEvent};
-use hirad_tests::{Lines, Proc, bin, leftovers, run_args, unique_prefix};
+use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -15,11 +15,6 @@ const MAP: &str = "warehouse-a:g1";
 const AGENTS: usize = 24;
 const DRIVERS: u32 = 2;
 const SEED: u64 = 3;
-
-fn u(r: &serde_json::Value, k: &str) -> u64 {
-    r[k].as_u64()
-        .unwrap_or_else(|| panic!("report lacks {k}: {r}"))
-}
 
 fn temp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(unique_prefix(tag));
@@ -109,18 +104,6 @@ fn journaled_completions(path: &Path, n: usize, timeout: Duration) -> bool {
         std::thread::sleep(Duration::from_millis(5));
     }
     false
-}
-
-/// Same as multiprocess.rs: nothing of the prefix may be left (the
-/// killed controller's node included: its successor cleaned it up).
-fn assert_clean(prefix: &str) {
-    let left: Vec<_> = leftovers(prefix)
-        .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
-    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
-    agv_sim::demo::remove_run_files(prefix);
-    assert!(leftovers(prefix).is_empty());
 }
 
 /// The journal's own account, checked event by event: every id issued

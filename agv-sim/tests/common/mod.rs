@@ -108,3 +108,39 @@ impl controller::policy::MacroPolicy for RandomPolicy {
         }
     }
 }
+
+/// A seeded random world of `size` x `size` at `density`, up to `agents`
+/// AGVs (at most half the free grids) with distinct start/goal pairs, and a
+/// controller with every goal set, routed by the heuristic or by
+/// [`RandomPolicy`]. None when the world has no room for the pairs.
+pub fn random_fleet(
+    size: u32,
+    density: f64,
+    agents: usize,
+    seed: u64,
+    random_policy: bool,
+    config: controller::dvc::ControllerConfig,
+) -> Option<(
+    CoarseMap,
+    controller::dvc::Controller,
+    Vec<controller::map::StartGoal>,
+)> {
+    use rand::SeedableRng;
+    let map = controller::map::random::random_map(size, density, seed).unwrap();
+    let agents = agents.min(map.free_count() / 2).max(1);
+    let pairs = controller::map::random::random_start_goals(&map, agents, seed).ok()?;
+    let policy: Box<dyn controller::policy::MacroPolicy> = if random_policy {
+        Box::new(RandomPolicy(rand_chacha::ChaCha8Rng::seed_from_u64(seed)))
+    } else {
+        Box::new(controller::policy::GreedyGuidancePolicy::new())
+    };
+    let mut ctl = controller::dvc::Controller::builder(map.clone(), agents)
+        .config(config)
+        .policy(policy)
+        .build()
+        .unwrap();
+    for (i, p) in pairs.iter().enumerate() {
+        ctl.set_goal(i as u32, p.goal).unwrap();
+    }
+    Some((map, ctl, pairs))
+}

@@ -312,3 +312,22 @@ pub fn operator_cli(a: &OperatorArgs) -> Result<(), OperatorCliError> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn operator_cli_refuses_a_bad_timeout_before_connecting() {
+        for timeout in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let a = OperatorArgs {
+                prefix: "hirad_t_none_".into(),
+                timeout,
+                action: OperatorAction::PauseAll,
+            };
+            let e = operator_cli(&a).unwrap_err();
+            assert!(matches!(e, OperatorCliError::Timeout(_)), "{e}");
+            assert!(e.to_string().contains("--timeout"), "{e}");
+        }
+    }
+}
