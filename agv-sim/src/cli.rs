@@ -1,13 +1,13 @@
 //! Command line of `agv-sim`.
 
-use crate::faults::{FaultConfig, check_tolerated, parse_fraction};
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario;
+use agv_driver::faults::{FaultConfig, check_tolerated, parse_fraction};
 use clap::{Args, Parser, Subcommand};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::spec::MapSpec;
 use controller::policy::fallback::FALLBACK_AFTER;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
+use hr_model::map::spec::MapSpec;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -26,7 +26,7 @@ enum Command {
     /// Write a self-contained HTML viewer for a replay file.
     View(crate::viewer::ViewArgs),
     /// Vehicle-driver process of the multi-process loop (iceoryx2).
-    Drive(crate::driver::DriveArgs),
+    Drive(agv_driver::driver::DriveArgs),
     /// Controller process of the multi-process loop, with tasks and monitor.
     Control(crate::demo::ControlArgs),
     /// Multi-process demo: controller + driver processes over iceoryx2.
@@ -153,7 +153,7 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Eval(a) => eval(&a.args, a.record.as_deref()),
         Command::Plot(a) => crate::plot::plot_main(&a),
         Command::View(a) => crate::viewer::view_main(&a),
-        Command::Drive(a) => crate::driver::drive_main(&a).map_err(Into::into),
+        Command::Drive(a) => agv_driver::driver::drive_main(&a).map_err(Into::into),
         Command::Control(a) => crate::demo::control_main(&a).map_err(Into::into),
         Command::Demo(a) => crate::demo::demo_main(&a).map_err(Into::into),
         Command::EvalPolicy(a) => crate::policy_eval::eval_policy_main(&a),

@@ -1,7 +1,7 @@
 //! The multi-process demo and its controller process.
 //!
 //! - `agv-sim control`: the controller process of a simulated run. It is
-//!   the library loop [`controller::runtime::run`] with a [`SimHook`] that
+//!   the library loop [`hirad_runtime::run`] with a [`SimHook`] that
 //!   owns the scenario's task source (lifelong warehouse stream or one-shot
 //!   goals), dispatches goals exactly like the in-process
 //!   [`crate::runner::Episode`] (one HR-step later: the hook runs after the
@@ -38,9 +38,9 @@ use crate::monitor::SafetyMonitor;
 use crate::scenario::{self, Workload};
 use crate::tasks::{Arrival, TaskSource};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::CoarseMap;
-use controller::map::spec::MapSpec;
-use controller::runtime::{self, Clock, Flow, HookError, RuntimeConfig, StepHook, StepView};
+use hirad_runtime::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView};
+use hr_model::map::CoarseMap;
+use hr_model::map::spec::MapSpec;
 use shm_types::AgvState;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -105,19 +105,19 @@ pub struct ControlArgs {
 pub enum DemoError {
     /// Late vehicles beyond what the controller is told to tolerate.
     #[error(transparent)]
-    Latency(#[from] crate::faults::FaultError),
+    Latency(#[from] agv_driver::faults::FaultError),
     /// Scenario.
     #[error("scenario: {0}")]
     Scenario(#[from] scenario::ScenarioError),
     /// Run configuration.
     #[error(transparent)]
-    Config(#[from] runtime::RuntimeConfigError),
+    Config(#[from] hirad_runtime::RuntimeConfigError),
     /// Controller construction.
     #[error(transparent)]
     Build(#[from] controller::dvc::BuildError),
     /// The real-time loop.
     #[error(transparent)]
-    Run(#[from] runtime::RunError),
+    Run(#[from] hirad_runtime::RunError),
     /// The macro policy could not be loaded.
     #[error("macro policy: {0}")]
     Policy(String),
@@ -137,7 +137,7 @@ pub enum DemoError {
     Controller(String),
     /// Ports for signal handling could not be opened.
     #[error(transparent)]
-    Open(#[from] runtime::ports::OpenError),
+    Open(#[from] shm_types::link::OpenError),
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; every started process was stopped")]
     Interrupted,
@@ -454,7 +454,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, DemoError> {
         hook = hook.with_journal(path, &header)?;
     }
     let t0 = Instant::now();
-    let run = runtime::run(&cfg, &mut ctl, &mut hook);
+    let run = hirad_runtime::run(&cfg, &mut ctl, &mut hook);
     // Drained and fsynced even if the run failed.
     let journal = hook.finish_journal();
     let r = run?;
@@ -592,7 +592,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub kill_driver_every: u64,
     /// Faulty AGVs per driver, `10%` or `0.1` (passed to every driver).
-    #[arg(long, value_parser = crate::faults::parse_fraction)]
+    #[arg(long, value_parser = agv_driver::faults::parse_fraction)]
     pub faults: Option<f64>,
     /// With --faults: late vehicles execute commands K HR-steps late.
     #[arg(long, default_value_t = 0, value_name = "K")]
@@ -712,7 +712,7 @@ pub fn remove_run_files(prefix: &str) -> usize {
 
 /// Runs the multi-process demo.
 pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
-    crate::faults::check_tolerated(a.late, a.command_latency)?;
+    agv_driver::faults::check_tolerated(a.late, a.command_latency)?;
     let prefix = a
         .prefix
         .clone()
@@ -865,7 +865,7 @@ impl Launcher<'_> {
     fn common(&self, c: &mut Command) {
         let a = self.a;
         c.arg("--prefix")
-            .arg(&self.cfg.prefix)
+            .arg(&self.cfg.link.prefix)
             .arg("--map")
             .arg(a.map.to_string())
             .arg("--agents")
@@ -998,7 +998,7 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig) -> Result<ExitCode, DemoError> {
         source,
     })?;
     // A node of our own only for SIGINT/SIGTERM handling while we wait.
-    let signals = runtime::ports::open_node(cfg, "hirad-demo")?;
+    let signals = shm_types::link::open_node(&cfg.link, "hirad-demo")?;
     let files = DemoFiles::new(a)?;
     let mut every = a.steps / 200;
     for n in [a.kill_controller_every, a.kill_driver_every] {

@@ -70,7 +70,7 @@
 //! likewise ends journaling and is reported; the fleet keeps running.
 
 use crate::tasks::{Arrival, Task, TaskSource};
-use controller::map::GridId;
+use hr_model::map::GridId;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};

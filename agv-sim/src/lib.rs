@@ -2,22 +2,20 @@
 //! Modeling" and "Micro Velocity-Control Layer"; lifelong warehouse tasks
 //! of "Warehouse Lifelong Task Testing").
 //!
-//! - [`vehicle`]: the vehicle integrator, one AGV advancing one HR-step under
-//!   its own physics, watchdog and claim limit.
 //! - [`monitor`]: the safety monitor, checking every HR-step transition of the
 //!   whole fleet for collisions (including swaps within a step), obstacle and
 //!   map-boundary violations, and kinematic violations.
 //! - [`tasks`]: task sources, one-shot (start, goal) scenarios and the
 //!   lifelong pick-up -> drop-off stream with an auditable ledger.
-//! - [`driver`], [`demo`]: vehicle-driver and controller processes over
-//!   iceoryx2, and the multi-process demo.
+//! - [`demo`]: the controller process with tasks and monitor, and the
+//!   multi-process demo.
+//!
+//! Vehicles (integrator, faults, the driver process) are [`agv_driver`].
 #![warn(missing_docs)]
 
 pub mod baselines;
 pub mod cli;
 pub mod demo;
-pub mod driver;
-pub mod faults;
 pub mod journal;
 pub mod monitor;
 pub mod plot;
@@ -28,5 +26,4 @@ pub mod runner;
 pub mod scenario;
 pub mod suite;
 pub mod tasks;
-pub mod vehicle;
 pub mod viewer;

@@ -16,7 +16,7 @@
 //! or more than [`MAX_VELOCITY`] cells along an axis) fall back to testing
 //! against the whole fleet.
 
-use controller::map::{CoarseMap, Dir};
+use hr_model::map::{CoarseMap, Dir};
 use shm_types::{AgvState, HR_RESOLUTION, MAX_VELOCITY, NONE_ID};
 
 /// Violation records kept per step; counts are exact beyond that.

@@ -7,9 +7,9 @@
 use crate::cli::{EvalArgs, PolicyName, run_eval};
 use clap::Args;
 use controller::dvc::{ControllerConfig, Scheduler};
-use controller::map::spec::MapSpec;
 use controller::policy::LearnedPolicy;
 use controller::policy::learned::eval::single_agent_success;
+use hr_model::map::spec::MapSpec;
 use std::process::ExitCode;
 
 /// Options of `agv-sim eval-policy`.

@@ -32,7 +32,7 @@ mod writer;
 pub use reader::{AgvSample, FrameMeta, Replay};
 pub use writer::{OnFull, PushError, RecorderConfig, ReplaySink, ReplaySummary};
 
-use controller::map::CoarseMap;
+use hr_model::map::CoarseMap;
 use std::path::PathBuf;
 
 /// First bytes of every replay file.

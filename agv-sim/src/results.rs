@@ -4,7 +4,7 @@
 //! HR-steps).
 
 use crate::runner::EpisodeReport;
-use controller::map::spec::MapSpec;
+use hr_model::map::spec::MapSpec;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

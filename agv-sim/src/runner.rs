@@ -8,17 +8,17 @@
 //!
 //! The fleet controller is anything implementing [`FleetControl`] (HiRAD's
 //! [`Controller`], or the PIBT baseline of "Random Map Testing"); an
-//! optional fault layer ([`crate::faults`], the paper's OHSMD-10% setting)
+//! optional fault layer ([`agv_driver::faults`], the paper's OHSMD-10% setting)
 //! sits between command and vehicle integration.
 
-use crate::faults::{FaultConfig, FaultLayer};
 use crate::monitor::{Counts, SafetyMonitor};
 use crate::replay::{ReplayEvent, ReplaySink, event_kind};
 use crate::tasks::{Arrival, TaskError, TaskSource};
-use crate::vehicle::{integrate, rest_state};
+use agv_driver::faults::{FaultConfig, FaultLayer};
+use agv_driver::vehicle::{integrate, rest_state};
 use controller::dvc::{Controller, GoalError, StepError, StepStats};
-use controller::map::{CoarseMap, GridId};
 use hdrhistogram::Histogram;
+use hr_model::map::{CoarseMap, GridId};
 use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, heading};
 use std::time::Instant;
 
@@ -149,7 +149,7 @@ pub struct EpisodeReport {
     /// True when every task finished (or every AGV arrived) before a limit.
     pub finished: bool,
     /// What the fault layer did (all zero without one).
-    pub faults: crate::faults::FaultStats,
+    pub faults: agv_driver::faults::FaultStats,
 }
 
 /// One lockstep simulation of a fleet.

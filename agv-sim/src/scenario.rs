@@ -4,12 +4,9 @@
 //! MovingAI map with its scenario (the first N agents).
 
 use crate::tasks::{LifelongConfig, LifelongTasks, OneShotTasks, TaskError, TaskSource};
-use controller::map::spec::MapSpec;
-use controller::map::warehouse::warehouse_a;
-use controller::map::{CoarseMap, GridId, MapError, load_scenario, random::random_start_goals};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
-use rand_chacha::ChaCha8Rng;
+use hr_model::map::spec::MapSpec;
+use hr_model::map::{CoarseMap, GridId};
+use hr_model::placement::{Fleet, Placement, PlacementError, place};
 use std::path::Path;
 
 /// A workload's task source.
@@ -49,35 +46,12 @@ pub struct Scenario {
 /// Errors building a scenario.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    /// The map or scenario file is bad.
+    /// The map, its scenario or the fleet size is unusable.
     #[error(transparent)]
-    Map(#[from] MapError),
+    Placement(#[from] PlacementError),
     /// Task points are bad.
     #[error(transparent)]
     Task(#[from] TaskError),
-    /// A .map file needs its .scen.
-    #[error("map file {0} needs a scenario: pass --scen FILE")]
-    NoScenario(String),
-    /// The scenario is too short.
-    #[error("scenario {file} has {have} agents, {want} requested")]
-    TooFewAgents {
-        /// The file.
-        file: String,
-        /// Pairs in it.
-        have: usize,
-        /// Agents asked for.
-        want: usize,
-    },
-    /// The warehouse cannot hold the fleet.
-    #[error("warehouse {map} has {free} free start grids, {want} AGVs requested")]
-    TooManyAgents {
-        /// The map.
-        map: String,
-        /// Free grids available.
-        free: usize,
-        /// AGVs asked for.
-        want: usize,
-    },
 }
 
 /// Builds the scenario for `spec` with `agents` AGVs.
@@ -88,79 +62,32 @@ pub fn build(
     seed: u64,
     lifelong_tasks: u32,
 ) -> Result<Scenario, ScenarioError> {
-    match spec {
-        MapSpec::Random { .. } => {
-            let map = spec.build(seed)?;
-            let pairs = random_start_goals(&map, agents, seed)?;
-            one_shot(map, pairs.iter().map(|p| (p.start, p.goal)))
+    let Placement { map, fleet } = place(spec, scen, agents, seed)?;
+    match fleet {
+        Fleet::OneShot(pairs) => {
+            let tasks = OneShotTasks::new(&map, pairs.iter().map(|p| (p.start, p.goal)))?;
+            let starts = tasks.starts().to_vec();
+            Ok(Scenario {
+                map,
+                starts,
+                workload: Workload::OneShot(tasks),
+            })
         }
-        MapSpec::File(path) => {
-            let map = spec.build(seed)?;
-            let scen = scen.ok_or_else(|| ScenarioError::NoScenario(path.display().to_string()))?;
-            let pairs = load_scenario(scen, &map)?;
-            if pairs.len() < agents {
-                return Err(ScenarioError::TooFewAgents {
-                    file: scen.display().to_string(),
-                    have: pairs.len(),
-                    want: agents,
-                });
-            }
-            one_shot(map, pairs[..agents].iter().map(|p| (p.start, p.goal)))
-        }
-        MapSpec::WarehouseA(size) => {
-            let layout = warehouse_a(*size);
-            let starts = warehouse_starts(&layout.map, agents, seed)?;
+        Fleet::Lifelong {
+            starts,
+            pickups,
+            dropoffs,
+        } => {
             let config = LifelongConfig {
                 total_tasks: lifelong_tasks,
                 seed,
             };
-            let tasks = LifelongTasks::new(
-                &layout.map,
-                &layout.pickups,
-                &layout.dropoffs,
-                agents,
-                config,
-            )?;
+            let tasks = LifelongTasks::new(&map, &pickups, &dropoffs, agents, config)?;
             Ok(Scenario {
-                map: layout.map,
+                map,
                 starts,
                 workload: Workload::Lifelong(tasks),
             })
         }
     }
-}
-
-fn one_shot(
-    map: CoarseMap,
-    pairs: impl Iterator<Item = (GridId, GridId)>,
-) -> Result<Scenario, ScenarioError> {
-    let tasks = OneShotTasks::new(&map, pairs)?;
-    let starts = tasks.starts().to_vec();
-    Ok(Scenario {
-        map,
-        starts,
-        workload: Workload::OneShot(tasks),
-    })
-}
-
-/// Distinct random free grids off the station rows (top and bottom), seeded.
-fn warehouse_starts(
-    map: &CoarseMap,
-    agents: usize,
-    seed: u64,
-) -> Result<Vec<GridId>, ScenarioError> {
-    let rows = 1..map.height() as i32 - 1;
-    let mut free: Vec<GridId> = (0..map.len() as GridId)
-        .filter(|&g| !map.is_blocked(g) && rows.contains(&map.row_col(g).0))
-        .collect();
-    if free.len() < agents {
-        return Err(ScenarioError::TooManyAgents {
-            map: map.name().to_string(),
-            free: free.len(),
-            want: agents,
-        });
-    }
-    free.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
-    free.truncate(agents);
-    Ok(free)
 }

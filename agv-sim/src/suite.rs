@@ -8,14 +8,14 @@
 
 use crate::baselines::PibtFleet;
 use crate::cli::{EvalArgs, PolicyName};
-use crate::faults::{FaultConfig, parse_fraction};
 use crate::results::{Row, SuiteOutput};
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport, FleetControl};
 use crate::scenario::{self, Scenario};
+use agv_driver::faults::{FaultConfig, parse_fraction};
 use clap::Args;
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::spec::MapSpec;
-use controller::map::warehouse::WarehouseSize;
+use hr_model::map::spec::MapSpec;
+use hr_model::map::warehouse::WarehouseSize;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;

@@ -8,7 +8,7 @@
 //! source through [`TaskSource`]: `assign` when an AGV is free, `target` for
 //! the grid it should head to, `arrive` when it comes to rest on a grid.
 
-use controller::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, GridId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;

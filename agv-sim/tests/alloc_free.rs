@@ -5,7 +5,7 @@
 use agv_sim::runner::Episode;
 use agv_sim::scenario;
 use controller::dvc::{Controller, Scheduler};
-use controller::map::spec::MapSpec;
+use hr_model::map::spec::MapSpec;
 use shm_types::AgvCommand;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

@@ -3,9 +3,9 @@
 //! mutated bytes must give an error naming the file (and line where there
 //! is one), or a clean recovery; never a panic.
 
-use agv_sim::driver::state_file::{RunIdentity, StateFile};
+use agv_driver::state_file::{RunIdentity, StateFile};
 use agv_sim::journal;
-use controller::map::CoarseMap;
+use hr_model::map::CoarseMap;
 use proptest::prelude::*;
 use std::path::PathBuf;
 

@@ -11,9 +11,9 @@
 
 mod common;
 
-use agv_sim::faults::LateLink;
+use agv_driver::faults::LateLink;
+use agv_driver::vehicle::{integrate, rest_state};
 use agv_sim::monitor::SafetyMonitor;
-use agv_sim::vehicle::{integrate, rest_state};
 use common::random_fleet;
 use controller::dvc::{ControllerConfig, Scheduler};
 use rand::{Rng, SeedableRng};

@@ -6,11 +6,11 @@
 
 mod common;
 
+use agv_driver::vehicle::rest_state;
 use agv_sim::monitor::{SafetyMonitor, ViolationKind};
-use agv_sim::vehicle::rest_state;
 use common::{Scripted, run_fleet};
-use controller::map::{CoarseMap, Dir};
-use controller::velocity_modes::ModeChoice;
+use hr_model::map::{CoarseMap, Dir};
+use hr_model::velocity_modes::ModeChoice;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvState, heading};

@@ -5,7 +5,7 @@
 use agv_sim::runner::Episode;
 use agv_sim::scenario;
 use controller::dvc::{Controller, OperatorError};
-use controller::map::spec::MapSpec;
+use hr_model::map::spec::MapSpec;
 use shm_types::MAX_VELOCITY;
 
 fn episode_parts(agents: usize) -> (scenario::Scenario, Controller) {

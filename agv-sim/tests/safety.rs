@@ -5,8 +5,8 @@
 
 mod common;
 
+use agv_driver::vehicle::{integrate, rest_state};
 use agv_sim::monitor::SafetyMonitor;
-use agv_sim::vehicle::{integrate, rest_state};
 use common::random_fleet;
 use controller::dvc::{ControllerConfig, Scheduler};
 use controller::observe::MacroAction;

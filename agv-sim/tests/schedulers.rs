@@ -2,9 +2,9 @@
 //! priority, pruned inference) are two implementations of the same decision
 //! rule: with a stateless policy they must command exactly the same motion.
 
-use agv_sim::vehicle::{integrate, rest_state};
+use agv_driver::vehicle::{integrate, rest_state};
 use controller::dvc::{Controller, Scheduler};
-use controller::map::random::{random_map, random_start_goals};
+use hr_model::map::random::{random_map, random_start_goals};
 use shm_types::{AgvCommand, heading};
 
 fn lockstep_equal(size: u32, density: f64, agents: usize, seed: u64, steps: u64) {

@@ -3,7 +3,7 @@
 //! (`issued == completed + in_progress`) under any completion order.
 
 use agv_sim::tasks::{Arrival, LifelongConfig, LifelongTasks, OneShotTasks, TaskError, TaskSource};
-use controller::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, GridId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashSet;

@@ -1,14 +1,14 @@
-//! Tests of the vehicle integrator (agv_sim::vehicle): profile following,
+//! Tests of the vehicle integrator (agv_driver::vehicle): profile following,
 //! watchdog braking, refused turns, physics clamps, the claim limit, and a
 //! property test that arbitrary commands never break the vehicle's physics.
 
 mod common;
 
+use agv_driver::vehicle::{integrate, rest_state};
 use agv_sim::monitor::{SafetyMonitor, ViolationKind};
-use agv_sim::vehicle::{integrate, rest_state};
 use common::{Scripted, run_fleet};
-use controller::map::{CoarseMap, Dir, GridId};
-use controller::velocity_modes::{MVX, MXX, ModeChoice, Motion, VelocityMode, min_stop_distance};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::velocity_modes::{MVX, MXX, ModeChoice, Motion, VelocityMode, min_stop_distance};
 use proptest::prelude::*;
 use shm_types::{
     AgvCommand, AgvState, NONE_ID, command_flags, heading, state_flags, velocity_mode,

@@ -5,8 +5,8 @@
 use agv_sim::runner::Episode;
 use agv_sim::scenario::{self, Scenario};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::map::spec::MapSpec;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
+use hr_model::map::spec::MapSpec;
 use shm_types::{AgvCommand, AgvState};
 
 /// Which macro policy a benchmark runs.

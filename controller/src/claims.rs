@@ -8,8 +8,8 @@
 //! any instant of any HR-step, whatever the macro policy decides. This is the
 //! hard layer under the paper's exclusion zones and priorities.
 
-use crate::map::{CoarseMap, GridId};
-use crate::validate::AgvView;
+use hr_model::map::{CoarseMap, GridId};
+use hr_model::view::AgvView;
 use shm_types::{AgvState, HR_RESOLUTION, NONE_ID};
 
 /// Owner of every grid for one HR-step, flat by grid id.
@@ -121,8 +121,8 @@ impl ClaimTable {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::Dir;
-    use crate::velocity_modes::{Motion, VelocityMode};
+    use hr_model::map::Dir;
+    use hr_model::velocity_modes::{Motion, VelocityMode};
 
     #[test]
     fn spans_claim_to_the_stop_grid_and_detect_overlap() {

@@ -6,7 +6,7 @@
 
 use crate::claims::ClaimTable;
 use crate::guidance::GuidanceFields;
-use crate::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 use shm_types::NONE_ID;
 
 /// A blocked AGV's claim on a resting AGV's grid: how long it has waited

@@ -10,7 +10,7 @@
 //! Zones are soft: they make lower-priority AGVs slow down early. Hard safety
 //! comes from exclusive grid claims ([`crate::claims`]).
 
-use crate::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Grids of one exclusion zone (off-map and obstacle grids left out).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

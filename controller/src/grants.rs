@@ -22,8 +22,8 @@
 //!
 //! `depth = ControllerConfig::command_latency_steps`.
 
-use crate::map::{CoarseMap, Dir, GridId};
-use crate::validate::{AgvView, grid_ahead};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::view::AgvView;
 
 /// Most grids on one command's path: a stopping span of up to 3 grids
 /// beyond the current one plus the 2 requested.
@@ -80,7 +80,7 @@ impl GrantLog {
     ) {
         let mut p = Path::EMPTY;
         for k in 0..MAX_PATH as u32 {
-            let Some(g) = grid_ahead(map, v.rear, heading, k) else {
+            let Some(g) = map.grid_ahead(v.rear, heading, k) else {
                 break;
             };
             p.grids[p.len as usize] = g;
@@ -113,7 +113,7 @@ impl GrantLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::velocity_modes::Motion;
+    use hr_model::velocity_modes::Motion;
 
     fn at(rear: GridId) -> AgvView {
         AgvView {

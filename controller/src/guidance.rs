@@ -5,7 +5,7 @@
 //! A field is computed (BFS over the static map, allocation free) when a goal
 //! is first acquired; goals without a field fall back to Manhattan distance.
 
-use crate::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, GridId};
 
 const NO_SLOT: u32 = u32::MAX;
 

@@ -1,13 +1,11 @@
-//! HiRAD fleet controller.
+//! HiRAD decision core: states of one HR-step in, commands for the next
+//! out. The HR model it reads (maps, velocity modes, decoded states) is
+//! [`hr_model`]; the real-time loop around it is `hirad-runtime`.
 //!
-//! Data flows one way: AGV states in, commands out. The pieces, each named
-//! after the paper's concept:
-//! - [`map`]: coarse map M and HR-Map M_c, loaders and generators.
-//! - [`velocity_modes`]: the Mvx, Mvv, Mvz, Mxx profiles.
-//! - [`validate`]: incoming states checked and decoded.
+//! The pieces, each named after the paper's concept:
 //! - [`claims`]: exclusive grid claims, the safety invariant.
 //! - [`grants`]: outstanding grants, tolerance of late commands.
-//! - [`exclusion`]: exclusion zones and potential collisions.
+//! - [`exclusion`]: exclusion zones, potential collisions, the grid index.
 //! - [`priority`]: velocity, obstacle awareness, local flexibility.
 //! - [`micro`]: velocity-mode selection and active deceleration.
 //! - [`observe`]: macro observations (W, u) and action masks.
@@ -15,7 +13,6 @@
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`deadlock`]: aging, yielding.
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
-//! - [`runtime`]: the real-time loop over iceoryx2 with driver processes.
 #![warn(missing_docs)]
 
 pub mod claims;
@@ -24,14 +21,7 @@ pub mod dvc;
 pub mod exclusion;
 pub mod grants;
 pub mod guidance;
-pub mod map;
 pub mod micro;
 pub mod observe;
 pub mod policy;
 pub mod priority;
-pub mod runtime;
-pub mod validate;
-pub mod velocity_modes;
-
-#[cfg(feature = "train")]
-pub mod train;

@@ -8,7 +8,7 @@
 //! it. With exact (BFS) distances on a 4-connected grid adjacent grids differ
 //! by exactly one, so "not closer" and the paper's "d_xx > d_x" coincide.
 
-use crate::velocity_modes::ModeChoice;
+use hr_model::velocity_modes::ModeChoice;
 
 /// Goal distances along the AGV's heading: `d[0]` its grid, `d[k]` the k-th
 /// grid ahead (`u32::MAX` off the map, blocked or unreachable).

@@ -11,7 +11,7 @@
 //! u = (dx / d, dy / d, min(d, 128) / 128) with dx = goal column - column,
 //! dy = goal row - row and d their Euclidean length (u = 0 at the goal).
 
-use crate::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Window side b.
 pub const WINDOW: usize = 11;

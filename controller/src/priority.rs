@@ -8,7 +8,7 @@
 //! counts come from a summed-area table of the occupancy grid (static
 //! obstacles, off-map, AGV-held grids) rebuilt once per HR-step.
 
-use crate::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, GridId};
 
 /// Half-widths of the windows compared, outermost (the observation window,
 /// b = 11) first.

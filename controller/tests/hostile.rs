@@ -3,8 +3,8 @@
 //! input) and never panic; the controller keeps commanding the healthy AGVs.
 
 use controller::dvc::Controller;
-use controller::map::{CoarseMap, parse_map, parse_scenario};
-use controller::validate::{StateFault, decode};
+use hr_model::map::{CoarseMap, parse_map, parse_scenario};
+use hr_model::validate::{StateFault, decode};
 use proptest::prelude::*;
 use shm_types::{AgvCommand, AgvState, command_flags, state_flags};
 
@@ -182,8 +182,8 @@ fn wrong_fleet_size_is_an_error_not_a_panic() {
 /// Any bytes at all as a state frame (header + elements): the runtime's
 /// frame checks accept it or name the fault; never a panic.
 mod frames {
-    use controller::runtime::frames::{check_element, check_header};
     use proptest::prelude::*;
+    use shm_types::link::frames::{check_element, check_header};
     use shm_types::{AgvState, FrameHeader};
 
     fn from_bytes<T: Default + Copy>(b: &[u8]) -> T {

@@ -6,9 +6,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use controller::guidance::GuidanceFields;
-use controller::map::{CoarseMap, random_map};
 use controller::observe::{Empty, MacroAction, OBS_LEN, write_observation};
 use controller::policy::{BatchRow, LearnedPolicy, MacroBatch, MacroPolicy};
+use hr_model::map::{CoarseMap, random_map};
 
 struct Counting;
 

@@ -7,7 +7,7 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use controller::map::{
+use hr_model::map::{
     CoarseMap, MapError, MapSpec, StartGoal, WarehouseSize, load_map, load_scenario, random_map,
     random_start_goals, warehouse_a,
 };

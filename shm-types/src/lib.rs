@@ -22,6 +22,8 @@
 
 use iceoryx2::prelude::*;
 
+pub mod link;
+
 /// Bumped whenever a type below changes layout or meaning.
 pub const PROTOCOL_VERSION: u32 = 1;
 

@@ -36,11 +36,11 @@ fn control(prefix: &str, extra: &[&str]) -> (Proc, Lines) {
 
 /// A driver printing its JSON summary on stdout.
 fn driver(prefix: &str, d: u32, extra: &[&str]) -> (Proc, Lines) {
-    let mut args = vec!["drive".to_string()];
+    let mut args = Vec::<String>::new();
     args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
     args.extend(["--driver".to_string(), d.to_string(), "--json".into()]);
     args.extend(extra.iter().map(|s| s.to_string()));
-    let mut p = Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, true);
+    let mut p = Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, true);
     let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
     (p, lines)
 }
@@ -274,11 +274,11 @@ fn foreign_vehicle_state_file_is_a_clear_error() {
         ),
     )
     .unwrap();
-    let mut args = vec!["drive".to_string()];
+    let mut args = Vec::<String>::new();
     args.extend(run_args(&prefix, MAP, AGENTS, DRIVERS, SEED));
     args.extend(["--driver", "1", "--vehicle-state"].map(String::from));
     args.push(state.to_string_lossy().to_string());
-    let out = std::process::Command::new(bin("agv-sim"))
+    let out = std::process::Command::new(bin("agv-driver"))
         .args(&args)
         .output()
         .expect("running agv-sim drive");

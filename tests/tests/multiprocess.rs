@@ -20,11 +20,11 @@ fn control(prefix: &str, agents: usize, drivers: u32, extra: &[&str]) -> (Proc, 
 }
 
 fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> Proc {
-    let mut args = vec!["drive".to_string()];
+    let mut args = Vec::<String>::new();
     args.extend(run_args(prefix, MAP, agents, drivers, 3));
     args.extend(["--driver".to_string(), d.to_string()]);
     args.extend(extra.iter().map(|s| s.to_string()));
-    Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
+    Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, false)
 }
 
 #[test]

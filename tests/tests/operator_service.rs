@@ -3,10 +3,9 @@
 //! with the real command line (`hirad operator ...`), and the effect
 //! observed on the drivers' state frames by a diagnostic subscriber.
 
-use controller::runtime::RuntimeConfig;
-use controller::runtime::ports::ObserverPorts;
 use hirad_tests::{Proc, bin, leftovers, run_args, unique_prefix};
 use shm_types::AgvState;
+use shm_types::link::{LinkConfig, ObserverPorts};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -23,7 +22,7 @@ struct Observer {
 
 impl Observer {
     fn new(prefix: &str) -> Observer {
-        let cfg = RuntimeConfig::builder(AGENTS, DRIVERS)
+        let cfg = LinkConfig::builder(AGENTS, DRIVERS)
             .prefix(prefix)
             .build()
             .unwrap();
@@ -96,10 +95,10 @@ fn operator_requests_pause_and_resume_a_running_fleet() {
     let mut ctl = Proc::start("controller", &bin("hirad"), &args, true);
     let mut drivers: Vec<Proc> = (0..DRIVERS)
         .map(|d| {
-            let mut a = vec!["drive".to_string()];
+            let mut a = Vec::<String>::new();
             a.extend(run_args(&prefix, MAP, AGENTS, DRIVERS, 5));
             a.extend(["--driver".to_string(), d.to_string()]);
-            Proc::start(&format!("driver {d}"), &bin("agv-sim"), &a, false)
+            Proc::start(&format!("driver {d}"), &bin("agv-driver"), &a, false)
         })
         .collect();
     let mut obs = Observer::new(&prefix);

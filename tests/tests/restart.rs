@@ -44,11 +44,11 @@ fn control(prefix: &str, ledger: &Path, steps: u64) -> (Proc, Lines) {
 }
 
 fn driver(prefix: &str, d: u32) -> Proc {
-    let mut args = vec!["drive".to_string()];
+    let mut args = Vec::<String>::new();
     args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
     // A 1 ms vehicle-link delay makes the run slow enough to kill mid-way.
     args.extend(["--driver", &d.to_string(), "--delay-ms", "1"].map(String::from));
-    Proc::start(&format!("driver {d}"), &bin("agv-sim"), &args, false)
+    Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, false)
 }
 
 /// Last `checkpoint` values of a run: (step, collisions, completed).

@@ -21,8 +21,8 @@
 use super::pibt::{Pibt, dir_between};
 use crate::runner::FleetControl;
 use controller::dvc::{GoalError, StepError, StepStats};
-use controller::map::{CoarseMap, Dir, GridId};
-use controller::velocity_modes::{MVX, min_stop_distance};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::velocity_modes::{MVX, min_stop_distance};
 use shm_types::{AgvCommand, AgvState, NONE_ID, state_flags, velocity_mode};
 
 /// Where one AGV is in the current round.
@@ -288,12 +288,12 @@ impl FleetControl for PibtFleet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::FaultConfig;
     use crate::runner::{Episode, EpisodeLimits};
     use crate::scenario;
+    use agv_driver::faults::FaultConfig;
 
     fn random_run(agents: usize, seed: u64, faults: bool) -> crate::runner::EpisodeReport {
-        let spec = controller::map::spec::MapSpec::Random {
+        let spec = hr_model::map::spec::MapSpec::Random {
             size: 40,
             density: 0.1,
         };

@@ -21,7 +21,7 @@
 //! step (and tries its other candidates). Swaps and rotations are thereby
 //! excluded too (their moves are never colinear).
 
-use controller::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::NONE_ID;

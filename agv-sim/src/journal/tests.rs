@@ -1,6 +1,6 @@
 use super::*;
 use crate::tasks::{LifelongConfig, LifelongTasks, OneShotTasks};
-use controller::map::{WarehouseSize, warehouse_a};
+use hr_model::map::{WarehouseSize, warehouse_a};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -4,7 +4,7 @@
 //! ring, so recording allocates nothing after [`ReplaySink::create`].
 
 use super::{ReplayError, ReplayEvent, ReplayHeader, TAG_END, TAG_EVENT, TAG_FRAME, event_kind};
-use controller::map::CoarseMap;
+use hr_model::map::CoarseMap;
 use rtrb::{Consumer, Producer, RingBuffer};
 use shm_types::{AgvState, NONE_ID, state_flags};
 use std::fs::File;

@@ -3,9 +3,9 @@
 //! integrator with the claim limit at the center they would stop at.
 #![allow(dead_code)]
 
-use agv_sim::vehicle::integrate;
-use controller::map::{CoarseMap, Dir, GridId};
-use controller::velocity_modes::{DecisionPoint, ModeChoice, Motion};
+use agv_driver::vehicle::integrate;
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::velocity_modes::{DecisionPoint, ModeChoice, Motion};
 use shm_types::{AgvCommand, AgvState};
 use std::collections::VecDeque;
 
@@ -123,12 +123,12 @@ pub fn random_fleet(
 ) -> Option<(
     CoarseMap,
     controller::dvc::Controller,
-    Vec<controller::map::StartGoal>,
+    Vec<hr_model::map::StartGoal>,
 )> {
     use rand::SeedableRng;
-    let map = controller::map::random::random_map(size, density, seed).unwrap();
+    let map = hr_model::map::random::random_map(size, density, seed).unwrap();
     let agents = agents.min(map.free_count() / 2).max(1);
-    let pairs = controller::map::random::random_start_goals(&map, agents, seed).ok()?;
+    let pairs = hr_model::map::random::random_start_goals(&map, agents, seed).ok()?;
     let policy: Box<dyn controller::policy::MacroPolicy> = if random_policy {
         Box::new(RandomPolicy(rand_chacha::ChaCha8Rng::seed_from_u64(seed)))
     } else {

@@ -6,8 +6,8 @@
 
 use super::Controller;
 use crate::exclusion::ExclusionZone;
-use crate::map::{CoarseMap, GridId};
 use crate::priority::PriorityKey;
+use hr_model::map::{CoarseMap, GridId};
 use shm_types::NONE_ID;
 
 /// Top-priority zone holder per grid.

@@ -3,7 +3,7 @@
 //! Optimization").
 //!
 //! Pipeline of [`Controller::step`]:
-//! 1. validate and decode states ([`crate::validate`]);
+//! 1. validate and decode states ([`hr_model::validate`]);
 //! 2. exclusive claims: every AGV holds the grids it needs to stop from its
 //!    current speed ([`crate::claims`]); this alone makes collisions
 //!    impossible, whatever the policy says;
@@ -28,15 +28,16 @@ use crate::deadlock::{Demand, WaitTracker, pick_yield_move};
 use crate::exclusion::ExclusionZone;
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
-use crate::map::{CoarseMap, Dir, GridId};
 use crate::micro::{self, DistancesAhead};
 use crate::observe::{self, MacroAction, OBS_LEN, Occupancy};
 use crate::policy::{BatchRow, GreedyGuidancePolicy, MacroBatch, MacroPolicy};
 use crate::priority::{OccupancySat, PriorityKey, priority_key};
-use crate::validate::{self, AgvView, StateError};
-use crate::velocity_modes::{
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::validate::{self, StateError};
+use hr_model::velocity_modes::{
     DecisionPoint, ModeChoice, Motion, VelocityMode, brake_stop_distance, brake_velocity,
 };
+use hr_model::view::AgvView;
 use shm_types::{AgvCommand, AgvState, NONE_ID, command_flags, operating_mode, state_flags};
 
 /// Which decision-velocity control scheme runs.
@@ -48,14 +49,32 @@ pub enum Scheduler {
     Asy,
 }
 
+impl Scheduler {
+    /// Both schemes.
+    pub const ALL: [Scheduler; 2] = [Scheduler::Alt, Scheduler::Asy];
+
+    /// The scheme's name on command lines and in reports: `alt` or `asy`.
+    pub fn label(self) -> &'static str {
+        match self {
+            Scheduler::Alt => "alt",
+            Scheduler::Asy => "asy",
+        }
+    }
+}
+
+impl std::fmt::Display for Scheduler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.label())
+    }
+}
+
 impl std::str::FromStr for Scheduler {
     type Err = String;
     fn from_str(s: &str) -> Result<Scheduler, String> {
-        match s {
-            "alt" => Ok(Scheduler::Alt),
-            "asy" => Ok(Scheduler::Asy),
-            _ => Err(format!("unknown mode {s:?}: expected alt or asy")),
-        }
+        Scheduler::ALL
+            .into_iter()
+            .find(|m| m.label() == s)
+            .ok_or_else(|| format!("unknown scheduler {s:?}: expected alt or asy"))
     }
 }
 
@@ -297,7 +316,7 @@ pub struct StepStats {
 ///
 /// ```
 /// use controller::dvc::{Controller, Scheduler};
-/// use controller::map::CoarseMap;
+/// use hr_model::map::CoarseMap;
 /// use shm_types::{AgvCommand, AgvState, state_flags};
 ///
 /// let map = CoarseMap::new_free("demo", 8, 8).unwrap();
@@ -827,7 +846,7 @@ impl Controller {
             ..Request::NONE
         };
         for k in 0..n {
-            match validate::grid_ahead(&self.map, from, d, first + k) {
+            match self.map.grid_ahead(from, d, first + k) {
                 Some(g) => {
                     r.grids[k as usize] = g;
                     r.len += 1;
@@ -859,7 +878,7 @@ impl Controller {
         let mut free = 0;
         let mut open = true;
         for k in 1..=3u32 {
-            let Some(g) = validate::grid_ahead(&self.map, from, d, k) else {
+            let Some(g) = self.map.grid_ahead(from, d, k) else {
                 break;
             };
             if self.map.is_blocked(g) {

@@ -6,8 +6,8 @@
 //! blocking each other do not mirror each other forever.
 
 use super::{MacroBatch, MacroPolicy};
-use crate::map::{CoarseMap, Dir, GridId};
 use crate::observe::MacroAction;
+use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Greedy descent of the guidance field with patience.
 #[derive(Debug, Clone)]
@@ -93,8 +93,8 @@ impl MacroPolicy for GreedyGuidancePolicy {
 mod tests {
     use super::*;
     use crate::guidance::GuidanceFields;
-    use crate::map::CoarseMap;
     use crate::policy::BatchRow;
+    use hr_model::map::CoarseMap;
 
     fn decide_one(valid: [bool; 5], waited: u32) -> MacroAction {
         let m = CoarseMap::new_free("t", 5, 5).unwrap();

@@ -6,8 +6,8 @@
 //! allocate in `decide` in the steady state.
 
 use crate::guidance::GuidanceFields;
-use crate::map::{CoarseMap, GridId};
 use crate::observe::{ACTIONS, MacroAction, OBS_LEN};
+use hr_model::map::{CoarseMap, GridId};
 
 pub mod fallback;
 pub mod heuristic;

@@ -8,8 +8,8 @@
 
 use super::LearnedPolicy;
 use super::fast::BatchError;
-use crate::map::{CoarseMap, GridId, MapError, random_map, random_start_goals};
 use crate::observe::{ACTIONS, MacroAction, OBS_LEN, Occupancy, write_observation};
+use hr_model::map::{CoarseMap, GridId, MapError, random_map, random_start_goals};
 
 /// Result of [`single_agent_success`].
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -362,9 +362,9 @@ mod tests {
     #[test]
     fn decide_through_the_trait() {
         use crate::guidance::GuidanceFields;
-        use crate::map::CoarseMap;
         use crate::observe::{Empty, write_observation};
         use crate::policy::BatchRow;
+        use hr_model::map::CoarseMap;
         let map = CoarseMap::new_free("t", 8, 8).unwrap();
         let guidance = GuidanceFields::new(&map, 2);
         let mut obs = vec![0.0; 2 * OBS_LEN];

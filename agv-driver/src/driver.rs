@@ -1,0 +1,957 @@
+//! `agv-driver`: one vehicle-driver process of the multi-process loop
+//! (the link: [`shm_types::link`]). It owns the contiguous AGV range
+//! `driver_range(agents, drivers, d)`, starts them at rest on the
+//! scenario's start grids (the same seeded scenario the controller
+//! builds), publishes their states as one `[AgvState]` slice per HR-step
+//! and notifies the controller; on each command frame it advances every
+//! vehicle with [`crate::vehicle::integrate`], whose watchdog brakes a
+//! vehicle whose command is missing, stale or foreign.
+//!
+//! Step protocol: the first frame (step 0, "hello") is published at once;
+//! on the first command the driver adopts the controller's step (this is
+//! also how a restarted driver rejoins). A command frame for step `s`
+//! advances the vehicles to `s`; if steps were skipped (wall clock, or a
+//! restart), the skipped ones run under the watchdog. A command for a step
+//! before the last one applied can only come from a controller that counts
+//! from a lower step (a new run or a restarted controller): the driver
+//! adopts it too. An end-of-run frame ends the process; so do SIGINT/SIGTERM
+//! and a silent controller (`--idle-exit`).
+//!
+//! # Lost and repeated samples
+//! `--drop-states P` does not publish a state frame with probability P,
+//! `--dup-states P` publishes it twice, `--drop-commands P` receives a
+//! command frame and discards it as if it were lost (seeded by
+//! `--fault-seed`; the end-of-run frame is never dropped, a lost one is
+//! covered by `--idle-exit`). Recovery makes a lost sample cost latency,
+//! not the driver:
+//! - **Heartbeat**: when no new command arrived for [`HEARTBEAT`], the
+//!   driver publishes its last state frame again, same step, and repeats
+//!   that every [`HEARTBEAT`]. Before the first command this is the
+//!   repeated hello; later it is what a restarted controller sees first.
+//! - A dropped state frame of step `s` reaches the controller with the
+//!   first heartbeat: it was waiting for `s`, it takes it and goes on.
+//! - A dropped command frame for `s` leaves the driver at `s - 1`; its
+//!   heartbeat repeats `s - 1`, which the controller recognises as "never
+//!   got `s`" and answers by sending the command frame for `s` again
+//!   (`controller::runtime::control_loop`, same section).
+//! - Duplicates are harmless on both sides: the controller ignores a frame
+//!   for a step it already has from that driver, the driver a command for
+//!   a step it already applied.
+//!
+//! # Vehicle faults
+//! `--faults PCT` puts one [`FaultLayer`] over this driver's AGVs, applied
+//! exactly as the in-process [`crate::runner::Episode`] does: commands go
+//! through [`FaultLayer::filter_commands`] before integration, states
+//! through [`FaultLayer::mark_states`] after. Halters, delayers and (with
+//! `--late K`) late vehicles all come from the layer. Its seed is
+//! `--fault-seed` (default `--seed`) mixed with the driver id, so the
+//! drivers of a run pick different vehicles.
+//!
+//! # Kill and restart
+//! With `--vehicle-state FILE` the driver writes its vehicles' states to
+//! FILE after every step it integrates, before publishing them
+//! ([`state_file`]: temp file + rename). A driver started with an existing
+//! FILE resumes from it: the vehicles are where they were at the saved
+//! step. It publishes nothing until the first command arrives (or the
+//! first heartbeat is due): the controller kept publishing commands to the
+//! lost driver, so the next one tells the driver how far the run went; the
+//! HR-steps in between run under the vehicles' own watchdog (they brake to
+//! a stop), then the command is applied and the driver rejoins with states
+//! that are true for the controller's step. Before opening its ports the
+//! driver removes the stale iceoryx2 resources of a dead node of its own
+//! name (its killed predecessor), so that the controller's dead-node scan
+//! does not take the new driver for the dead one. FILE is removed at the
+//! end of the run. A foreign or broken FILE is an error naming the file
+//! and what is wrong.
+//!
+//! The file is written every step rather than every ~100 ms on purpose: a
+//! restart from an older state would put vehicles back on grids they had
+//! left, which the rest of the fleet may have entered since. The driver
+//! simulates vehicles; it is not the controller's real-time window (the
+//! cost per write is in the summary: `persist_max_us`).
+//!
+//! Fault injection for tests: `--inject-garbage AGV@STEP` publishes an
+//! invalid heading for that AGV at that step, `--inject-foreign-id AGV@STEP`
+//! publishes another driver's AGV id in that AGV's slot (the vehicles
+//! themselves are unaffected).
+
+use crate::faults::{FaultConfig, FaultError, FaultLayer, FaultStats, parse_fraction};
+use crate::state_file::{RunIdentity, StateFile, StateFileError};
+use crate::vehicle::{integrate, rest_state};
+use hr_model::fleet_args::FleetArgs;
+use hr_model::map::CoarseMap;
+use hr_model::placement::PlacementError;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shm_types::link::{
+    DriverPorts, END_OF_RUN, LinkArgs, LinkConfig, LinkConfigError, OpenError, SendFrameError,
+    check_header, driver_node_name,
+};
+use shm_types::{AgvCommand, AgvState, heading, state_flags};
+use std::ops::Range;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// With no new command for this long, the driver re-publishes its last
+/// state frame (and again every period): recovery of lost samples, and
+/// the heartbeat a (re)started controller sees. Twice the default
+/// wall-clock period, so that a driver on the wall clock does not repeat
+/// itself between two regular ticks.
+pub const HEARTBEAT: Duration = Duration::from_millis(200);
+
+/// Longest sleep in the WaitSet between checks of heartbeat and idle exit.
+const WAIT_SLICE: Duration = Duration::from_millis(20);
+
+/// Options of `agv-sim drive`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DriveArgs {
+    /// Prefix and drivers of the run (the controller's).
+    #[command(flatten)]
+    pub link: LinkArgs,
+    /// Map, scenario, fleet and seed (the controller's).
+    #[command(flatten)]
+    pub fleet: FleetArgs,
+    /// This driver's id (0..drivers).
+    #[arg(long)]
+    pub driver: u32,
+    /// Exit after this many seconds without a command frame.
+    #[arg(long, default_value_t = 10.0)]
+    pub idle_exit: f64,
+    /// Simulated vehicle-link delay before each state frame, milliseconds.
+    #[arg(long, default_value_t = 0)]
+    pub delay_ms: u64,
+    /// Publish an invalid heading for AGV at STEP (AGV@STEP).
+    #[arg(long)]
+    pub inject_garbage: Option<Injection>,
+    /// Publish a foreign AGV id in AGV's slot at STEP (AGV@STEP).
+    #[arg(long)]
+    pub inject_foreign_id: Option<Injection>,
+    /// Fraction of this driver's AGVs that are faulty (halt, start late,
+    /// or with --late execute commands late): `10%` or `0.1`.
+    #[arg(long, value_parser = parse_fraction)]
+    pub faults: Option<f64>,
+    /// Seed of the vehicle and link faults (default: --seed).
+    #[arg(long)]
+    pub fault_seed: Option<u64>,
+    /// With --faults: a third of the faulty AGVs execute every command K
+    /// HR-steps late (the controller needs --command-latency >= K).
+    #[arg(long, default_value_t = 0)]
+    pub late: u32,
+    /// Probability (0..1) that a state frame is not published.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    pub drop_states: f64,
+    /// Probability (0..1) that a state frame is published twice.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    pub dup_states: f64,
+    /// Probability (0..1) that a command frame is discarded as lost.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
+    pub drop_commands: f64,
+    /// Persist the vehicles' states in FILE every step; resume from FILE
+    /// when it exists (driver restart).
+    #[arg(long, value_name = "FILE")]
+    pub vehicle_state: Option<PathBuf>,
+    /// Also print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Parses a probability in 0..=1.
+fn parse_probability(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("`{text}` is not a probability in 0..1")),
+    }
+}
+
+/// A fault to inject: AGV id and HR-step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Injection {
+    /// Fleet AGV id.
+    pub agv: u32,
+    /// HR-step of the published frame.
+    pub step: u64,
+}
+
+impl std::str::FromStr for Injection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Injection, String> {
+        let bad = || format!("bad injection {s:?}: expected AGV@STEP");
+        let (a, t) = s.split_once('@').ok_or_else(bad)?;
+        Ok(Injection {
+            agv: a.parse().map_err(|_| bad())?,
+            step: t.parse().map_err(|_| bad())?,
+        })
+    }
+}
+
+/// Errors of [`run_drive`].
+#[derive(Debug, thiserror::Error)]
+pub enum DriveError {
+    /// Bad run configuration.
+    #[error("driver {driver}: {source}")]
+    Config {
+        /// Driver id.
+        driver: u32,
+        /// Cause.
+        source: LinkConfigError,
+    },
+    /// `--driver` outside 0..drivers.
+    #[error("driver {driver}: not in 0..{drivers}")]
+    DriverId {
+        /// Driver id.
+        driver: u32,
+        /// Drivers.
+        drivers: u32,
+    },
+    /// Bad scenario.
+    #[error("driver {driver}: scenario: {source}")]
+    Scenario {
+        /// Driver id.
+        driver: u32,
+        /// Cause.
+        source: PlacementError,
+    },
+    /// An injection names an AGV this driver does not own.
+    #[error("driver {driver}: injection names AGV {agv}, which this driver does not own")]
+    Injection {
+        /// Driver id.
+        driver: u32,
+        /// The AGV.
+        agv: u32,
+    },
+    /// `--idle-exit` is not a positive number.
+    #[error("driver {driver}: --idle-exit {value} is not a positive number of seconds")]
+    IdleExit {
+        /// Driver id.
+        driver: u32,
+        /// The value.
+        value: f64,
+    },
+    /// Bad fault parameters.
+    #[error("driver {driver}: --faults/--late: {source}")]
+    Faults {
+        /// Driver id.
+        driver: u32,
+        /// Cause.
+        source: FaultError,
+    },
+    /// `--late` without `--faults`: nobody would be late.
+    #[error(
+        "driver {driver}: --late {late} needs --faults (late vehicles are a share of the faulty ones)"
+    )]
+    LateWithoutFaults {
+        /// Driver id.
+        driver: u32,
+        /// The value.
+        late: u32,
+    },
+    /// The vehicle state file is unusable.
+    #[error("driver {driver}: {source}")]
+    StateFile {
+        /// Driver id.
+        driver: u32,
+        /// Cause.
+        source: StateFileError,
+    },
+    /// Ports could not be opened.
+    #[error("driver {driver}: {source}")]
+    Open {
+        /// Driver id.
+        driver: u32,
+        /// Cause.
+        source: OpenError,
+    },
+    /// The WaitSet failed.
+    #[error("driver {driver}: waitset: {reason}")]
+    WaitSet {
+        /// Driver id.
+        driver: u32,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// States could not be published.
+    #[error("publishing states: {0}")]
+    Send(#[from] SendFrameError),
+}
+
+/// How a driver run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveEnd {
+    /// The controller sent the end-of-run frame.
+    EndOfRun,
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// No command for `--idle-exit` seconds.
+    Idle,
+}
+
+/// Summary of a driver run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriveReport {
+    /// How it ended (None while running).
+    pub end: Option<DriveEnd>,
+    /// Last HR-step integrated.
+    pub step: u64,
+    /// Command frames applied.
+    pub frames: u64,
+    /// Command frames rejected.
+    pub rejected: u64,
+    /// Command frames for a step already applied (crossed retransmits).
+    pub stale_commands: u64,
+    /// Times the driver adopted a controller counting from a lower step.
+    pub adopted: u64,
+    /// Vehicle-steps run under the watchdog (no usable command).
+    pub watchdog_steps: u64,
+    /// Cells moved by the vehicles under commands.
+    pub moved_cells: u64,
+    /// State frames published (duplicates and heartbeats included).
+    pub published: u64,
+    /// State frames dropped (`--drop-states`).
+    pub dropped_states: u64,
+    /// State frames published twice (`--dup-states`).
+    pub duplicated_states: u64,
+    /// Command frames discarded as lost (`--drop-commands`).
+    pub dropped_commands: u64,
+    /// Heartbeats: last state frame published again.
+    pub heartbeats: u64,
+    /// Step of the vehicle state file the driver resumed from.
+    pub resumed_from: Option<u64>,
+    /// Step of the first command applied.
+    pub first_command: Option<u64>,
+    /// Dead predecessor nodes whose resources the driver removed.
+    pub cleaned_predecessors: u64,
+    /// Vehicle state file writes.
+    pub persisted: u64,
+    /// Slowest write, microseconds.
+    pub persist_max_us: u64,
+    /// All writes, microseconds.
+    pub persist_total_us: u64,
+    /// What the fault layer did.
+    pub faults: FaultStats,
+}
+
+/// Seeded loss and duplication of samples on the vehicle link.
+struct LinkFaults {
+    rng: ChaCha8Rng,
+    drop_states: f64,
+    dup_states: f64,
+    drop_commands: f64,
+}
+
+impl LinkFaults {
+    fn roll(&mut self, p: f64) -> bool {
+        p > 0.0 && self.rng.random_bool(p)
+    }
+}
+
+/// One driver: its vehicles, their faults, the link and the counters.
+struct Driver<'a> {
+    a: &'a DriveArgs,
+    cfg: LinkConfig,
+    range: Range<usize>,
+    map: CoarseMap,
+    /// Vehicles after HR-step `own`.
+    states: Vec<AgvState>,
+    /// The commands being applied (copied from the frame, then filtered).
+    cmds: Vec<AgvCommand>,
+    /// The last state frame, as published (or dropped), and its step.
+    out: Vec<AgvState>,
+    out_step: u64,
+    /// Last step integrated; None until the first command (fresh start).
+    own: Option<u64>,
+    faults: Option<FaultLayer>,
+    link: LinkFaults,
+    file: Option<StateFile>,
+    report: DriveReport,
+    /// Last new command applied (or the start): heartbeat timer.
+    last_new: Instant,
+    /// Last heartbeat.
+    last_beat: Instant,
+    /// Last valid command frame of any step: idle timer.
+    last_any: Instant,
+}
+
+/// Runs one driver until the end of the run.
+pub fn run_drive(a: &DriveArgs) -> Result<DriveReport, DriveError> {
+    let d = a.driver;
+    let mut drv = Driver::new(a)?;
+    drv.report.cleaned_predecessors = clean_dead_predecessor(&drv.cfg, d);
+    let ports =
+        DriverPorts::open(&drv.cfg, d).map_err(|source| DriveError::Open { driver: d, source })?;
+    let ws_err = |e: &dyn std::fmt::Debug| DriveError::WaitSet {
+        driver: d,
+        reason: format!("{e:?}"),
+    };
+    let ws = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| ws_err(&e))?;
+    let _guard = ws
+        .attach_notification(&ports.commands_listener)
+        .map_err(|e| ws_err(&e))?;
+    let idle = Duration::from_secs_f64(a.idle_exit);
+    drv.start(&ports)?;
+    loop {
+        let r = ws
+            .wait_and_process_once_with_timeout(
+                |_| {
+                    let _ = ports.commands_listener.try_wait(|_| {});
+                    CallbackProgression::Continue
+                },
+                WAIT_SLICE,
+            )
+            .map_err(|e| ws_err(&e))?;
+        if matches!(
+            r,
+            WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
+        ) {
+            return Ok(drv.finish(DriveEnd::Signal));
+        }
+        if let Some(end) = drv.drain(&ports)? {
+            return Ok(drv.finish(end));
+        }
+        drv.heartbeat(&ports)?;
+        if drv.last_any.elapsed() > idle {
+            eprintln!(
+                "driver {d}: no command for {:.1} s, exiting",
+                idle.as_secs_f64()
+            );
+            return Ok(drv.finish(DriveEnd::Idle));
+        }
+    }
+}
+
+impl<'a> Driver<'a> {
+    /// Checks the options, builds the vehicles (from the scenario or the
+    /// state file) and their fault layer.
+    fn new(a: &'a DriveArgs) -> Result<Driver<'a>, DriveError> {
+        let d = a.driver;
+        check_args(a)?;
+        let cfg = a
+            .link
+            .config(a.fleet.agents)
+            .map_err(|source| DriveError::Config { driver: d, source })?;
+        let placed = a
+            .fleet
+            .place()
+            .map_err(|source| DriveError::Scenario { driver: d, source })?;
+        let starts = placed.starts();
+        let range = cfg.range(d);
+        for inj in [a.inject_garbage, a.inject_foreign_id]
+            .into_iter()
+            .flatten()
+        {
+            if !range.contains(&(inj.agv as usize)) {
+                return Err(DriveError::Injection {
+                    driver: d,
+                    agv: inj.agv,
+                });
+            }
+        }
+        let map = placed.map;
+        let mut states: Vec<AgvState> = range
+            .clone()
+            .map(|i| rest_state(&map, i as u32, starts[i], heading::UP, 0))
+            .collect();
+        let mut report = DriveReport::default();
+        let mut own = None;
+        let file = a.vehicle_state.as_deref().map(|p| {
+            StateFile::new(
+                p,
+                RunIdentity {
+                    map: a.fleet.map.to_string(),
+                    seed: a.fleet.seed,
+                    agents: a.fleet.agents,
+                    drivers: a.link.drivers,
+                    driver: d,
+                },
+            )
+        });
+        if let Some(f) = &file {
+            let saved = f
+                .load(&map, &range)
+                .map_err(|source| DriveError::StateFile { driver: d, source })?;
+            if let Some(saved) = saved {
+                eprintln!(
+                    "driver {d}: resuming {} vehicles from {} at step {}",
+                    saved.states.len(),
+                    f.path().display(),
+                    saved.step
+                );
+                states = saved.states;
+                // The fault layer restarts with the process and re-decides
+                // who is halted; a FAULT flag of the old layer would
+                // otherwise stick forever (nobody left to clear it).
+                for v in &mut states {
+                    v.flags &= !shm_types::state_flags::FAULT;
+                }
+                own = Some(saved.step);
+                report.resumed_from = Some(saved.step);
+            }
+        }
+        let seed = driver_seed(a.fault_seed.unwrap_or(a.fleet.seed), d);
+        let faults = a.faults.map(|fraction| {
+            let config = FaultConfig {
+                late_steps: a.late,
+                ..FaultConfig::with_fraction(fraction, seed)
+            };
+            FaultLayer::new(config, range.len())
+        });
+        let now = Instant::now();
+        Ok(Driver {
+            a,
+            cfg,
+            cmds: vec![AgvCommand::default(); range.len()],
+            out: states.clone(),
+            out_step: own.unwrap_or(0),
+            range,
+            map,
+            states,
+            own,
+            faults,
+            link: LinkFaults {
+                rng: ChaCha8Rng::seed_from_u64(seed ^ 0x11CC_D0D0),
+                drop_states: a.drop_states,
+                dup_states: a.dup_states,
+                drop_commands: a.drop_commands,
+            },
+            file,
+            report,
+            last_new: now,
+            last_beat: now,
+            last_any: now,
+        })
+    }
+
+    /// A fresh driver says hello at once; a resumed one waits for the
+    /// first command (or heartbeat) so that it never presents vehicles at
+    /// an old step as current.
+    fn start(&mut self, ports: &DriverPorts) -> Result<(), DriveError> {
+        if self.own.is_none() {
+            self.publish(ports)?;
+        }
+        self.last_new = Instant::now();
+        self.last_beat = self.last_new;
+        Ok(())
+    }
+
+    /// Drains the command subscriber, applying every command frame in
+    /// order, then publishes one state frame for the newest step applied:
+    /// after a restart (or a stall) several frames are queued, and the
+    /// controller only wants the states of the step it is collecting.
+    /// Some when the run ended.
+    fn drain(&mut self, ports: &DriverPorts) -> Result<Option<DriveEnd>, DriveError> {
+        let before = self.own;
+        let end = self.apply_queued(ports)?;
+        if end.is_none()
+            && let Some(s) = self.own.filter(|_| self.own != before)
+        {
+            self.publish_step(ports, s)?;
+        }
+        Ok(end)
+    }
+
+    /// Applies the queued command frames; Some when the run ended.
+    fn apply_queued(&mut self, ports: &DriverPorts) -> Result<Option<DriveEnd>, DriveError> {
+        let d = self.a.driver;
+        loop {
+            let sample = match ports.commands.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return Ok(None),
+                Err(e) => {
+                    eprintln!("driver {d}: receiving commands failed: {e:?}");
+                    return Ok(None);
+                }
+            };
+            let h = *sample.user_header();
+            if h.step == END_OF_RUN {
+                return Ok(Some(DriveEnd::EndOfRun));
+            }
+            if self.link.roll(self.link.drop_commands) {
+                self.report.dropped_commands += 1;
+                continue;
+            }
+            let cmds: &[AgvCommand] = sample.payload();
+            if let Err(fault) = check_header(&h, cmds.len(), d, &self.range) {
+                self.report.rejected += 1;
+                eprintln!(
+                    "driver {d}: command frame for step {} rejected: {fault}",
+                    h.step
+                );
+                continue;
+            }
+            self.last_any = Instant::now();
+            self.cmds.copy_from_slice(cmds);
+            drop(sample);
+            self.on_command(h.step);
+        }
+    }
+
+    /// Applies the command frame (in `self.cmds`) for step `s`.
+    fn on_command(&mut self, s: u64) {
+        let cur = match self.own {
+            None => s.saturating_sub(1),
+            Some(c) if s < c => {
+                eprintln!(
+                    "driver {}: controller at step {s}, vehicles at {c}: adopting the controller's step",
+                    self.a.driver
+                );
+                self.report.adopted += 1;
+                s - 1
+            }
+            Some(c) => c,
+        };
+        if s <= cur {
+            self.report.stale_commands += 1;
+            return;
+        }
+        self.report.first_command.get_or_insert(s);
+        self.watchdog_steps(cur + 1..s);
+        self.apply(s);
+        self.own = Some(s);
+        self.last_new = Instant::now();
+        self.report.step = s;
+        self.report.frames += 1;
+    }
+
+    /// Persists and publishes the vehicles' states of step `s`.
+    fn publish_step(&mut self, ports: &DriverPorts, s: u64) -> Result<(), DriveError> {
+        self.persist(s)?;
+        self.out.copy_from_slice(&self.states);
+        self.out_step = s;
+        inject(self.a, &self.range, s, &mut self.out);
+        if self.a.delay_ms > 0 {
+            std::thread::sleep(Duration::from_millis(self.a.delay_ms));
+        }
+        self.publish(ports)
+    }
+
+    /// HR-steps without a command: the vehicles' watchdog brakes them.
+    fn watchdog_steps(&mut self, steps: Range<u64>) {
+        for k in steps {
+            for v in self.states.iter_mut() {
+                *v = integrate(&self.map, v, None, k);
+            }
+            self.report.watchdog_steps += self.states.len() as u64;
+        }
+    }
+
+    /// One commanded HR-step, through the fault layer as in `Episode::step`.
+    fn apply(&mut self, s: u64) {
+        if let Some(f) = self.faults.as_mut() {
+            f.filter_commands(s, &self.states, &mut self.cmds);
+        }
+        for (v, c) in self.states.iter_mut().zip(&self.cmds) {
+            let next = integrate(&self.map, v, Some(c), s);
+            if next.has_flag(state_flags::WATCHDOG) {
+                self.report.watchdog_steps += 1;
+            }
+            self.report.moved_cells += next.velocity as u64;
+            *v = next;
+        }
+        if let Some(f) = self.faults.as_mut() {
+            f.mark_states(&mut self.states);
+        }
+    }
+
+    /// Writes the vehicles to the state file (before they are published:
+    /// the file is never behind what the controller knows).
+    fn persist(&mut self, s: u64) -> Result<(), DriveError> {
+        let Some(f) = self.file.as_mut() else {
+            return Ok(());
+        };
+        let t0 = Instant::now();
+        f.save(s, &self.states)
+            .map_err(|source| DriveError::StateFile {
+                driver: self.a.driver,
+                source,
+            })?;
+        let us = t0.elapsed().as_micros() as u64;
+        self.report.persisted += 1;
+        self.report.persist_total_us += us;
+        self.report.persist_max_us = self.report.persist_max_us.max(us);
+        Ok(())
+    }
+
+    /// Publishes the last state frame, subject to the simulated link.
+    fn publish(&mut self, ports: &DriverPorts) -> Result<(), DriveError> {
+        if self.link.roll(self.link.drop_states) {
+            self.report.dropped_states += 1;
+            return Ok(());
+        }
+        ports.send_states(self.out_step, &self.out)?;
+        self.report.published += 1;
+        if self.link.roll(self.link.dup_states) {
+            ports.send_states(self.out_step, &self.out)?;
+            self.report.published += 1;
+            self.report.duplicated_states += 1;
+        }
+        Ok(())
+    }
+
+    /// Re-publishes the last state frame when no new command came for
+    /// [`HEARTBEAT`] (and then every [`HEARTBEAT`]).
+    fn heartbeat(&mut self, ports: &DriverPorts) -> Result<(), DriveError> {
+        let now = Instant::now();
+        let since = now.duration_since(self.last_new.max(self.last_beat));
+        if since < HEARTBEAT {
+            return Ok(());
+        }
+        self.last_beat = now;
+        self.report.heartbeats += 1;
+        self.publish(ports)
+    }
+
+    /// The summary; removes the state file at the end of the run.
+    fn finish(mut self, end: DriveEnd) -> DriveReport {
+        self.report.end = Some(end);
+        if let Some(f) = &self.faults {
+            self.report.faults = f.stats();
+        }
+        if end == DriveEnd::EndOfRun
+            && let Some(f) = &self.file
+            && let Err(e) = f.remove()
+        {
+            eprintln!("driver {}: {e}", self.a.driver);
+        }
+        self.report
+    }
+}
+
+/// Option checks that need no scenario.
+fn check_args(a: &DriveArgs) -> Result<(), DriveError> {
+    let d = a.driver;
+    if d >= a.link.drivers {
+        return Err(DriveError::DriverId {
+            driver: d,
+            drivers: a.link.drivers,
+        });
+    }
+    if !(a.idle_exit.is_finite() && a.idle_exit > 0.0) {
+        return Err(DriveError::IdleExit {
+            driver: d,
+            value: a.idle_exit,
+        });
+    }
+    match a.faults {
+        None if a.late > 0 => Err(DriveError::LateWithoutFaults {
+            driver: d,
+            late: a.late,
+        }),
+        None => Ok(()),
+        Some(fraction) => FaultConfig {
+            late_steps: a.late,
+            ..FaultConfig::with_fraction(fraction, 0)
+        }
+        .validate()
+        .map_err(|source| DriveError::Faults { driver: d, source }),
+    }
+}
+
+/// Per-driver seed: the drivers of a run must not pick the same vehicles.
+fn driver_seed(seed: u64, d: u32) -> u64 {
+    seed ^ (u64::from(d) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// Removes the stale resources of dead nodes named like this driver (a
+/// killed predecessor); returns how many. Best effort: failures only mean
+/// the controller's own dead-node scan will find them.
+fn clean_dead_predecessor(cfg: &LinkConfig, d: u32) -> u64 {
+    let Ok(config) = cfg.iceoryx() else {
+        return 0;
+    };
+    let name = driver_node_name(d);
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(view) = state {
+            let ours = view
+                .details()
+                .as_ref()
+                .is_some_and(|x| x.name().as_str() == name);
+            if ours && view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}
+
+fn inject(a: &DriveArgs, range: &std::ops::Range<usize>, step: u64, out: &mut [AgvState]) {
+    if let Some(inj) = a.inject_garbage.filter(|i| i.step == step) {
+        out[inj.agv as usize - range.start].heading = 9;
+    }
+    if let Some(inj) = a.inject_foreign_id.filter(|i| i.step == step) {
+        let foreign = if range.start > 0 { 0 } else { range.end as u32 };
+        out[inj.agv as usize - range.start].agv_id = foreign;
+    }
+}
+
+/// `agv-sim drive` entry: runs and prints a one-line summary (stderr;
+/// with `--json` also one JSON object on stdout).
+pub fn drive_main(a: &DriveArgs) -> Result<std::process::ExitCode, DriveError> {
+    let r = run_drive(a)?;
+    let end = r.end.unwrap_or(DriveEnd::Idle);
+    eprintln!(
+        "driver {}: {:?} at step {}, {} command frames, {} rejected, {} watchdog vehicle-steps; \
+         link: {} states dropped, {} duplicated, {} commands dropped, {} heartbeats",
+        a.driver,
+        end,
+        r.step,
+        r.frames,
+        r.rejected,
+        r.watchdog_steps,
+        r.dropped_states,
+        r.duplicated_states,
+        r.dropped_commands,
+        r.heartbeats
+    );
+    if a.json {
+        println!("{}", summary_json(a, &r, end));
+    }
+    Ok(match end {
+        DriveEnd::EndOfRun | DriveEnd::Signal => std::process::ExitCode::SUCCESS,
+        DriveEnd::Idle => std::process::ExitCode::from(3),
+    })
+}
+
+fn summary_json(a: &DriveArgs, r: &DriveReport, end: DriveEnd) -> serde_json::Value {
+    let f = &r.faults;
+    serde_json::json!({
+        "driver": a.driver,
+        "end": format!("{end:?}"),
+        "step": r.step,
+        "frames": r.frames,
+        "rejected": r.rejected,
+        "stale_commands": r.stale_commands,
+        "adopted": r.adopted,
+        "watchdog_steps": r.watchdog_steps,
+        "moved_cells": r.moved_cells,
+        "published": r.published,
+        "dropped_states": r.dropped_states,
+        "duplicated_states": r.duplicated_states,
+        "dropped_commands": r.dropped_commands,
+        "heartbeats": r.heartbeats,
+        "resumed_from": r.resumed_from,
+        "first_command": r.first_command,
+        "cleaned_predecessors": r.cleaned_predecessors,
+        "persisted": r.persisted,
+        "persist_max_us": r.persist_max_us,
+        "persist_mean_us": r.persist_total_us.checked_div(r.persisted).unwrap_or(0),
+        "faulty": f.faulty,
+        "spells": f.spells,
+        "halted_steps": f.halted_steps,
+        "delayed_starts": f.delayed_starts,
+        "late_commands": f.late_commands,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        drive: DriveArgs,
+    }
+
+    fn args(extra: &[&str]) -> Result<DriveArgs, clap::Error> {
+        let base = [
+            "drive",
+            "--map",
+            "random:20:0.1",
+            "--agents",
+            "8",
+            "--drivers",
+            "2",
+            "--driver",
+            "1",
+            "--seed",
+            "3",
+        ];
+        Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.drive)
+    }
+
+    #[test]
+    fn resumed_driver_catches_up_under_the_watchdog() {
+        let path = std::env::temp_dir().join(format!("hirad_drv_{}_resume", std::process::id()));
+        let a = args(&["--vehicle-state", path.to_str().unwrap()]).unwrap();
+        let fresh = Driver::new(&a).unwrap();
+        assert_eq!(fresh.own, None, "no file: scenario starts");
+        let mut saved: Vec<AgvState> = fresh.states.clone();
+        for s in &mut saved {
+            s.step = 5;
+        }
+        let id = RunIdentity {
+            map: a.fleet.map.to_string(),
+            seed: 3,
+            agents: 8,
+            drivers: 2,
+            driver: 1,
+        };
+        StateFile::new(&path, id).save(5, &saved).unwrap();
+        let mut drv = Driver::new(&a).unwrap();
+        assert_eq!((drv.own, drv.report.resumed_from), (Some(5), Some(5)));
+        assert_eq!(drv.states, saved);
+        // The first command after the restart is for step 12: 6..=11 ran
+        // under the watchdog. (This command is stamped for another step,
+        // so the vehicles' firmware refuses it too.)
+        drv.on_command(12);
+        assert_eq!(drv.own, Some(12));
+        assert_eq!(drv.report.first_command, Some(12));
+        assert_eq!(drv.report.watchdog_steps, 7 * 4);
+        assert!(drv.states.iter().all(|s| s.step == 12 && s.velocity == 0));
+        drv.on_command(12);
+        assert_eq!(
+            drv.report.stale_commands, 1,
+            "a repeated command is ignored"
+        );
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn controller_counting_from_a_lower_step_is_adopted() {
+        let a = args(&[]).unwrap();
+        let mut drv = Driver::new(&a).unwrap();
+        drv.on_command(20);
+        assert_eq!((drv.own, drv.report.watchdog_steps), (Some(20), 4));
+        drv.on_command(3);
+        assert_eq!((drv.own, drv.report.adopted), (Some(3), 1));
+        assert!(drv.states.iter().all(|s| s.step == 3));
+    }
+
+    #[test]
+    fn bad_fault_options_are_refused_with_the_flag_named() {
+        let e = args(&["--drop-states", "1.5"]).err().unwrap().to_string();
+        assert!(
+            e.contains("--drop-states") && e.contains("probability"),
+            "{e}"
+        );
+        let e = args(&["--faults", "150%"]).err().unwrap().to_string();
+        assert!(e.contains("--faults"), "{e}");
+        let a = args(&["--late", "2"]).unwrap();
+        let e = Driver::new(&a).err().unwrap().to_string();
+        assert!(e.contains("--late 2 needs --faults"), "{e}");
+        let a = args(&["--faults", "30%", "--late", "1000"]).unwrap();
+        let e = Driver::new(&a).err().unwrap().to_string();
+        assert!(e.contains("driver 1") && e.contains("1000"), "{e}");
+    }
+
+    #[test]
+    fn link_faults_are_seeded_per_driver() {
+        let a = args(&["--drop-states", "0.5"]).unwrap();
+        let rolls = |a: &DriveArgs| -> Vec<bool> {
+            let mut drv = Driver::new(a).unwrap();
+            (0..64).map(|_| drv.link.roll(a.drop_states)).collect()
+        };
+        assert_eq!(rolls(&a), rolls(&a), "same seed, same losses");
+        let mut b = a.clone();
+        b.driver = 0;
+        assert_ne!(rolls(&a), rolls(&b), "drivers lose different samples");
+        assert!(rolls(&a).iter().any(|&x| x) && rolls(&a).iter().any(|&x| !x));
+    }
+}

@@ -1,0 +1,23 @@
+//! `agv-driver`: one vehicle-driver process of the multi-process loop; the
+//! work is [`agv_driver::driver::drive_main`].
+
+use agv_driver::driver::{DriveArgs, drive_main};
+use clap::Parser;
+
+/// A range of simulated AGVs behind the iceoryx2 link.
+#[derive(Parser, Debug)]
+#[command(name = "agv-driver", version, about)]
+struct Cli {
+    #[command(flatten)]
+    args: DriveArgs,
+}
+
+fn main() -> std::process::ExitCode {
+    match drive_main(&Cli::parse().args) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

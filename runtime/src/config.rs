@@ -1,0 +1,178 @@
+//! Configuration of a real-time run, built in code (iceoryx2 style): what
+//! the link's both ends agree on ([`LinkConfig`]: prefix, fleet, drivers,
+//! service limits), plus the controller's clock and liveness timings.
+
+use super::clock::Clock;
+use shm_types::link::{LinkConfig, LinkConfigBuilder, LinkConfigError};
+use std::time::Duration;
+
+/// Errors of [`RuntimeConfigBuilder::build`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RuntimeConfigError {
+    /// Fleet, drivers or prefix are unusable.
+    #[error(transparent)]
+    Link(#[from] LinkConfigError),
+    /// A timing is zero.
+    #[error("{0} must be greater than zero")]
+    ZeroDuration(&'static str),
+}
+
+/// Everything the controller loop and the drivers need to agree on, plus
+/// the controller's own timings.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RuntimeConfig {
+    /// Prefix, fleet, drivers and service limits, shared with the drivers.
+    pub link: LinkConfig,
+    /// When a step runs.
+    pub clock: Clock,
+    /// HR-steps to run (the hook may stop earlier).
+    pub max_steps: u64,
+    /// How long the loop waits for every driver's first frame.
+    pub startup_timeout: Duration,
+    /// A live driver silent for this long is treated as lost.
+    pub driver_timeout: Duration,
+    /// How often dead nodes are looked for and cleaned up.
+    pub liveness_period: Duration,
+    /// End the run when no driver has been live for this long.
+    pub all_lost_timeout: Duration,
+    /// Latency above which a step counts as a deadline miss.
+    pub deadline: Duration,
+    /// Capacity of the telemetry ring, in events.
+    pub telemetry_capacity: usize,
+    /// Print faults and driver events as they happen (telemetry thread).
+    pub log_events: bool,
+}
+
+impl RuntimeConfig {
+    /// Starts a configuration for `agents` AGVs split over `drivers` drivers.
+    pub fn builder(agents: usize, drivers: u32) -> RuntimeConfigBuilder {
+        RuntimeConfigBuilder {
+            link: LinkConfig::builder(agents, drivers),
+            config: RuntimeConfig {
+                // Replaced by the checked link in `build`.
+                link: LinkConfig {
+                    prefix: String::new(),
+                    agents,
+                    drivers,
+                    limits: Default::default(),
+                },
+                clock: Clock::Lockstep,
+                max_steps: 3_000,
+                startup_timeout: Duration::from_secs(20),
+                driver_timeout: Duration::from_secs(2),
+                liveness_period: Duration::from_secs(1),
+                all_lost_timeout: Duration::from_secs(5),
+                deadline: Clock::DEFAULT_PERIOD,
+                telemetry_capacity: 1 << 14,
+                log_events: true,
+            },
+        }
+    }
+}
+
+/// Builder of [`RuntimeConfig`].
+#[derive(Debug, Clone)]
+pub struct RuntimeConfigBuilder {
+    link: LinkConfigBuilder,
+    config: RuntimeConfig,
+}
+
+impl RuntimeConfigBuilder {
+    /// iceoryx2 prefix of the run (isolates runs and tests).
+    pub fn prefix(mut self, p: &str) -> Self {
+        self.link = self.link.prefix(p);
+        self
+    }
+    /// Lockstep or wall clock.
+    pub fn clock(mut self, c: Clock) -> Self {
+        self.config.clock = c;
+        self.config.deadline = c.period();
+        self
+    }
+    /// HR-steps to run.
+    pub fn max_steps(mut self, n: u64) -> Self {
+        self.config.max_steps = n;
+        self
+    }
+    /// Wait for the first frame of every driver.
+    pub fn startup_timeout(mut self, d: Duration) -> Self {
+        self.config.startup_timeout = d;
+        self
+    }
+    /// Silence after which a driver is lost.
+    pub fn driver_timeout(mut self, d: Duration) -> Self {
+        self.config.driver_timeout = d;
+        self
+    }
+    /// Dead-node scan period.
+    pub fn liveness_period(mut self, d: Duration) -> Self {
+        self.config.liveness_period = d;
+        self
+    }
+    /// End the run after this long without any live driver.
+    pub fn all_lost_timeout(mut self, d: Duration) -> Self {
+        self.config.all_lost_timeout = d;
+        self
+    }
+    /// Latency deadline (default: the clock's period).
+    pub fn deadline(mut self, d: Duration) -> Self {
+        self.config.deadline = d;
+        self
+    }
+    /// Telemetry ring capacity.
+    pub fn telemetry_capacity(mut self, n: usize) -> Self {
+        self.config.telemetry_capacity = n.max(16);
+        self
+    }
+    /// Print events as they happen.
+    pub fn log_events(mut self, on: bool) -> Self {
+        self.config.log_events = on;
+        self
+    }
+    /// Checks and returns the configuration.
+    pub fn build(self) -> Result<RuntimeConfig, RuntimeConfigError> {
+        let mut c = self.config;
+        c.link = self.link.build()?;
+        for (name, d) in [
+            ("startup_timeout", c.startup_timeout),
+            ("driver_timeout", c.driver_timeout),
+            ("liveness_period", c.liveness_period),
+            ("all_lost_timeout", c.all_lost_timeout),
+            ("deadline", c.deadline),
+            ("clock period", c.clock.period()),
+        ] {
+            if d.is_zero() {
+                return Err(RuntimeConfigError::ZeroDuration(name));
+            }
+        }
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builder_checks_fleet_and_prefix() {
+        assert!(RuntimeConfig::builder(10, 2).prefix("t_1").build().is_ok());
+        assert_eq!(
+            RuntimeConfig::builder(0, 1).build(),
+            Err(RuntimeConfigError::Link(LinkConfigError::NoAgents))
+        );
+        assert!(matches!(
+            RuntimeConfig::builder(2, 3).build(),
+            Err(RuntimeConfigError::Link(LinkConfigError::Drivers { .. }))
+        ));
+        assert!(matches!(
+            RuntimeConfig::builder(2, 1).prefix("a/b").build(),
+            Err(RuntimeConfigError::Link(LinkConfigError::Prefix(_)))
+        ));
+        assert!(matches!(
+            RuntimeConfig::builder(2, 1)
+                .driver_timeout(Duration::ZERO)
+                .build(),
+            Err(RuntimeConfigError::ZeroDuration("driver_timeout"))
+        ));
+    }
+}

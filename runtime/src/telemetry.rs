@@ -1,0 +1,401 @@
+//! Lock-free hand-off of telemetry from the real-time loop to a non-RT
+//! thread: the loop pushes small `Copy` events into an `rtrb` ring (a full
+//! ring drops the event and counts it, never blocks); the telemetry thread
+//! pops them, records per-step latency (state received -> commands
+//! published), control-step time and lockstep round trip in HDR
+//! histograms, counts deadline misses, faults, driver events, repeated
+//! frames and command retransmits, and prints faults naming driver, AGV
+//! and field.
+
+use hdrhistogram::Histogram;
+use hr_model::validate::StateError;
+use shm_types::NONE_ID;
+use shm_types::link::FrameFault;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Why a driver was declared lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LossReason {
+    /// iceoryx2 reported its node dead.
+    DeadNode,
+    /// It did not report within the driver timeout.
+    Timeout,
+}
+
+/// One telemetry event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// A control step was published.
+    Step {
+        /// HR-step.
+        step: u64,
+        /// Last needed frame received (or tick) -> last command sent, ns.
+        latency_ns: u64,
+        /// `Controller::step` alone, ns.
+        control_ns: u64,
+        /// Lockstep: commands of the previous step sent -> last state
+        /// frame of this step received, ns (0 when not measured).
+        round_trip_ns: u64,
+        /// AGVs moving after the step.
+        moving: u32,
+    },
+    /// A step's latency exceeded the deadline.
+    DeadlineMiss {
+        /// HR-step.
+        step: u64,
+        /// Its latency, ns.
+        latency_ns: u64,
+    },
+    /// A frame or one element of it was rejected.
+    Frame {
+        /// Controller step.
+        step: u64,
+        /// Publishing driver.
+        driver: u32,
+        /// AGV slot concerned, or [`NONE_ID`] for the whole frame.
+        agv: u32,
+        /// What was wrong.
+        fault: FrameFault,
+    },
+    /// The decision core rejected a state.
+    State {
+        /// Controller step.
+        step: u64,
+        /// Owning driver.
+        driver: u32,
+        /// AGV and field.
+        error: StateError,
+    },
+    /// A driver was declared lost; its AGVs are held as obstacles.
+    DriverLost {
+        /// Controller step.
+        step: u64,
+        /// The driver.
+        driver: u32,
+        /// Why.
+        reason: LossReason,
+    },
+    /// A driver (re)joined.
+    DriverJoined {
+        /// Controller step.
+        step: u64,
+        /// The driver.
+        driver: u32,
+    },
+    /// A live driver repeated the frame it last delivered (a duplicated
+    /// sample or a heartbeat); ignored.
+    Repeat {
+        /// Controller step.
+        step: u64,
+        /// The driver.
+        driver: u32,
+    },
+    /// Lockstep: a driver repeated its previous frame, so it never got the
+    /// commands for `step`; they were published again.
+    Retransmit {
+        /// The step of the commands.
+        step: u64,
+        /// The driver.
+        driver: u32,
+        /// False when publishing failed.
+        sent: bool,
+    },
+    /// Wall clock: a live driver had no fresh frame at the tick.
+    Stale {
+        /// Controller step.
+        step: u64,
+        /// The driver.
+        driver: u32,
+    },
+    /// Last event of a run: events dropped on a full ring.
+    End {
+        /// Dropped events.
+        dropped: u64,
+    },
+}
+
+/// The loop's end of the ring.
+pub struct TelemetryTx {
+    tx: rtrb::Producer<Event>,
+    dropped: u64,
+}
+
+impl TelemetryTx {
+    /// Pushes an event; drops (and counts) it when the ring is full.
+    #[inline]
+    pub fn send(&mut self, e: Event) {
+        if self.tx.push(e).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// Sends the end event (waiting for room: not for the real-time path).
+    pub fn finish(mut self) {
+        let mut e = Event::End {
+            dropped: self.dropped,
+        };
+        for _ in 0..10_000 {
+            match self.tx.push(e) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(back)) => {
+                    e = back;
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+        }
+    }
+}
+
+/// Totals of a run, from the telemetry thread.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TelemetryReport {
+    /// Steps recorded.
+    pub steps: u64,
+    /// Latency (state received -> commands published) p50, us.
+    pub step_p50_us: u64,
+    /// p99, us.
+    pub step_p99_us: u64,
+    /// Max, us.
+    pub step_max_us: u64,
+    /// `Controller::step` p50, us.
+    pub control_p50_us: u64,
+    /// `Controller::step` p99, us.
+    pub control_p99_us: u64,
+    /// Lockstep round trip (commands sent -> next states in) p50, us.
+    pub round_trip_p50_us: u64,
+    /// p99, us.
+    pub round_trip_p99_us: u64,
+    /// Max, us.
+    pub round_trip_max_us: u64,
+    /// Steps over the deadline.
+    pub deadline_misses: u64,
+    /// Rejected frames or frame elements.
+    pub frame_faults: u64,
+    /// States rejected by the decision core.
+    pub state_faults: u64,
+    /// Driver-lost events.
+    pub drivers_lost: u64,
+    /// Driver (re)join events, including the initial joins.
+    pub drivers_joined: u64,
+    /// Wall clock: driver frames missing at a tick.
+    pub stale_frames: u64,
+    /// Repeated frames (duplicates, heartbeats) ignored.
+    pub repeated_frames: u64,
+    /// Command frames published again to a driver that missed them.
+    pub retransmits: u64,
+    /// Retransmits that could not be published.
+    pub retransmit_failures: u64,
+    /// Events dropped on a full ring.
+    pub dropped_events: u64,
+    /// The first faults, formatted (at most [`MAX_KEPT`]).
+    pub first_faults: Vec<String>,
+}
+
+/// Fault messages kept in the report (and printed).
+pub const MAX_KEPT: usize = 32;
+
+/// Creates the ring and starts the telemetry thread. `log` prints faults
+/// and driver events to stderr as they arrive (at most [`MAX_KEPT`]
+/// faults, then only counts).
+pub fn start(capacity: usize, log: bool) -> (TelemetryTx, JoinHandle<TelemetryReport>) {
+    let (tx, rx) = rtrb::RingBuffer::new(capacity.max(16));
+    let handle = std::thread::Builder::new()
+        .name("hirad-telemetry".into())
+        .spawn(move || consume(rx, log))
+        .expect("spawning the telemetry thread");
+    (TelemetryTx { tx, dropped: 0 }, handle)
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("static histogram bounds")
+}
+
+fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
+    let mut r = TelemetryReport::default();
+    let (mut lat, mut ctl, mut rt) = (histogram(), histogram(), histogram());
+    let note = |r: &mut TelemetryReport, msg: String| {
+        if r.first_faults.len() < MAX_KEPT {
+            if log {
+                eprintln!("hirad runtime: {msg}");
+            }
+            r.first_faults.push(msg);
+        }
+    };
+    loop {
+        let e = match rx.pop() {
+            Ok(e) => e,
+            Err(_) if rx.is_abandoned() => break,
+            Err(_) => {
+                std::thread::sleep(Duration::from_millis(2));
+                continue;
+            }
+        };
+        match e {
+            Event::Step {
+                latency_ns,
+                control_ns,
+                round_trip_ns,
+                ..
+            } => {
+                r.steps += 1;
+                lat.saturating_record((latency_ns / 1000).max(1));
+                ctl.saturating_record((control_ns / 1000).max(1));
+                if round_trip_ns > 0 {
+                    rt.saturating_record((round_trip_ns / 1000).max(1));
+                }
+            }
+            Event::DeadlineMiss { .. } => r.deadline_misses += 1,
+            Event::Frame {
+                step,
+                driver,
+                agv,
+                fault,
+            } => {
+                r.frame_faults += 1;
+                let who = if agv == NONE_ID {
+                    String::from("frame")
+                } else {
+                    format!("AGV {agv}")
+                };
+                note(
+                    &mut r,
+                    format!("step {step}: driver {driver}: {who}: rejected: {fault}"),
+                );
+            }
+            Event::State {
+                step,
+                driver,
+                error,
+            } => {
+                r.state_faults += 1;
+                note(
+                    &mut r,
+                    format!("step {step}: driver {driver}: {error}; held as obstacle"),
+                );
+            }
+            Event::DriverLost {
+                step,
+                driver,
+                reason,
+            } => {
+                r.drivers_lost += 1;
+                let why = match reason {
+                    LossReason::DeadNode => "node dead",
+                    LossReason::Timeout => "timed out",
+                };
+                if log {
+                    eprintln!(
+                        "hirad runtime: step {step}: driver {driver} lost ({why}); its AGVs are held as obstacles"
+                    );
+                }
+            }
+            Event::DriverJoined { step, driver } => {
+                r.drivers_joined += 1;
+                if log && step > 0 {
+                    eprintln!("hirad runtime: step {step}: driver {driver} joined");
+                }
+            }
+            Event::Stale { .. } => r.stale_frames += 1,
+            Event::Repeat { .. } => r.repeated_frames += 1,
+            Event::Retransmit { step, driver, sent } => {
+                r.retransmits += 1;
+                if !sent {
+                    r.retransmit_failures += 1;
+                    note(
+                        &mut r,
+                        format!("step {step}: driver {driver}: retransmitting commands failed"),
+                    );
+                }
+            }
+            Event::End { dropped } => {
+                r.dropped_events = dropped;
+                break;
+            }
+        }
+    }
+    r.step_p50_us = lat.value_at_quantile(0.5);
+    r.step_p99_us = lat.value_at_quantile(0.99);
+    r.step_max_us = lat.max();
+    r.control_p50_us = ctl.value_at_quantile(0.5);
+    r.control_p99_us = ctl.value_at_quantile(0.99);
+    r.round_trip_p50_us = rt.value_at_quantile(0.5);
+    r.round_trip_p99_us = rt.value_at_quantile(0.99);
+    r.round_trip_max_us = rt.max();
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hr_model::validate::StateFault;
+
+    #[test]
+    fn thread_aggregates_events() {
+        let (mut tx, h) = start(64, false);
+        for (i, us) in [10u64, 20, 30, 4_000].iter().enumerate() {
+            tx.send(Event::Step {
+                step: i as u64,
+                latency_ns: us * 1000,
+                control_ns: us * 500,
+                round_trip_ns: 0,
+                moving: 1,
+            });
+        }
+        tx.send(Event::DeadlineMiss {
+            step: 3,
+            latency_ns: 4_000_000,
+        });
+        tx.send(Event::State {
+            step: 2,
+            driver: 1,
+            error: StateError {
+                agv: 7,
+                fault: StateFault::Heading(9),
+            },
+        });
+        tx.send(Event::Frame {
+            step: 2,
+            driver: 0,
+            agv: NONE_ID,
+            fault: FrameFault::Version { got: 3 },
+        });
+        tx.send(Event::Repeat { step: 4, driver: 1 });
+        tx.send(Event::Retransmit {
+            step: 5,
+            driver: 1,
+            sent: true,
+        });
+        tx.send(Event::Retransmit {
+            step: 6,
+            driver: 0,
+            sent: false,
+        });
+        tx.finish();
+        let r = h.join().unwrap();
+        assert_eq!(r.steps, 4);
+        assert_eq!(r.deadline_misses, 1);
+        assert_eq!(r.state_faults, 1);
+        assert_eq!(r.frame_faults, 1);
+        assert_eq!(r.round_trip_p50_us, 0, "no round trips recorded");
+        assert!(r.step_max_us >= 3_990 && r.step_max_us <= 4_010);
+        assert!(r.first_faults[0].contains("AGV 7") && r.first_faults[0].contains("heading"));
+        assert!(r.first_faults[1].contains("protocol_version"));
+        assert_eq!((r.repeated_frames, r.retransmits), (1, 2));
+        assert_eq!(r.retransmit_failures, 1);
+        assert!(r.first_faults[2].contains("driver 0") && r.first_faults[2].contains("retransmit"));
+    }
+
+    #[test]
+    fn full_ring_drops_and_counts() {
+        let (mut tx, h) = start(16, false);
+        // The consumer may drain concurrently, so only a lower bound holds
+        // for what arrives; every event is either recorded or counted.
+        for i in 0..10_000u64 {
+            tx.send(Event::Stale { step: i, driver: 0 });
+        }
+        tx.finish();
+        let r = h.join().unwrap();
+        assert_eq!(r.stale_frames + r.dropped_events, 10_000);
+    }
+}

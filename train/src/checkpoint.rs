@@ -1,0 +1,152 @@
+//! Training checkpoints (appendix "Macro-RL-Routing Training"; resumable
+//! runs): the network and Adam state as burnpack files plus a small
+//! `key=value` progress file, all in the output directory.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::Device;
+
+use super::TrainError;
+use controller::policy::learned::model::{PolicyConfig, PolicyNet};
+
+/// Progress of a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Progress {
+    /// Curriculum stage index.
+    pub stage: usize,
+    /// Updates done in that stage.
+    pub stage_updates: u64,
+    /// Updates done in total.
+    pub updates: u64,
+    /// Training seconds spent in total (over all runs).
+    pub seconds: f64,
+    /// Best SR1 score seen on the final stage (see `super::score`).
+    pub best: f64,
+}
+
+/// File names inside the output directory.
+pub struct Paths {
+    dir: PathBuf,
+}
+
+impl Paths {
+    /// Paths below `dir`.
+    pub fn new(dir: &Path) -> Paths {
+        Paths {
+            dir: dir.to_path_buf(),
+        }
+    }
+    /// Latest network.
+    pub fn model(&self) -> PathBuf {
+        self.dir.join("model.bpk")
+    }
+    /// Latest optimiser state.
+    pub fn optim(&self) -> PathBuf {
+        self.dir.join("optim.bpk")
+    }
+    /// Progress file.
+    pub fn progress(&self) -> PathBuf {
+        self.dir.join("progress.txt")
+    }
+    /// Best-scoring network.
+    pub fn best(&self) -> PathBuf {
+        self.dir.join("best.bpk")
+    }
+    /// Scores of the best network.
+    pub fn best_report(&self) -> PathBuf {
+        self.dir.join("best.txt")
+    }
+    /// Training log.
+    pub fn log(&self) -> PathBuf {
+        self.dir.join("train.log")
+    }
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> TrainError {
+    TrainError::Io(format!("{}: {e}", path.display()))
+}
+
+/// Writes the network, the optimiser and the progress.
+pub fn save(
+    paths: &Paths,
+    model: &PolicyNet,
+    optim: &ModuleOptimizer,
+    p: &Progress,
+) -> Result<(), TrainError> {
+    fs::create_dir_all(&paths.dir).map_err(|e| io(&paths.dir, e))?;
+    save_net(model, &paths.model())?;
+    optim
+        .save(paths.optim())
+        .map_err(|e| io(&paths.optim(), e))?;
+    let text = format!(
+        "stage={}\nstage_updates={}\nupdates={}\nseconds={}\nbest={}\n",
+        p.stage, p.stage_updates, p.updates, p.seconds, p.best
+    );
+    fs::write(paths.progress(), text).map_err(|e| io(&paths.progress(), e))
+}
+
+/// Writes the inference copy of `model` to `path` (burnpack).
+pub fn save_net(model: &PolicyNet, path: &Path) -> Result<(), TrainError> {
+    model.valid().save_file(path).map_err(|e| io(path, e))
+}
+
+/// Reads a checkpoint: network on `dev`, optimiser, progress.
+pub fn load(
+    paths: &Paths,
+    dev: &Device,
+    optim: ModuleOptimizer,
+) -> Result<(PolicyNet, ModuleOptimizer, Progress), TrainError> {
+    let model = PolicyConfig::new()
+        .init(dev)
+        .try_load_file(paths.model())
+        .map_err(|e| io(&paths.model(), e))?;
+    let optim = optim
+        .load(paths.optim())
+        .map_err(|e| io(&paths.optim(), e))?;
+    let text = fs::read_to_string(paths.progress()).map_err(|e| io(&paths.progress(), e))?;
+    Ok((model, optim, parse_progress(&text)?))
+}
+
+fn parse_progress(text: &str) -> Result<Progress, TrainError> {
+    let mut p = Progress::default();
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let (k, v) = line
+            .split_once('=')
+            .ok_or_else(|| TrainError::Io(format!("progress file: bad line {line:?}")))?;
+        let bad = || TrainError::Io(format!("progress file: bad value in {line:?}"));
+        match k {
+            "stage" => p.stage = v.parse().map_err(|_| bad())?,
+            "stage_updates" => p.stage_updates = v.parse().map_err(|_| bad())?,
+            "updates" => p.updates = v.parse().map_err(|_| bad())?,
+            "seconds" => p.seconds = v.parse().map_err(|_| bad())?,
+            "best" => p.best = v.parse().map_err(|_| bad())?,
+            _ => {}
+        }
+    }
+    Ok(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn progress_round_trips() {
+        let p = Progress {
+            stage: 3,
+            stage_updates: 7,
+            updates: 99,
+            seconds: 12.5,
+            best: 0.75,
+        };
+        let text = format!(
+            "stage={}\nstage_updates={}\nupdates={}\nseconds={}\nbest={}\n",
+            p.stage, p.stage_updates, p.updates, p.seconds, p.best
+        );
+        assert_eq!(parse_progress(&text).unwrap(), p);
+        assert!(parse_progress("stage=x\n").is_err());
+    }
+}
