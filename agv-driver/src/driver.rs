@@ -75,24 +75,25 @@
 //! publishes another driver's AGV id in that AGV's slot (the vehicles
 //! themselves are unaffected).
 
-use crate::faults::{FaultConfig, FaultError, FaultLayer, FaultStats, parse_fraction};
-use crate::state_file::{RunIdentity, StateFile, StateFileError};
+mod options;
+mod report;
+
+use crate::faults::{FaultConfig, FaultLayer};
+use crate::state_file::{RunIdentity, StateFile};
 use crate::vehicle::{integrate, rest_state};
-use hr_model::fleet_args::FleetArgs;
 use hr_model::map::CoarseMap;
-use hr_model::placement::PlacementError;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
+pub use options::{DriveArgs, DriveError, Injection};
+use options::{check_args, driver_seed};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shm_types::link::{
-    DriverPorts, END_OF_RUN, LinkArgs, LinkConfig, LinkConfigError, OpenError, SendFrameError,
-    check_header, driver_node_name,
-};
+use report::summary_json;
+pub use report::{DriveEnd, DriveReport};
+use shm_types::link::{DriverPorts, END_OF_RUN, LinkConfig, check_header, driver_node_name};
 use shm_types::{AgvCommand, AgvState, heading, state_flags};
 use std::ops::Range;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// With no new command for this long, the driver re-publishes its last
@@ -104,234 +105,6 @@ pub const HEARTBEAT: Duration = Duration::from_millis(200);
 
 /// Longest sleep in the WaitSet between checks of heartbeat and idle exit.
 const WAIT_SLICE: Duration = Duration::from_millis(20);
-
-/// Options of `agv-sim drive`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct DriveArgs {
-    /// Prefix and drivers of the run (the controller's).
-    #[command(flatten)]
-    pub link: LinkArgs,
-    /// Map, scenario, fleet and seed (the controller's).
-    #[command(flatten)]
-    pub fleet: FleetArgs,
-    /// This driver's id (0..drivers).
-    #[arg(long)]
-    pub driver: u32,
-    /// Exit after this many seconds without a command frame.
-    #[arg(long, default_value_t = 10.0)]
-    pub idle_exit: f64,
-    /// Simulated vehicle-link delay before each state frame, milliseconds.
-    #[arg(long, default_value_t = 0)]
-    pub delay_ms: u64,
-    /// Publish an invalid heading for AGV at STEP (AGV@STEP).
-    #[arg(long)]
-    pub inject_garbage: Option<Injection>,
-    /// Publish a foreign AGV id in AGV's slot at STEP (AGV@STEP).
-    #[arg(long)]
-    pub inject_foreign_id: Option<Injection>,
-    /// Fraction of this driver's AGVs that are faulty (halt, start late,
-    /// or with --late execute commands late): `10%` or `0.1`.
-    #[arg(long, value_parser = parse_fraction)]
-    pub faults: Option<f64>,
-    /// Seed of the vehicle and link faults (default: --seed).
-    #[arg(long)]
-    pub fault_seed: Option<u64>,
-    /// With --faults: a third of the faulty AGVs execute every command K
-    /// HR-steps late (the controller needs --command-latency >= K).
-    #[arg(long, default_value_t = 0)]
-    pub late: u32,
-    /// Probability (0..1) that a state frame is not published.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
-    pub drop_states: f64,
-    /// Probability (0..1) that a state frame is published twice.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
-    pub dup_states: f64,
-    /// Probability (0..1) that a command frame is discarded as lost.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_probability)]
-    pub drop_commands: f64,
-    /// Persist the vehicles' states in FILE every step; resume from FILE
-    /// when it exists (driver restart).
-    #[arg(long, value_name = "FILE")]
-    pub vehicle_state: Option<PathBuf>,
-    /// Also print the summary as one JSON object on stdout.
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// Parses a probability in 0..=1.
-fn parse_probability(text: &str) -> Result<f64, String> {
-    match text.trim().parse::<f64>() {
-        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
-        _ => Err(format!("`{text}` is not a probability in 0..1")),
-    }
-}
-
-/// A fault to inject: AGV id and HR-step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Injection {
-    /// Fleet AGV id.
-    pub agv: u32,
-    /// HR-step of the published frame.
-    pub step: u64,
-}
-
-impl std::str::FromStr for Injection {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Injection, String> {
-        let bad = || format!("bad injection {s:?}: expected AGV@STEP");
-        let (a, t) = s.split_once('@').ok_or_else(bad)?;
-        Ok(Injection {
-            agv: a.parse().map_err(|_| bad())?,
-            step: t.parse().map_err(|_| bad())?,
-        })
-    }
-}
-
-/// Errors of [`run_drive`].
-#[derive(Debug, thiserror::Error)]
-pub enum DriveError {
-    /// Bad run configuration.
-    #[error("driver {driver}: {source}")]
-    Config {
-        /// Driver id.
-        driver: u32,
-        /// Cause.
-        source: LinkConfigError,
-    },
-    /// `--driver` outside 0..drivers.
-    #[error("driver {driver}: not in 0..{drivers}")]
-    DriverId {
-        /// Driver id.
-        driver: u32,
-        /// Drivers.
-        drivers: u32,
-    },
-    /// Bad scenario.
-    #[error("driver {driver}: scenario: {source}")]
-    Scenario {
-        /// Driver id.
-        driver: u32,
-        /// Cause.
-        source: PlacementError,
-    },
-    /// An injection names an AGV this driver does not own.
-    #[error("driver {driver}: injection names AGV {agv}, which this driver does not own")]
-    Injection {
-        /// Driver id.
-        driver: u32,
-        /// The AGV.
-        agv: u32,
-    },
-    /// `--idle-exit` is not a positive number.
-    #[error("driver {driver}: --idle-exit {value} is not a positive number of seconds")]
-    IdleExit {
-        /// Driver id.
-        driver: u32,
-        /// The value.
-        value: f64,
-    },
-    /// Bad fault parameters.
-    #[error("driver {driver}: --faults/--late: {source}")]
-    Faults {
-        /// Driver id.
-        driver: u32,
-        /// Cause.
-        source: FaultError,
-    },
-    /// `--late` without `--faults`: nobody would be late.
-    #[error(
-        "driver {driver}: --late {late} needs --faults (late vehicles are a share of the faulty ones)"
-    )]
-    LateWithoutFaults {
-        /// Driver id.
-        driver: u32,
-        /// The value.
-        late: u32,
-    },
-    /// The vehicle state file is unusable.
-    #[error("driver {driver}: {source}")]
-    StateFile {
-        /// Driver id.
-        driver: u32,
-        /// Cause.
-        source: StateFileError,
-    },
-    /// Ports could not be opened.
-    #[error("driver {driver}: {source}")]
-    Open {
-        /// Driver id.
-        driver: u32,
-        /// Cause.
-        source: OpenError,
-    },
-    /// The WaitSet failed.
-    #[error("driver {driver}: waitset: {reason}")]
-    WaitSet {
-        /// Driver id.
-        driver: u32,
-        /// iceoryx2's error.
-        reason: String,
-    },
-    /// States could not be published.
-    #[error("publishing states: {0}")]
-    Send(#[from] SendFrameError),
-}
-
-/// How a driver run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DriveEnd {
-    /// The controller sent the end-of-run frame.
-    EndOfRun,
-    /// SIGINT or SIGTERM.
-    Signal,
-    /// No command for `--idle-exit` seconds.
-    Idle,
-}
-
-/// Summary of a driver run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct DriveReport {
-    /// How it ended (None while running).
-    pub end: Option<DriveEnd>,
-    /// Last HR-step integrated.
-    pub step: u64,
-    /// Command frames applied.
-    pub frames: u64,
-    /// Command frames rejected.
-    pub rejected: u64,
-    /// Command frames for a step already applied (crossed retransmits).
-    pub stale_commands: u64,
-    /// Times the driver adopted a controller counting from a lower step.
-    pub adopted: u64,
-    /// Vehicle-steps run under the watchdog (no usable command).
-    pub watchdog_steps: u64,
-    /// Cells moved by the vehicles under commands.
-    pub moved_cells: u64,
-    /// State frames published (duplicates and heartbeats included).
-    pub published: u64,
-    /// State frames dropped (`--drop-states`).
-    pub dropped_states: u64,
-    /// State frames published twice (`--dup-states`).
-    pub duplicated_states: u64,
-    /// Command frames discarded as lost (`--drop-commands`).
-    pub dropped_commands: u64,
-    /// Heartbeats: last state frame published again.
-    pub heartbeats: u64,
-    /// Step of the vehicle state file the driver resumed from.
-    pub resumed_from: Option<u64>,
-    /// Step of the first command applied.
-    pub first_command: Option<u64>,
-    /// Dead predecessor nodes whose resources the driver removed.
-    pub cleaned_predecessors: u64,
-    /// Vehicle state file writes.
-    pub persisted: u64,
-    /// Slowest write, microseconds.
-    pub persist_max_us: u64,
-    /// All writes, microseconds.
-    pub persist_total_us: u64,
-    /// What the fault layer did.
-    pub faults: FaultStats,
-}
 
 /// Seeded loss and duplication of samples on the vehicle link.
 struct LinkFaults {
@@ -720,41 +493,6 @@ impl<'a> Driver<'a> {
     }
 }
 
-/// Option checks that need no scenario.
-fn check_args(a: &DriveArgs) -> Result<(), DriveError> {
-    let d = a.driver;
-    if d >= a.link.drivers {
-        return Err(DriveError::DriverId {
-            driver: d,
-            drivers: a.link.drivers,
-        });
-    }
-    if !(a.idle_exit.is_finite() && a.idle_exit > 0.0) {
-        return Err(DriveError::IdleExit {
-            driver: d,
-            value: a.idle_exit,
-        });
-    }
-    match a.faults {
-        None if a.late > 0 => Err(DriveError::LateWithoutFaults {
-            driver: d,
-            late: a.late,
-        }),
-        None => Ok(()),
-        Some(fraction) => FaultConfig {
-            late_steps: a.late,
-            ..FaultConfig::with_fraction(fraction, 0)
-        }
-        .validate()
-        .map_err(|source| DriveError::Faults { driver: d, source }),
-    }
-}
-
-/// Per-driver seed: the drivers of a run must not pick the same vehicles.
-fn driver_seed(seed: u64, d: u32) -> u64 {
-    seed ^ (u64::from(d) + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-}
-
 /// Removes the stale resources of dead nodes named like this driver (a
 /// killed predecessor); returns how many. Best effort: failures only mean
 /// the controller's own dead-node scan will find them.
@@ -817,141 +555,5 @@ pub fn drive_main(a: &DriveArgs) -> Result<std::process::ExitCode, DriveError> {
     })
 }
 
-fn summary_json(a: &DriveArgs, r: &DriveReport, end: DriveEnd) -> serde_json::Value {
-    let f = &r.faults;
-    serde_json::json!({
-        "driver": a.driver,
-        "end": format!("{end:?}"),
-        "step": r.step,
-        "frames": r.frames,
-        "rejected": r.rejected,
-        "stale_commands": r.stale_commands,
-        "adopted": r.adopted,
-        "watchdog_steps": r.watchdog_steps,
-        "moved_cells": r.moved_cells,
-        "published": r.published,
-        "dropped_states": r.dropped_states,
-        "duplicated_states": r.duplicated_states,
-        "dropped_commands": r.dropped_commands,
-        "heartbeats": r.heartbeats,
-        "resumed_from": r.resumed_from,
-        "first_command": r.first_command,
-        "cleaned_predecessors": r.cleaned_predecessors,
-        "persisted": r.persisted,
-        "persist_max_us": r.persist_max_us,
-        "persist_mean_us": r.persist_total_us.checked_div(r.persisted).unwrap_or(0),
-        "faulty": f.faulty,
-        "spells": f.spells,
-        "halted_steps": f.halted_steps,
-        "delayed_starts": f.delayed_starts,
-        "late_commands": f.late_commands,
-    })
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        drive: DriveArgs,
-    }
-
-    fn args(extra: &[&str]) -> Result<DriveArgs, clap::Error> {
-        let base = [
-            "drive",
-            "--map",
-            "random:20:0.1",
-            "--agents",
-            "8",
-            "--drivers",
-            "2",
-            "--driver",
-            "1",
-            "--seed",
-            "3",
-        ];
-        Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.drive)
-    }
-
-    #[test]
-    fn resumed_driver_catches_up_under_the_watchdog() {
-        let path = std::env::temp_dir().join(format!("hirad_drv_{}_resume", std::process::id()));
-        let a = args(&["--vehicle-state", path.to_str().unwrap()]).unwrap();
-        let fresh = Driver::new(&a).unwrap();
-        assert_eq!(fresh.own, None, "no file: scenario starts");
-        let mut saved: Vec<AgvState> = fresh.states.clone();
-        for s in &mut saved {
-            s.step = 5;
-        }
-        let id = RunIdentity {
-            map: a.fleet.map.to_string(),
-            seed: 3,
-            agents: 8,
-            drivers: 2,
-            driver: 1,
-        };
-        StateFile::new(&path, id).save(5, &saved).unwrap();
-        let mut drv = Driver::new(&a).unwrap();
-        assert_eq!((drv.own, drv.report.resumed_from), (Some(5), Some(5)));
-        assert_eq!(drv.states, saved);
-        // The first command after the restart is for step 12: 6..=11 ran
-        // under the watchdog. (This command is stamped for another step,
-        // so the vehicles' firmware refuses it too.)
-        drv.on_command(12);
-        assert_eq!(drv.own, Some(12));
-        assert_eq!(drv.report.first_command, Some(12));
-        assert_eq!(drv.report.watchdog_steps, 7 * 4);
-        assert!(drv.states.iter().all(|s| s.step == 12 && s.velocity == 0));
-        drv.on_command(12);
-        assert_eq!(
-            drv.report.stale_commands, 1,
-            "a repeated command is ignored"
-        );
-        let _ = std::fs::remove_file(&path);
-    }
-
-    #[test]
-    fn controller_counting_from_a_lower_step_is_adopted() {
-        let a = args(&[]).unwrap();
-        let mut drv = Driver::new(&a).unwrap();
-        drv.on_command(20);
-        assert_eq!((drv.own, drv.report.watchdog_steps), (Some(20), 4));
-        drv.on_command(3);
-        assert_eq!((drv.own, drv.report.adopted), (Some(3), 1));
-        assert!(drv.states.iter().all(|s| s.step == 3));
-    }
-
-    #[test]
-    fn bad_fault_options_are_refused_with_the_flag_named() {
-        let e = args(&["--drop-states", "1.5"]).err().unwrap().to_string();
-        assert!(
-            e.contains("--drop-states") && e.contains("probability"),
-            "{e}"
-        );
-        let e = args(&["--faults", "150%"]).err().unwrap().to_string();
-        assert!(e.contains("--faults"), "{e}");
-        let a = args(&["--late", "2"]).unwrap();
-        let e = Driver::new(&a).err().unwrap().to_string();
-        assert!(e.contains("--late 2 needs --faults"), "{e}");
-        let a = args(&["--faults", "30%", "--late", "1000"]).unwrap();
-        let e = Driver::new(&a).err().unwrap().to_string();
-        assert!(e.contains("driver 1") && e.contains("1000"), "{e}");
-    }
-
-    #[test]
-    fn link_faults_are_seeded_per_driver() {
-        let a = args(&["--drop-states", "0.5"]).unwrap();
-        let rolls = |a: &DriveArgs| -> Vec<bool> {
-            let mut drv = Driver::new(a).unwrap();
-            (0..64).map(|_| drv.link.roll(a.drop_states)).collect()
-        };
-        assert_eq!(rolls(&a), rolls(&a), "same seed, same losses");
-        let mut b = a.clone();
-        b.driver = 0;
-        assert_ne!(rolls(&a), rolls(&b), "drivers lose different samples");
-        assert!(rolls(&a).iter().any(|&x| x) && rolls(&a).iter().any(|&x| !x));
-    }
-}
+mod tests;

@@ -9,12 +9,14 @@
 //! - [`view`]: an AGV as decoded from its state ([`view::AgvView`]).
 //! - [`validate`]: the checks that turn an `AgvState` into that view, with
 //!   the AGV and field named on failure.
+//! - [`lower_bound`]: the kinematic lower bounds results are measured by.
 //! - [`placement`]: the fleet's starts (and one-shot goals) from a map spec;
 //!   [`fleet_args`]: the command-line options that name them (feature `cli`).
 #![warn(missing_docs)]
 
 #[cfg(feature = "cli")]
 pub mod fleet_args;
+pub mod lower_bound;
 pub mod map;
 pub mod placement;
 pub mod validate;

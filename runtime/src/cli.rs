@@ -23,7 +23,7 @@ pub struct RunArgs {
     /// Map (random:SIZE:DENSITY or a .map file with --scen), fleet, seed.
     #[command(flatten)]
     pub fleet: FleetArgs,
-    /// lockstep, wall (100 ms) or wall:<ms>.
+    /// lockstep, wall (100 ms) or wall:MS.
     #[arg(long, default_value = "lockstep")]
     pub clock: Clock,
     /// asy (Asy-DVC) or alt (Alt-DVC).

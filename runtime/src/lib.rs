@@ -9,7 +9,8 @@
 //! The controller waits for the state frames of step `t`
 //! ([`clock::Clock::Lockstep`]: until every live driver reported `t`;
 //! [`clock::Clock::WallClock`]: until the next period tick, taking the
-//! newest frame of each driver), validates every frame ([`frames`]), runs
+//! newest frame of each driver), validates every frame
+//! ([`shm_types::link::frames`]), runs
 //! [`Controller::step`](controller::dvc::Controller::step) and publishes the
 //! commands for `t + 1`. Between the arrival of the last needed frame and
 //! the last `send()` nothing allocates, locks or blocks; telemetry (latency,
@@ -42,12 +43,14 @@
 
 pub mod cli;
 pub mod clock;
+pub(crate) mod collect;
 pub mod config;
 pub mod control_loop;
 pub mod operator;
 pub mod telemetry;
 
 pub use clock::Clock;
+pub use collect::RESEND_AFTER;
 pub use config::{RuntimeConfig, RuntimeConfigBuilder, RuntimeConfigError};
 pub use control_loop::{Flow, HookError, RunError, RunReport, StepHook, StepView, run};
 pub use telemetry::TelemetryReport;

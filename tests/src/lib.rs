@@ -164,7 +164,31 @@ impl Lines {
     }
 }
 
-/// Common arguments of `agv-sim control` / `agv-sim drive` for a run.
+/// Waits up to `wait` for the last JSON line `p` prints, then for its
+/// successful exit; panics naming the process otherwise.
+pub fn finish(p: &mut Proc, lines: &Lines, wait: Duration) -> serde_json::Value {
+    let r = lines
+        .report(wait)
+        .unwrap_or_else(|| panic!("{} printed a JSON report", p.name));
+    let status = p
+        .wait_for(Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("{} exits", p.name));
+    assert!(status.success(), "{} failed: {status}", p.name);
+    r
+}
+
+/// Runs `cmd` to its end: whether it succeeded, and stdout + stderr.
+pub fn output_text(cmd: &mut Command) -> (bool, String) {
+    let out = cmd.output().expect("the program runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+/// Common arguments of `agv-sim control` / `agv-driver` for a run.
 pub fn run_args(prefix: &str, map: &str, agents: usize, drivers: u32, seed: u64) -> Vec<String> {
     [
         "--prefix",
@@ -181,4 +205,83 @@ pub fn run_args(prefix: &str, map: &str, agents: usize, drivers: u32, seed: u64)
     .iter()
     .map(|s| s.to_string())
     .collect()
+}
+
+/// The options every process of one multi-process test run shares.
+#[derive(Debug, Clone, Copy)]
+pub struct Run<'a> {
+    /// iceoryx2 prefix.
+    pub prefix: &'a str,
+    /// Map spec.
+    pub map: &'a str,
+    /// Fleet size.
+    pub agents: usize,
+    /// Driver processes.
+    pub drivers: u32,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl<'a> Run<'a> {
+    /// The run of `agents` AGVs over `drivers` drivers on `map`.
+    pub fn new(prefix: &'a str, map: &'a str, agents: usize, drivers: u32, seed: u64) -> Run<'a> {
+        Run {
+            prefix,
+            map,
+            agents,
+            drivers,
+            seed,
+        }
+    }
+
+    fn with(&self, head: &[&str], extra: &[&str]) -> Vec<String> {
+        let mut args: Vec<String> = head.iter().map(|s| s.to_string()).collect();
+        args.extend(run_args(
+            self.prefix,
+            self.map,
+            self.agents,
+            self.drivers,
+            self.seed,
+        ));
+        args.extend(extra.iter().map(|s| s.to_string()));
+        args
+    }
+
+    /// `agv-sim control` with the run's options and `extra`; its stdout.
+    pub fn control(&self, extra: &[&str]) -> (Proc, Lines) {
+        let args = self.with(&["control"], extra);
+        let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
+        let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
+        (p, lines)
+    }
+
+    /// `agv-driver --driver d` with the run's options and `extra`.
+    pub fn driver(&self, d: u32, extra: &[&str]) -> Proc {
+        let args = self.with(&["--driver", &d.to_string()], extra);
+        Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, false)
+    }
+
+    /// Runs `agv-sim control` to its end (for runs that must be refused).
+    pub fn control_output(&self, extra: &[&str]) -> std::process::Output {
+        Command::new(bin("agv-sim"))
+            .args(self.with(&["control"], extra))
+            .output()
+            .expect("agv-sim control runs")
+    }
+
+    /// Runs `agv-driver --driver d` to its end (for runs that must be refused).
+    pub fn driver_output(&self, d: u32, extra: &[&str]) -> std::process::Output {
+        Command::new(bin("agv-driver"))
+            .args(self.with(&["--driver", &d.to_string()], extra))
+            .output()
+            .expect("agv-driver runs")
+    }
+
+    /// The same driver with its stdout read (for `--json` summaries).
+    pub fn driver_lines(&self, d: u32, extra: &[&str]) -> (Proc, Lines) {
+        let args = self.with(&["--driver", &d.to_string()], extra);
+        let mut p = Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, true);
+        let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
+        (p, lines)
+    }
 }

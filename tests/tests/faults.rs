@@ -8,7 +8,7 @@
 //! iceoryx2 prefix and checks that nothing of it is left behind. Needs the
 //! binaries: `cargo build --release --workspace --bins`.
 
-use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
+use hirad_tests::{Lines, Proc, Run, assert_clean, u, unique_prefix};
 use serde_json::Value;
 use std::sync::OnceLock;
 use std::time::Duration;
@@ -24,37 +24,26 @@ fn sum(drivers: &[Value], k: &str) -> u64 {
     drivers.iter().map(|r| u(r, k)).sum()
 }
 
+fn fleet(prefix: &str) -> Run<'_> {
+    Run::new(prefix, MAP, AGENTS, DRIVERS, SEED)
+}
+
 fn control(prefix: &str, extra: &[&str]) -> (Proc, Lines) {
-    let mut args = vec!["control".to_string()];
-    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
-    args.extend(["--steps", "2000"].map(String::from));
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
-    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
-    (p, lines)
+    let mut args = vec!["--steps", "2000"];
+    args.extend_from_slice(extra);
+    fleet(prefix).control(&args)
 }
 
 /// A driver printing its JSON summary on stdout.
 fn driver(prefix: &str, d: u32, extra: &[&str]) -> (Proc, Lines) {
-    let mut args = Vec::<String>::new();
-    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
-    args.extend(["--driver".to_string(), d.to_string(), "--json".into()]);
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let mut p = Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, true);
-    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
-    (p, lines)
+    let mut args = vec!["--json"];
+    args.extend_from_slice(extra);
+    fleet(prefix).driver_lines(d, &args)
 }
 
 /// Waits for a process's JSON report and a successful exit.
 fn finish(p: &mut Proc, lines: &Lines) -> Value {
-    let r = lines
-        .report(REPORT_WAIT)
-        .unwrap_or_else(|| panic!("{} printed a JSON report", p.name));
-    let status = p
-        .wait_for(Duration::from_secs(30))
-        .unwrap_or_else(|| panic!("{} exits", p.name));
-    assert!(status.success(), "{} failed: {status}", p.name);
-    r
+    hirad_tests::finish(p, lines, REPORT_WAIT)
 }
 
 /// Controller report and driver summaries of one run in which driver `d`
@@ -274,14 +263,8 @@ fn foreign_vehicle_state_file_is_a_clear_error() {
         ),
     )
     .unwrap();
-    let mut args = Vec::<String>::new();
-    args.extend(run_args(&prefix, MAP, AGENTS, DRIVERS, SEED));
-    args.extend(["--driver", "1", "--vehicle-state"].map(String::from));
-    args.push(state.to_string_lossy().to_string());
-    let out = std::process::Command::new(bin("agv-driver"))
-        .args(&args)
-        .output()
-        .expect("running agv-sim drive");
+    let state_arg = state.to_string_lossy().to_string();
+    let out = fleet(&prefix).driver_output(1, &["--vehicle-state", &state_arg]);
     let _ = std::fs::remove_file(&state);
     assert!(!out.status.success(), "a foreign state file is refused");
     let err = String::from_utf8_lossy(&out.stderr);

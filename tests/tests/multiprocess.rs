@@ -5,26 +5,21 @@
 //! /tmp/iceoryx2 afterwards. Needs the binaries built first:
 //! `cargo build --release --workspace --bins && cargo test --release -p hirad-tests`.
 
-use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
+use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
 use std::time::Duration;
 
 const MAP: &str = "random:20:0.1";
 
+fn run(prefix: &str, agents: usize, drivers: u32) -> Run<'_> {
+    Run::new(prefix, MAP, agents, drivers, 3)
+}
+
 fn control(prefix: &str, agents: usize, drivers: u32, extra: &[&str]) -> (Proc, Lines) {
-    let mut args = vec!["control".to_string()];
-    args.extend(run_args(prefix, MAP, agents, drivers, 3));
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
-    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
-    (p, lines)
+    run(prefix, agents, drivers).control(extra)
 }
 
 fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> Proc {
-    let mut args = Vec::<String>::new();
-    args.extend(run_args(prefix, MAP, agents, drivers, 3));
-    args.extend(["--driver".to_string(), d.to_string()]);
-    args.extend(extra.iter().map(|s| s.to_string()));
-    Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, false)
+    run(prefix, agents, drivers).driver(d, extra)
 }
 
 #[test]
@@ -53,11 +48,7 @@ fn demo_lockstep_one_shot_two_drivers_no_collisions() {
         true,
     );
     let lines = Lines::new(demo.child.stdout.take().unwrap());
-    let r = lines
-        .report(Duration::from_secs(120))
-        .expect("demo printed a JSON report");
-    let status = demo.wait_for(Duration::from_secs(30)).expect("demo exits");
-    assert!(status.success(), "demo failed: {status}");
+    let r = finish(&mut demo, &lines, Duration::from_secs(120));
     assert_eq!(u(&r, "agents"), 12);
     assert_eq!(u(&r, "arrived"), 12, "one-shot instance completed: {r}");
     assert_eq!(r["end"], "Hook", "{r}");
@@ -101,13 +92,7 @@ fn killed_driver_is_held_and_the_rest_keeps_moving() {
         "run reached step 20"
     );
     d1.kill(); // SIGKILL by PID
-    let r = lines
-        .report(Duration::from_secs(120))
-        .expect("controller printed a JSON report");
-    let status = ctl
-        .wait_for(Duration::from_secs(30))
-        .expect("controller exits");
-    assert!(status.success(), "controller failed: {status}");
+    let r = finish(&mut ctl, &lines, Duration::from_secs(120));
     let d0_status = d0
         .wait_for(Duration::from_secs(15))
         .expect("driver 0 exits");
@@ -146,13 +131,7 @@ fn invalid_state_frames_are_rejected_and_reported() {
         1,
         &["--inject-garbage", "7@10", "--inject-foreign-id", "9@12"],
     );
-    let r = lines
-        .report(Duration::from_secs(120))
-        .expect("controller printed a JSON report");
-    let status = ctl
-        .wait_for(Duration::from_secs(30))
-        .expect("controller exits");
-    assert!(status.success(), "controller failed: {status}");
+    let r = finish(&mut ctl, &lines, Duration::from_secs(120));
     assert!(u(&r, "state_faults") >= 1, "{r}");
     assert!(u(&r, "frame_faults") >= 1, "{r}");
     let faults: Vec<String> = r["first_faults"]

@@ -3,7 +3,7 @@
 //! with the real command line (`hirad operator ...`), and the effect
 //! observed on the drivers' state frames by a diagnostic subscriber.
 
-use hirad_tests::{Proc, bin, leftovers, run_args, unique_prefix};
+use hirad_tests::{Proc, Run, bin, leftovers, output_text, run_args, unique_prefix};
 use shm_types::AgvState;
 use shm_types::link::{LinkConfig, ObserverPorts};
 use std::process::Command;
@@ -64,17 +64,11 @@ impl Observer {
 
 /// Runs `hirad operator --prefix P ARGS..`; returns (success, stdout+stderr).
 fn operator(prefix: &str, args: &[&str]) -> (bool, String) {
-    let out = Command::new(bin("hirad"))
-        .args(["operator", "--prefix", prefix, "--timeout", "10"])
-        .args(args)
-        .output()
-        .expect("hirad operator runs");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
+    output_text(
+        Command::new(bin("hirad"))
+            .args(["operator", "--prefix", prefix, "--timeout", "10"])
+            .args(args),
+    )
 }
 
 fn effective_step(reply: &str) -> u64 {
@@ -93,14 +87,8 @@ fn operator_requests_pause_and_resume_a_running_fleet() {
     // A 40 ms wall clock: slow enough to act on a running fleet.
     args.extend(["--clock", "wall:40", "--steps", "20000", "--json"].map(String::from));
     let mut ctl = Proc::start("controller", &bin("hirad"), &args, true);
-    let mut drivers: Vec<Proc> = (0..DRIVERS)
-        .map(|d| {
-            let mut a = Vec::<String>::new();
-            a.extend(run_args(&prefix, MAP, AGENTS, DRIVERS, 5));
-            a.extend(["--driver".to_string(), d.to_string()]);
-            Proc::start(&format!("driver {d}"), &bin("agv-driver"), &a, false)
-        })
-        .collect();
+    let run = Run::new(&prefix, MAP, AGENTS, DRIVERS, 5);
+    let mut drivers: Vec<Proc> = (0..DRIVERS).map(|d| run.driver(d, &[])).collect();
     let mut obs = Observer::new(&prefix);
     obs.until(5, Duration::from_secs(60));
     assert!(obs.moving() > 0, "the fleet started moving");

@@ -6,7 +6,7 @@
 //! first: `cargo build --release --workspace --bins`.
 
 use agv_sim::journal::{self, JournalEvent};
-use hirad_tests::{Lines, Proc, assert_clean, bin, run_args, u, unique_prefix};
+use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -22,33 +22,27 @@ fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
+fn run(prefix: &str) -> Run<'_> {
+    Run::new(prefix, MAP, AGENTS, DRIVERS, SEED)
+}
+
 fn control(prefix: &str, ledger: &Path, steps: u64) -> (Proc, Lines) {
-    let mut args = vec!["control".to_string()];
-    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
-    args.extend(
-        [
-            "--steps",
-            &steps.to_string(),
-            "--progress-every",
-            "10",
-            "--policy",
-            "greedy",
-            "--ledger",
-            &ledger.display().to_string(),
-        ]
-        .map(String::from),
-    );
-    let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
-    let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
-    (p, lines)
+    let (steps, ledger) = (steps.to_string(), ledger.display().to_string());
+    run(prefix).control(&[
+        "--steps",
+        &steps,
+        "--progress-every",
+        "10",
+        "--policy",
+        "greedy",
+        "--ledger",
+        &ledger,
+    ])
 }
 
 fn driver(prefix: &str, d: u32) -> Proc {
-    let mut args = Vec::<String>::new();
-    args.extend(run_args(prefix, MAP, AGENTS, DRIVERS, SEED));
     // A 1 ms vehicle-link delay makes the run slow enough to kill mid-way.
-    args.extend(["--driver", &d.to_string(), "--delay-ms", "1"].map(String::from));
-    Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, false)
+    run(prefix).driver(d, &["--delay-ms", "1"])
 }
 
 /// Last `checkpoint` values of a run: (step, collisions, completed).
@@ -185,13 +179,7 @@ fn killed_controller_restarts_without_losing_or_duplicating_a_task() {
     assert!(last.step < steps, "killed mid-run, at {}", last.step);
 
     let (mut ctl2, lines2) = control(&prefix, &ledger, steps);
-    let r = lines2
-        .report(Duration::from_secs(180))
-        .expect("restarted controller printed a report");
-    let status = ctl2
-        .wait_for(Duration::from_secs(30))
-        .expect("controller exits");
-    assert!(status.success(), "restarted controller failed: {status}");
+    let r = finish(&mut ctl2, &lines2, Duration::from_secs(180));
     for d in [&mut d0, &mut d1] {
         let s = d.wait_for(Duration::from_secs(15)).expect("driver exits");
         assert!(s.success(), "{} ended on end-of-run: {s}", d.name);
@@ -254,20 +242,9 @@ fn garbled_journal_is_refused_with_file_and_line() {
     let mut text = std::fs::read_to_string(&ledger).unwrap();
     text = text.replacen("C 1 0", "C 7 0", 1);
     std::fs::write(&ledger, text).unwrap();
-    let mut args = vec!["control".to_string()];
-    args.extend(run_args(
-        &unique_prefix("garbled"),
-        MAP,
-        AGENTS,
-        DRIVERS,
-        SEED,
-    ));
-    args.extend(["--policy", "greedy", "--ledger"].map(String::from));
-    args.push(ledger.display().to_string());
-    let out = std::process::Command::new(bin("agv-sim"))
-        .args(&args)
-        .output()
-        .expect("agv-sim runs");
+    let prefix = unique_prefix("garbled");
+    let ledger_arg = ledger.display().to_string();
+    let out = run(&prefix).control_output(&["--policy", "greedy", "--ledger", &ledger_arg]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "refused: {err}");
     assert!(
@@ -313,11 +290,7 @@ fn demo_with_controller_kills_keeps_every_task_and_stays_safe() {
         true,
     );
     let lines = Lines::new(demo.child.stdout.take().unwrap());
-    let r = lines
-        .report(Duration::from_secs(240))
-        .expect("demo printed a JSON report");
-    let status = demo.wait_for(Duration::from_secs(30)).expect("demo exits");
-    assert!(status.success(), "demo failed: {status}");
+    let r = finish(&mut demo, &lines, Duration::from_secs(240));
     assert!(u(&r, "controller_restarts") >= 2, "{r}");
     assert_eq!(
         u(&r, "end_step"),

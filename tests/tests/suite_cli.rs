@@ -2,21 +2,13 @@
 //! JSON and Markdown with every row collision-free, and `agv-sim plot`
 //! turns them into PNG + SVG figures and a results page.
 
-use hirad_tests::bin;
+use hirad_tests::{bin, output_text};
 use std::path::Path;
 use std::process::Command;
 
 fn run(args: &[&str]) -> String {
-    let out = Command::new(bin("agv-sim"))
-        .args(args)
-        .output()
-        .expect("agv-sim runs");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "agv-sim {args:?} failed:\n{text}");
+    let (ok, text) = output_text(Command::new(bin("agv-sim")).args(args));
+    assert!(ok, "agv-sim {args:?} failed:\n{text}");
     text
 }
 

@@ -180,6 +180,72 @@ impl DriverLink {
     }
 }
 
+/// Driver `d`'s four services, opened alike by both ends of the link.
+struct DriverServices {
+    len: usize,
+    states_name: String,
+    commands_name: String,
+    states: PubSubFactory<ipc::Service, [AgvState], FrameHeader>,
+    states_event: EventFactory<ipc::Service>,
+    commands: PubSubFactory<ipc::Service, [AgvCommand], FrameHeader>,
+    commands_event: EventFactory<ipc::Service>,
+}
+
+impl DriverServices {
+    fn open(node: &Node<ipc::Service>, cfg: &LinkConfig, d: u32) -> Result<Self, OpenError> {
+        let states_name = service_names::states(&cfg.prefix, d);
+        let commands_name = service_names::commands(&cfg.prefix, d);
+        Ok(DriverServices {
+            len: cfg.range(d).len(),
+            states: pubsub(node, &states_name, &cfg.limits)?,
+            states_event: event(node, &states_name, &cfg.limits)?,
+            commands: pubsub(node, &commands_name, &cfg.limits)?,
+            commands_event: event(node, &commands_name, &cfg.limits)?,
+            states_name,
+            commands_name,
+        })
+    }
+}
+
+/// A slice publisher sized for `len` elements.
+fn publisher<T: Debug + ZeroCopySend + 'static>(
+    svc: &PubSubFactory<ipc::Service, [T], FrameHeader>,
+    name: &str,
+    len: usize,
+) -> Result<Publisher<ipc::Service, [T], FrameHeader>, OpenError> {
+    svc.publisher_builder()
+        .initial_max_slice_len(len.max(1))
+        .create()
+        .map_err(|e| port_err("publisher", name, e))
+}
+
+fn subscriber<T: Debug + ZeroCopySend + 'static>(
+    svc: &PubSubFactory<ipc::Service, [T], FrameHeader>,
+    name: &str,
+) -> Result<Subscriber<ipc::Service, [T], FrameHeader>, OpenError> {
+    svc.subscriber_builder()
+        .create()
+        .map_err(|e| port_err("subscriber", name, e))
+}
+
+fn notifier(
+    ev: &EventFactory<ipc::Service>,
+    name: &str,
+) -> Result<Notifier<ipc::Service>, OpenError> {
+    ev.notifier_builder()
+        .create()
+        .map_err(|e| port_err("notifier", name, e))
+}
+
+fn listener(
+    ev: &EventFactory<ipc::Service>,
+    name: &str,
+) -> Result<Listener<ipc::Service>, OpenError> {
+    ev.listener_builder()
+        .create()
+        .map_err(|e| port_err("listener", name, e))
+}
+
 /// All ports of the controller process.
 pub struct ControllerPorts {
     /// The controller's node.
@@ -196,32 +262,13 @@ impl ControllerPorts {
         let node = open_node(cfg, CONTROLLER_NODE)?;
         let mut links = Vec::with_capacity(cfg.drivers as usize);
         for d in 0..cfg.drivers {
-            let len = cfg.range(d).len();
-            let sname = service_names::states(&cfg.prefix, d);
-            let cname = service_names::commands(&cfg.prefix, d);
-            let states_svc = pubsub::<AgvState>(&node, &sname, &cfg.limits)?;
-            let states_ev = event(&node, &sname, &cfg.limits)?;
-            let cmd_svc = pubsub::<AgvCommand>(&node, &cname, &cfg.limits)?;
-            let cmd_ev = event(&node, &cname, &cfg.limits)?;
+            let s = DriverServices::open(&node, cfg, d)?;
             links.push(DriverLink {
                 driver: d,
-                states: states_svc
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("subscriber", &sname, e))?,
-                states_listener: states_ev
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| port_err("listener", &sname, e))?,
-                commands: cmd_svc
-                    .publisher_builder()
-                    .initial_max_slice_len(len.max(1))
-                    .create()
-                    .map_err(|e| port_err("publisher", &cname, e))?,
-                commands_notifier: cmd_ev
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| port_err("notifier", &cname, e))?,
+                states: subscriber(&s.states, &s.states_name)?,
+                states_listener: listener(&s.states_event, &s.states_name)?,
+                commands: publisher(&s.commands, &s.commands_name, s.len)?,
+                commands_notifier: notifier(&s.commands_event, &s.commands_name)?,
             });
         }
         let operator = super::operator::OperatorPorts::open(&node, &cfg.prefix)?;
@@ -253,31 +300,12 @@ impl DriverPorts {
     /// Opens (or creates) driver `d`'s services with the run's limits.
     pub fn open(cfg: &LinkConfig, d: u32) -> Result<DriverPorts, OpenError> {
         let node = open_node(cfg, &driver_node_name(d))?;
-        let len = cfg.range(d).len();
-        let sname = service_names::states(&cfg.prefix, d);
-        let cname = service_names::commands(&cfg.prefix, d);
-        let states_svc = pubsub::<AgvState>(&node, &sname, &cfg.limits)?;
-        let states_ev = event(&node, &sname, &cfg.limits)?;
-        let cmd_svc = pubsub::<AgvCommand>(&node, &cname, &cfg.limits)?;
-        let cmd_ev = event(&node, &cname, &cfg.limits)?;
+        let s = DriverServices::open(&node, cfg, d)?;
         Ok(DriverPorts {
-            states: states_svc
-                .publisher_builder()
-                .initial_max_slice_len(len.max(1))
-                .create()
-                .map_err(|e| port_err("publisher", &sname, e))?,
-            states_notifier: states_ev
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("notifier", &sname, e))?,
-            commands: cmd_svc
-                .subscriber_builder()
-                .create()
-                .map_err(|e| port_err("subscriber", &cname, e))?,
-            commands_listener: cmd_ev
-                .listener_builder()
-                .create()
-                .map_err(|e| port_err("listener", &cname, e))?,
+            states: publisher(&s.states, &s.states_name, s.len)?,
+            states_notifier: notifier(&s.states_event, &s.states_name)?,
+            commands: subscriber(&s.commands, &s.commands_name)?,
+            commands_listener: listener(&s.commands_event, &s.commands_name)?,
             node,
             driver: d,
         })
@@ -312,11 +340,7 @@ impl ObserverPorts {
         for d in 0..cfg.drivers {
             let sname = service_names::states(&cfg.prefix, d);
             let svc = pubsub::<AgvState>(&node, &sname, &cfg.limits)?;
-            states.push(
-                svc.subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("subscriber", &sname, e))?,
-            );
+            states.push(subscriber(&svc, &sname)?);
         }
         Ok(ObserverPorts { node, states })
     }
