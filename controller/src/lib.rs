@@ -9,7 +9,7 @@
 //! - [`priority`]: velocity, obstacle awareness, local flexibility.
 //! - [`micro`]: velocity-mode selection and active deceleration.
 //! - [`observe`]: macro observations (W, u) and action masks.
-//! - [`policy`]: the macro policy seam and its implementations.
+//! - [`policy`]: the macro policy seam, its actions and its implementations.
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`deadlock`]: aging, yielding.
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.

@@ -13,6 +13,10 @@
 
 use hr_model::map::{CoarseMap, Dir, GridId};
 
+// The policy's output, re-exported where it always lived: the action mask
+// is indexed by it.
+pub use crate::policy::{ACTIONS, MacroAction};
+
 /// Window side b.
 pub const WINDOW: usize = 11;
 /// Channels of W.
@@ -25,54 +29,6 @@ pub const GUIDANCE_LEN: usize = 3;
 pub const OBS_LEN: usize = WINDOW_LEN + GUIDANCE_LEN;
 /// Distance at which the third guidance component saturates.
 pub const GUIDANCE_RANGE: f32 = 128.0;
-
-/// Macro actions in network output order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum MacroAction {
-    /// Row - 1.
-    Up = 0,
-    /// Col + 1.
-    Right = 1,
-    /// Row + 1.
-    Down = 2,
-    /// Col - 1.
-    Left = 3,
-    /// Stay.
-    Stay = 4,
-}
-
-/// Number of macro actions.
-pub const ACTIONS: usize = 5;
-
-impl MacroAction {
-    /// All actions in output order.
-    pub const ALL: [MacroAction; ACTIONS] = [
-        MacroAction::Up,
-        MacroAction::Right,
-        MacroAction::Down,
-        MacroAction::Left,
-        MacroAction::Stay,
-    ];
-    /// From an output index.
-    pub fn from_index(i: usize) -> MacroAction {
-        MacroAction::ALL[i.min(ACTIONS - 1)]
-    }
-    /// The move direction, None for stay.
-    pub fn dir(self) -> Option<Dir> {
-        match self {
-            MacroAction::Up => Some(Dir::Up),
-            MacroAction::Right => Some(Dir::Right),
-            MacroAction::Down => Some(Dir::Down),
-            MacroAction::Left => Some(Dir::Left),
-            MacroAction::Stay => None,
-        }
-    }
-    /// The action moving in `d`.
-    pub fn from_dir(d: Dir) -> MacroAction {
-        MacroAction::ALL[d as usize]
-    }
-}
 
 /// What the observation builder needs to know about dynamic obstacles.
 pub trait Occupancy {

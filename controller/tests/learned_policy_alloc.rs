@@ -6,8 +6,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use controller::guidance::GuidanceFields;
-use controller::observe::{Empty, MacroAction, OBS_LEN, write_observation};
-use controller::policy::{BatchRow, LearnedPolicy, MacroBatch, MacroPolicy};
+use controller::observe::{Empty, OBS_LEN, write_observation};
+use controller::policy::{BatchRow, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy};
 use hr_model::map::{CoarseMap, random_map};
 
 struct Counting;

@@ -6,8 +6,7 @@
 //! obstacles and never learned to break multi-AGV standoffs; this bounds
 //! such standoffs without changing its decisions anywhere else.
 
-use super::{GreedyGuidancePolicy, LearnedPolicy, MacroBatch, MacroPolicy};
-use crate::observe::MacroAction;
+use super::{GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy};
 
 /// Learned policy, greedy fallback for stalled AGVs.
 pub struct LearnedWithFallback {

@@ -5,8 +5,7 @@
 //! the best free neighbour, with a deterministic per-AGV jitter so two AGVs
 //! blocking each other do not mirror each other forever.
 
-use super::{MacroBatch, MacroPolicy};
-use crate::observe::MacroAction;
+use super::{MacroAction, MacroBatch, MacroPolicy};
 use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Greedy descent of the guidance field with patience.

@@ -2,17 +2,20 @@
 //! decision for a batch of AGVs at decision points, from their observations.
 //!
 //! The decision core builds one [`MacroBatch`] per HR-step (buffers sized at
-//! start-up) and calls [`MacroPolicy::decide`] once. Implementations must not
-//! allocate in `decide` in the steady state.
+//! start-up) and calls [`MacroPolicy::decide`] once, which answers one
+//! [`MacroAction`] per row. Implementations must not allocate in `decide` in
+//! the steady state.
 
 use crate::guidance::GuidanceFields;
-use crate::observe::{ACTIONS, MacroAction, OBS_LEN};
+use crate::observe::OBS_LEN;
 use hr_model::map::{CoarseMap, GridId};
 
+mod action;
 pub mod fallback;
 pub mod heuristic;
 pub mod learned;
 
+pub use action::{ACTIONS, MacroAction};
 pub use fallback::LearnedWithFallback;
 pub use heuristic::GreedyGuidancePolicy;
 pub use learned::LearnedPolicy;

@@ -8,7 +8,8 @@
 
 use super::LearnedPolicy;
 use super::fast::BatchError;
-use crate::observe::{ACTIONS, MacroAction, OBS_LEN, Occupancy, write_observation};
+use crate::observe::{OBS_LEN, Occupancy, write_observation};
+use crate::policy::{ACTIONS, MacroAction};
 use hr_model::map::{CoarseMap, GridId, MapError, random_map, random_start_goals};
 
 /// Result of [`single_agent_success`].

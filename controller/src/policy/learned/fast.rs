@@ -9,7 +9,8 @@
 //! the CPU has them (checked once at construction).
 
 use super::model::{MASK_LOGIT, PolicyNet};
-use crate::observe::{ACTIONS, GUIDANCE_LEN, MacroAction, OBS_LEN, WINDOW_LEN};
+use crate::observe::{GUIDANCE_LEN, OBS_LEN, WINDOW_LEN};
+use crate::policy::{ACTIONS, MacroAction};
 
 /// Why weights cannot be turned into a [`FastNet`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -17,7 +17,8 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 
 use super::{MacroBatch, MacroPolicy};
-use crate::observe::{ACTIONS, MacroAction, OBS_LEN};
+use crate::observe::OBS_LEN;
+use crate::policy::{ACTIONS, MacroAction};
 use fast::{BatchError, FastError, FastNet, FastWeights, StateTable, masked_argmax};
 use model::{PolicyConfig, PolicyNet};
 

@@ -14,7 +14,8 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Bool, Device, Tensor};
 
-use crate::observe::{ACTIONS, GUIDANCE_LEN, WINDOW_LEN};
+use crate::observe::{GUIDANCE_LEN, WINDOW_LEN};
+use crate::policy::ACTIONS;
 
 /// Logit written over masked-out actions: large and finite, so that the
 /// entropy of a masked distribution stays finite.
