@@ -1,0 +1,304 @@
+//! Numeric kernels of the forward pass (paper, "Inference Efficiency
+//! Optimization": decisions within the HR-step): the gates' polynomial exp,
+//! the sparse first layer, a register-blocked matrix product, each portable
+//! and, on x86_64, as AVX2+FMA kernels chosen once at construction.
+
+/// exp(x) by range reduction and a degree-6 polynomial (relative error
+/// about 2e-7), branch free so that it vectorises.
+#[inline(always)]
+fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let x = x.clamp(-87.0, 88.0);
+    let k = (x * LOG2E + 0.5).floor();
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let bits = ((k as i32).wrapping_add(127) as u32).wrapping_shl(23);
+    p * f32::from_bits(bits)
+}
+
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp_approx(-x))
+}
+
+#[inline(always)]
+fn tanh(x: f32) -> f32 {
+    2.0 / (1.0 + exp_approx(-2.0 * x)) - 1.0
+}
+
+/// LSTM cell update from gate pre-activations (i, f, g, o) in place.
+#[inline(always)]
+pub(super) fn cell_update(gates: &[f32], h: &mut [f32], c: &mut [f32]) {
+    let hd = h.len();
+    let (gi, rest) = gates.split_at(hd);
+    let (gf, rest) = rest.split_at(hd);
+    let (gg, go) = rest.split_at(hd);
+    for (((((h, c), &i), &f), &g), &o) in h
+        .iter_mut()
+        .zip(c.iter_mut())
+        .zip(gi)
+        .zip(gf)
+        .zip(gg)
+        .zip(go)
+    {
+        *c = sigmoid(f) * *c + sigmoid(i) * tanh(g);
+        *h = sigmoid(o) * tanh(*c);
+    }
+}
+
+#[inline(always)]
+pub(super) fn relu_in_place(v: &mut [f32]) {
+    for x in v {
+        *x = x.max(0.0);
+    }
+}
+
+#[inline(always)]
+pub(super) fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+pub(super) fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Writes the (index, value) pairs of the non-zero (or NaN) entries of `row`
+/// into `out` (at least as long as `row`) and returns their number.
+#[inline(always)]
+pub(super) fn nonzeros(simd: bool, row: &[f32], out: &mut [(u16, f32)]) -> usize {
+    if out.len() < row.len() {
+        return 0;
+    }
+    let mut count = 0;
+    let mut start = 0;
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: AVX2 present; `out` holds `row.len()` pairs (checked).
+        (count, start) = unsafe { avx2::nonzeros(row, out) };
+    }
+    let _ = simd;
+    for (i, &v) in row.iter().enumerate().skip(start) {
+        if v != 0.0 {
+            out[count] = (i as u16, v);
+            count += 1;
+        }
+    }
+    count
+}
+
+/// out = bias + sum over `nz` of v * w[i] (rows of width `out.len()`).
+#[inline(always)]
+pub(super) fn sparse_rows(simd: bool, nz: &[(u16, f32)], w: &[f32], bias: &[f32], out: &mut [f32]) {
+    let width = out.len();
+    out.copy_from_slice(bias);
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && width.is_multiple_of(64)
+        && nz.iter().all(|&(i, _)| (i as usize + 1) * width <= w.len())
+    {
+        for j in (0..width).step_by(64) {
+            // SAFETY: AVX2/FMA present; every row slice is in bounds (checked).
+            unsafe { avx2::sparse_tile(nz, w, width, j, out) };
+        }
+        return;
+    }
+    let _ = simd;
+    for &(i, v) in nz {
+        let i = i as usize;
+        if let Some(row) = w.get(i * width..(i + 1) * width) {
+            axpy(v, row, out);
+        }
+    }
+}
+
+/// A row-major matrix view: `rows` x `cols`, row stride `ld`.
+#[derive(Clone, Copy)]
+pub(super) struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    ld: usize,
+}
+
+impl<'a> Mat<'a> {
+    pub(super) fn new(data: &'a [f32], rows: usize, cols: usize, ld: usize) -> Mat<'a> {
+        Mat {
+            data,
+            rows,
+            cols,
+            ld,
+        }
+    }
+    fn fits(&self) -> bool {
+        self.rows == 0 || (self.rows - 1) * self.ld + self.cols <= self.data.len()
+    }
+}
+
+/// C[..a.rows, ..n] += A B with B row-major `a.cols` x `n` and C row stride
+/// `ldc`. Does nothing when the shapes do not fit the slices.
+#[inline(always)]
+pub(super) fn gemm_acc(simd: bool, a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
+    let c_fits = a.rows == 0 || (a.rows - 1) * ldc + n <= c.len();
+    if !(a.fits() && a.cols * n <= b.len() && c_fits && n <= ldc) {
+        debug_assert!(false, "gemm shapes");
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: AVX2/FMA present; shapes checked above.
+        unsafe { avx2::gemm(a, b, n, c, ldc) };
+        return;
+    }
+    let _ = simd;
+    gemm_scalar(a, b, n, c, ldc);
+}
+
+fn gemm_scalar(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
+    for i in 0..a.rows {
+        let arow = &a.data[i * a.ld..i * a.ld + a.cols];
+        let crow = &mut c[i * ldc..i * ldc + n];
+        for (brow, &av) in b.chunks_exact(n).zip(arow) {
+            axpy(av, brow, crow);
+        }
+    }
+}
+
+/// AVX2 + FMA kernels. Callers check shapes and CPU features.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Mat;
+    use std::arch::x86_64::*;
+
+    /// Non-zero pairs of the first `8 * (row.len() / 8)` entries: returns their
+    /// number and the first entry not examined.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn nonzeros(row: &[f32], out: &mut [(u16, f32)]) -> (usize, usize) {
+        let mut count = 0;
+        let blocks = row.len() / 8;
+        // SAFETY: loads stay within `row`; at most row.len() pairs are
+        // written and `out` holds that many (checked by the caller).
+        unsafe {
+            let zero = _mm256_setzero_ps();
+            for b in 0..blocks {
+                let v = _mm256_loadu_ps(row.as_ptr().add(8 * b));
+                let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, zero)) as u32;
+                while bits != 0 {
+                    let i = 8 * b + bits.trailing_zeros() as usize;
+                    *out.get_unchecked_mut(count) = (i as u16, *row.get_unchecked(i));
+                    count += 1;
+                    bits &= bits - 1;
+                }
+            }
+        }
+        (count, 8 * blocks)
+    }
+
+    /// out[j..j + 64] += sum over `nz` of v * w[i * width + j..][..64].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn sparse_tile(
+        nz: &[(u16, f32)],
+        w: &[f32],
+        width: usize,
+        j: usize,
+        out: &mut [f32],
+    ) {
+        // SAFETY (whole body): the caller checked (i + 1) * width <= w.len()
+        // for every i in nz, j + 64 <= width = out.len().
+        unsafe {
+            let op = out.as_mut_ptr().add(j);
+            let mut acc = [_mm256_setzero_ps(); 8];
+            for (q, a) in acc.iter_mut().enumerate() {
+                *a = _mm256_loadu_ps(op.add(8 * q));
+            }
+            for &(i, v) in nz {
+                let wp = w.as_ptr().add(i as usize * width + j);
+                let vv = _mm256_set1_ps(v);
+                for (q, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_fmadd_ps(vv, _mm256_loadu_ps(wp.add(8 * q)), *a);
+                }
+            }
+            for (q, a) in acc.iter().enumerate() {
+                _mm256_storeu_ps(op.add(8 * q), *a);
+            }
+        }
+    }
+
+    /// C += A B in 4 x 16 register tiles (see `super::gemm_acc`).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gemm(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
+        let mut i = 0;
+        while i + 4 <= a.rows {
+            // SAFETY: shapes checked by the caller.
+            unsafe { rows::<4>(a, i, b, n, c, ldc) };
+            i += 4;
+        }
+        while i < a.rows {
+            // SAFETY: as above.
+            unsafe { rows::<1>(a, i, b, n, c, ldc) };
+            i += 1;
+        }
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn rows<const R: usize>(
+        a: Mat<'_>,
+        i: usize,
+        b: &[f32],
+        n: usize,
+        c: &mut [f32],
+        ldc: usize,
+    ) {
+        let k = a.cols;
+        // SAFETY (whole body): rows i..i + R of A (k values each, stride ld),
+        // k rows of B (n values each) and rows i..i + R of C (n values each,
+        // stride ldc) are in bounds, as the caller checked.
+        unsafe {
+            let ap = a.data.as_ptr().add(i * a.ld);
+            let bp = b.as_ptr();
+            let cp = c.as_mut_ptr().add(i * ldc);
+            let mut j = 0;
+            while j + 16 <= n {
+                let mut acc = [[_mm256_setzero_ps(); 2]; R];
+                for p in 0..k {
+                    let b0 = _mm256_loadu_ps(bp.add(p * n + j));
+                    let b1 = _mm256_loadu_ps(bp.add(p * n + j + 8));
+                    for (r, ar) in acc.iter_mut().enumerate() {
+                        let av = _mm256_set1_ps(*ap.add(r * a.ld + p));
+                        ar[0] = _mm256_fmadd_ps(av, b0, ar[0]);
+                        ar[1] = _mm256_fmadd_ps(av, b1, ar[1]);
+                    }
+                }
+                for (r, ar) in acc.iter().enumerate() {
+                    let cr = cp.add(r * ldc + j);
+                    _mm256_storeu_ps(cr, _mm256_add_ps(_mm256_loadu_ps(cr), ar[0]));
+                    _mm256_storeu_ps(cr.add(8), _mm256_add_ps(_mm256_loadu_ps(cr.add(8)), ar[1]));
+                }
+                j += 16;
+            }
+            for r in 0..R {
+                for jj in j..n {
+                    let mut s = 0.0;
+                    for p in 0..k {
+                        s += *ap.add(r * a.ld + p) * *bp.add(p * n + jj);
+                    }
+                    *cp.add(r * ldc + jj) += s;
+                }
+            }
+        }
+    }
+}

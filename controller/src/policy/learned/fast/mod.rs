@@ -1,0 +1,386 @@
+//! Allocation-free forward pass of the Macro-RL-Routing network (paper,
+//! "Macro-RL-Routing Layer"; real-time budget of "Inference Efficiency
+//! Optimization"): the same weights as [`super::model::PolicyNet`], evaluated
+//! over a batch with buffers sized at construction.
+//!
+//! The window W is binary and sparse, so its first layer adds the weight rows
+//! of the non-zero inputs only. The dense layers use a small register-blocked
+//! matrix product and the gates a polynomial exp, with AVX2+FMA kernels when
+//! the CPU has them (checked once at construction).
+//!
+//! Files: `weights` reads the network's tensors into flat arrays; this
+//! file holds the batched evaluator; `kernels` the numeric kernels.
+
+mod kernels;
+mod weights;
+
+pub use weights::{Dims, FastError, FastWeights};
+
+use super::model::MASK_LOGIT;
+use crate::observe::{OBS_LEN, WINDOW_LEN};
+use crate::policy::{ACTIONS, MacroAction};
+use kernels::{
+    Mat, axpy, cell_update, gemm_acc, nonzeros, relu_in_place, simd_available, sparse_rows,
+};
+use weights::HEAD_COLS;
+
+/// Per-AGV LSTM state (h, c), indexed by fleet index.
+#[derive(Debug, Clone)]
+pub struct StateTable {
+    hidden: usize,
+    h: Vec<f32>,
+    c: Vec<f32>,
+}
+
+impl StateTable {
+    /// Zero states for `agents` AGVs.
+    pub fn new(agents: usize, hidden: usize) -> StateTable {
+        StateTable {
+            hidden,
+            h: vec![0.0; agents * hidden],
+            c: vec![0.0; agents * hidden],
+        }
+    }
+    /// Number of AGVs.
+    pub fn agents(&self) -> usize {
+        self.h.len() / self.hidden.max(1)
+    }
+    /// Zeroes the state of `agv` (ignored when out of range).
+    pub fn reset(&mut self, agv: usize) {
+        if agv < self.agents() {
+            let r = agv * self.hidden..(agv + 1) * self.hidden;
+            self.h[r.clone()].fill(0.0);
+            self.c[r].fill(0.0);
+        }
+    }
+    /// Zeroes every state.
+    pub fn reset_all(&mut self) {
+        self.h.fill(0.0);
+        self.c.fill(0.0);
+    }
+    /// (h, c) of `agv`.
+    pub fn get(&self, agv: usize) -> (&[f32], &[f32]) {
+        let r = agv * self.hidden..(agv + 1) * self.hidden;
+        (&self.h[r.clone()], &self.c[r])
+    }
+    /// Every h and every c, AGV-major.
+    pub fn get_all(&self) -> (&[f32], &[f32]) {
+        (&self.h, &self.c)
+    }
+    /// Mutable (h, c) of `agv`.
+    pub fn get_mut(&mut self, agv: usize) -> (&mut [f32], &mut [f32]) {
+        let r = agv * self.hidden..(agv + 1) * self.hidden;
+        (&mut self.h[r.clone()], &mut self.c[r])
+    }
+}
+
+/// Batched allocation-free evaluator.
+#[derive(Debug, Clone)]
+pub struct FastNet {
+    w: FastWeights,
+    max_batch: usize,
+    simd: bool,
+    enc1: Vec<f32>,
+    x: Vec<f32>,
+    gates: Vec<f32>,
+    h: Vec<f32>,
+    c: Vec<f32>,
+    logits: Vec<f32>,
+    value: Vec<f32>,
+    head: Vec<f32>,
+}
+
+/// Why a batch was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BatchError {
+    /// More rows than the buffers hold.
+    #[error("batch of {rows} rows exceeds the maximum {max}")]
+    TooLarge {
+        /// Rows asked for.
+        rows: usize,
+        /// Capacity.
+        max: usize,
+    },
+    /// Slices whose lengths do not fit the row count.
+    #[error("batch inputs have inconsistent lengths")]
+    Lengths,
+    /// An AGV index outside the state table.
+    #[error("AGV index {0} is outside the state table")]
+    Agent(u32),
+}
+
+impl FastNet {
+    /// An evaluator for batches of at most `max_batch` rows.
+    pub fn new(w: FastWeights, max_batch: usize) -> FastNet {
+        let d = w.dims;
+        let b = max_batch.max(1);
+        FastNet {
+            w,
+            max_batch: b,
+            simd: simd_available(),
+            enc1: vec![0.0; b * d.w_hidden],
+            x: vec![0.0; b * d.x()],
+            gates: vec![0.0; b * d.gates()],
+            h: vec![0.0; b * d.hidden],
+            c: vec![0.0; b * d.hidden],
+            logits: vec![0.0; b * ACTIONS],
+            value: vec![0.0; b],
+            head: vec![0.0; b * HEAD_COLS],
+        }
+    }
+
+    /// Uses the portable kernels even when the CPU has AVX2 (for tests).
+    pub fn force_portable(&mut self) {
+        self.simd = false;
+    }
+
+    /// The weights in use.
+    pub fn weights(&self) -> &FastWeights {
+        &self.w
+    }
+    /// Largest batch.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+    /// LSTM hidden size.
+    pub fn hidden(&self) -> usize {
+        self.w.dims.hidden
+    }
+
+    /// One decision step for `agvs.len()` rows: observations `obs`
+    /// (`OBS_LEN` each) and masks `valid`; the LSTM state is read from and
+    /// (when `commit`) written back to `table` at each AGV's index. Results are
+    /// read with [`FastNet::logits`] and [`FastNet::value`].
+    pub fn forward(
+        &mut self,
+        obs: &[f32],
+        valid: &[[bool; ACTIONS]],
+        agvs: &[u32],
+        table: &mut StateTable,
+        commit: bool,
+    ) -> Result<(), BatchError> {
+        let n = agvs.len();
+        self.check(n, obs, valid)?;
+        if let Some(&bad) = agvs.iter().find(|&&a| a as usize >= table.agents()) {
+            return Err(BatchError::Agent(bad));
+        }
+        self.gather(agvs, table);
+        self.core(n, obs, valid);
+        if commit {
+            self.scatter(agvs, table);
+        }
+        Ok(())
+    }
+
+    /// Like [`FastNet::forward`] but from explicit states `h0`, `c0`
+    /// (`hidden` floats per row); the new states are read with
+    /// [`FastNet::state`].
+    pub fn forward_from(
+        &mut self,
+        obs: &[f32],
+        valid: &[[bool; ACTIONS]],
+        h0: &[f32],
+        c0: &[f32],
+    ) -> Result<(), BatchError> {
+        let n = valid.len();
+        self.check(n, obs, valid)?;
+        let hd = self.hidden();
+        if h0.len() != n * hd || c0.len() != n * hd {
+            return Err(BatchError::Lengths);
+        }
+        self.h[..n * hd].copy_from_slice(h0);
+        self.c[..n * hd].copy_from_slice(c0);
+        self.core(n, obs, valid);
+        Ok(())
+    }
+
+    fn check(&self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) -> Result<(), BatchError> {
+        if n > self.max_batch {
+            return Err(BatchError::TooLarge {
+                rows: n,
+                max: self.max_batch,
+            });
+        }
+        if obs.len() != n * OBS_LEN || valid.len() != n {
+            return Err(BatchError::Lengths);
+        }
+        Ok(())
+    }
+
+    /// Masked logits of row `i` of the last batch.
+    pub fn logits(&self, i: usize) -> &[f32] {
+        &self.logits[i * ACTIONS..(i + 1) * ACTIONS]
+    }
+    /// Value of row `i` of the last batch.
+    pub fn value(&self, i: usize) -> f32 {
+        self.value[i]
+    }
+    /// New (h, c) of row `i` of the last batch.
+    pub fn state(&self, i: usize) -> (&[f32], &[f32]) {
+        let hd = self.hidden();
+        (&self.h[i * hd..(i + 1) * hd], &self.c[i * hd..(i + 1) * hd])
+    }
+
+    fn gather(&mut self, agvs: &[u32], table: &StateTable) {
+        let hd = self.hidden();
+        for (i, &a) in agvs.iter().enumerate() {
+            let (h, c) = table.get(a as usize);
+            self.h[i * hd..(i + 1) * hd].copy_from_slice(h);
+            self.c[i * hd..(i + 1) * hd].copy_from_slice(c);
+        }
+    }
+
+    fn scatter(&self, agvs: &[u32], table: &mut StateTable) {
+        let hd = self.hidden();
+        for (i, &a) in agvs.iter().enumerate() {
+            let (h, c) = table.get_mut(a as usize);
+            h.copy_from_slice(&self.h[i * hd..(i + 1) * hd]);
+            c.copy_from_slice(&self.c[i * hd..(i + 1) * hd]);
+        }
+    }
+
+    fn core(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_available`).
+            unsafe { self.core_avx2(n, obs, valid) };
+            return;
+        }
+        self.core_body(n, obs, valid);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn core_avx2(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
+        self.core_body(n, obs, valid);
+    }
+
+    #[inline(always)]
+    fn core_body(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
+        self.encode_window(n, obs);
+        self.encode_rest(n, obs);
+        self.lstm(n);
+        self.heads(n, valid);
+    }
+
+    /// enc1 = relu(b1 + sum over non-zero inputs of x_i w1[i]).
+    #[inline(always)]
+    fn encode_window(&mut self, n: usize, obs: &[f32]) {
+        let wh = self.w.dims.w_hidden;
+        let mut nz = [(0u16, 0.0f32); WINDOW_LEN];
+        for (row, out) in obs
+            .chunks_exact(OBS_LEN)
+            .zip(self.enc1.chunks_exact_mut(wh))
+            .take(n)
+        {
+            let count = nonzeros(self.simd, &row[..WINDOW_LEN], &mut nz);
+            sparse_rows(self.simd, &nz[..count], &self.w.w1, &self.w.b1, out);
+            relu_in_place(out);
+        }
+    }
+
+    /// x = [relu(enc1 w2 + b2), relu(u u1 + bu)].
+    #[inline(always)]
+    fn encode_rest(&mut self, n: usize, obs: &[f32]) {
+        let d = self.w.dims;
+        let xd = d.x();
+        for (row, x) in obs
+            .chunks_exact(OBS_LEN)
+            .zip(self.x.chunks_exact_mut(xd))
+            .take(n)
+        {
+            x[..d.w_out].copy_from_slice(&self.w.b2);
+            let ue = &mut x[d.w_out..];
+            ue.copy_from_slice(&self.w.bu);
+            for (wrow, &v) in self.w.u1.chunks_exact(d.u_out).zip(&row[WINDOW_LEN..]) {
+                axpy(v, wrow, ue);
+            }
+            relu_in_place(ue);
+        }
+        gemm_acc(
+            self.simd,
+            Mat::new(&self.enc1, n, d.w_hidden, d.w_hidden),
+            &self.w.w2,
+            d.w_out,
+            &mut self.x,
+            xd,
+        );
+        for x in self.x.chunks_exact_mut(xd).take(n) {
+            relu_in_place(&mut x[..d.w_out]);
+        }
+    }
+
+    /// gates = x wx + bx + h wh; then the cell update in place.
+    #[inline(always)]
+    fn lstm(&mut self, n: usize) {
+        let d = self.w.dims;
+        let (g, hd) = (d.gates(), d.hidden);
+        for row in self.gates.chunks_exact_mut(g).take(n) {
+            row.copy_from_slice(&self.w.bx);
+        }
+        gemm_acc(
+            self.simd,
+            Mat::new(&self.x, n, d.x(), d.x()),
+            &self.w.wx,
+            g,
+            &mut self.gates,
+            g,
+        );
+        gemm_acc(
+            self.simd,
+            Mat::new(&self.h, n, hd, hd),
+            &self.w.wh,
+            g,
+            &mut self.gates,
+            g,
+        );
+        for ((gr, h), c) in self
+            .gates
+            .chunks_exact(g)
+            .zip(self.h.chunks_exact_mut(hd))
+            .zip(self.c.chunks_exact_mut(hd))
+            .take(n)
+        {
+            cell_update(gr, h, c);
+        }
+    }
+
+    #[inline(always)]
+    fn heads(&mut self, n: usize, valid: &[[bool; ACTIONS]]) {
+        let hd = self.hidden();
+        self.head[..n * HEAD_COLS].fill(0.0);
+        gemm_acc(
+            self.simd,
+            Mat::new(&self.h, n, hd, hd),
+            &self.w.whead,
+            HEAD_COLS,
+            &mut self.head,
+            HEAD_COLS,
+        );
+        for (((hrow, out), v), ok) in self
+            .head
+            .chunks_exact(HEAD_COLS)
+            .zip(self.logits.chunks_exact_mut(ACTIONS))
+            .zip(self.value.iter_mut())
+            .zip(valid)
+            .take(n)
+        {
+            for (((l, &x), &b), &ok) in out.iter_mut().zip(hrow).zip(&self.w.bp).zip(ok) {
+                *l = if ok { x + b } else { MASK_LOGIT };
+            }
+            *v = hrow[ACTIONS] + self.w.bv[0];
+        }
+    }
+}
+
+/// The valid action with the largest logit (the first on ties, and the first
+/// valid one when logits are NaN); `Stay` when nothing is valid.
+pub fn masked_argmax(logits: &[f32], valid: &[bool; ACTIONS]) -> MacroAction {
+    let mut best: Option<(usize, f32)> = None;
+    for (a, (&l, &ok)) in logits.iter().zip(valid.iter()).enumerate() {
+        if ok && best.is_none_or(|(_, b)| l > b) {
+            best = Some((a, l));
+        }
+    }
+    best.map_or(MacroAction::Stay, |(a, _)| MacroAction::from_index(a))
+}
