@@ -9,8 +9,16 @@
 //!
 //! Zones are soft: they make lower-priority AGVs slow down early. Hard safety
 //! comes from exclusive grid claims ([`crate::claims`]).
+//!
+//! [`ZoneIndex`] is the map-oriented side of zones (paper, "Inference
+//! Efficiency Optimization", "Map-Oriented Priority"): per grid, the
+//! highest-priority AGV whose zone covers it. Asy-DVC resolves requests
+//! against it and the observation reads its channel "zones of
+//! higher-priority AGVs" from it.
 
+use crate::priority::PriorityKey;
 use hr_model::map::{CoarseMap, Dir, GridId};
+use shm_types::NONE_ID;
 
 /// Grids of one exclusion zone (off-map and obstacle grids left out).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -63,6 +71,48 @@ impl ExclusionZone {
     }
 }
 
+/// Top-priority zone holder per grid, flat by grid id.
+pub struct ZoneIndex {
+    top: Vec<(PriorityKey, u32)>,
+    touched: Vec<GridId>,
+}
+
+impl ZoneIndex {
+    /// Sized for `map` and `agents` zones of at most five grids.
+    pub fn new(map: &CoarseMap, agents: usize) -> ZoneIndex {
+        ZoneIndex {
+            top: vec![(0, NONE_ID); map.len()],
+            touched: Vec::with_capacity(agents * 5),
+        }
+    }
+    /// Empties the index in O(touched grids).
+    pub fn clear(&mut self) {
+        for &g in &self.touched {
+            self.top[g as usize] = (0, NONE_ID);
+        }
+        self.touched.clear();
+    }
+    /// Inserts `owner`'s zone with priority `key`; on equal keys the first
+    /// owner stays on top.
+    pub fn insert(&mut self, zone: &ExclusionZone, key: PriorityKey, owner: u32) {
+        for g in zone.grids() {
+            let slot = &mut self.top[g as usize];
+            if slot.1 == NONE_ID {
+                debug_assert!(self.touched.len() < self.touched.capacity());
+                self.touched.push(g);
+                *slot = (key, owner);
+            } else if key > slot.0 {
+                *slot = (key, owner);
+            }
+        }
+    }
+    /// Top (key, owner) at `g`, if any zone covers it.
+    pub fn top(&self, g: GridId) -> Option<(PriorityKey, u32)> {
+        let t = self.top[g as usize];
+        (t.1 != NONE_ID).then_some(t)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -99,5 +149,26 @@ mod tests {
         let c = ExclusionZone::of(&m, m.id(0, 1).unwrap(), Dir::Right);
         let d = ExclusionZone::of(&m, m.id(2, 1).unwrap(), Dir::Right);
         assert!(!c.potential_collision(&d));
+    }
+
+    #[test]
+    fn zone_index_keeps_the_highest_key_per_grid_until_cleared() {
+        let m = CoarseMap::new_free("t", 6, 3).unwrap();
+        let mut idx = ZoneIndex::new(&m, 2);
+        let a = ExclusionZone::of(&m, m.id(1, 1).unwrap(), Dir::Right);
+        let b = ExclusionZone::of(&m, m.id(1, 4).unwrap(), Dir::Left);
+        let shared = m.id(1, 2).unwrap(); // a's first grid ahead, b's second
+        idx.insert(&a, 5, 0);
+        idx.insert(&b, 9, 1);
+        assert_eq!(idx.top(shared), Some((9, 1)), "higher key wins");
+        assert_eq!(idx.top(m.id(0, 1).unwrap()), Some((5, 0)), "a alone");
+        assert_eq!(idx.top(m.id(0, 5).unwrap()), None, "no zone there");
+        idx.insert(&a, 9, 0);
+        assert_eq!(idx.top(shared), Some((9, 1)), "a tie keeps the first");
+        idx.clear();
+        let cleared = (0..m.len() as GridId).all(|g| idx.top(g).is_none());
+        assert!(cleared, "clear empties every grid");
+        idx.insert(&a, 1, 0);
+        assert_eq!(idx.top(shared), Some((1, 0)), "usable after clear");
     }
 }

@@ -1,38 +1,53 @@
 //! Alt-DVC priority scheduling (paper, "Alternating Decision-Velocity
 //! Control", "AGV Scheduling Priority" and Case 1 "Passive Deceleration"):
+//! the macro policy is asked for every controlled AGV at every HR-step, and
 //! every AGV with a zone is checked against every higher-priority AGV for a
 //! potential collision, 1 + 2 + ... + n = O(n^2) checks per HR-step. A
 //! request stops before the first grid lying in a higher-priority zone.
 
-use super::Controller;
+use super::scheme::{Candidate, Contest, Scheme};
+
+pub(super) const SCHEME: Scheme = Scheme {
+    label: "alt",
+    inferred,
+    resolve,
+};
+
+/// Synchronous: every controlled AGV, moving or not.
+fn inferred(agv: Candidate) -> bool {
+    agv.controlled
+}
 
 /// Grants each request the prefix of grids outside every higher-priority
 /// zone. Returns the number of requests cut short (as Asy-DVC counts them).
-pub(super) fn resolve(ctl: &mut Controller) -> u32 {
-    let n = ctl.zones.len();
+fn resolve(c: Contest<'_>) -> u32 {
+    let Contest {
+        zones,
+        keys,
+        requests,
+        ..
+    } = c;
+    let n = zones.len();
     let mut cut = 0;
     for i in 0..n {
-        let zi = ctl.zones[i];
+        let zi = zones[i];
         if zi.grids().next().is_none() {
             continue;
         }
-        let r = ctl.requests[i];
-        let mut limit = r.len as usize;
+        let wanted = &requests[i].grids;
+        let mut limit = wanted.len();
         for j in 0..n {
-            if j == i || ctl.keys[j] <= ctl.keys[i] || !zi.potential_collision(&ctl.zones[j]) {
+            if j == i || keys[j] <= keys[i] || !zi.potential_collision(&zones[j]) {
                 continue;
             }
             // Passive deceleration: stop before the conflicting grid.
-            if let Some(p) = r.grids[..limit]
-                .iter()
-                .position(|&g| ctl.zones[j].contains(g))
-            {
+            if let Some(p) = wanted[..limit].iter().position(|&g| zones[j].contains(g)) {
                 limit = p;
             }
         }
-        if r.len > 0 {
-            cut += (limit < r.len as usize) as u32;
-            ctl.requests[i].granted = limit as u8;
+        if !wanted.is_empty() {
+            cut += (limit < wanted.len()) as u32;
+            requests[i].granted = limit as u8;
         }
     }
     cut

@@ -1,0 +1,232 @@
+//! What a controller is built with (paper, "Alternating Decision-Velocity
+//! Control" and "Inference Efficiency Optimization" for the two schemes):
+//! the scheduler, the tunables, the builder, and one error enum per
+//! operation.
+
+use super::requests::Request;
+use super::scheme::Scheme;
+use super::{AgvStatus, Controller, alt, asy};
+use crate::claims::ClaimTable;
+use crate::deadlock::WaitTracker;
+use crate::exclusion::{ExclusionZone, ZoneIndex};
+use crate::grants::GrantLog;
+use crate::guidance::GuidanceFields;
+use crate::observe::OBS_LEN;
+use crate::policy::{GreedyGuidancePolicy, MacroAction, MacroPolicy};
+use crate::priority::OccupancySat;
+use hr_model::map::{CoarseMap, GridId};
+use shm_types::NONE_ID;
+
+/// Which decision-velocity control scheme runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Scheduler {
+    /// Alt-DVC: macro inference for every AGV, pairwise priority, O(n^2).
+    Alt,
+    /// Asy-DVC: inference only at decision points, grid-indexed priority, O(n).
+    Asy,
+}
+
+impl Scheduler {
+    /// Every scheme.
+    pub const ALL: [Scheduler; 2] = [Scheduler::Alt, Scheduler::Asy];
+
+    /// The scheme's name on command lines and in reports: `alt` or `asy`.
+    pub fn label(self) -> &'static str {
+        self.scheme().label
+    }
+
+    /// The scheme's rules: the one place a scheduler is registered.
+    pub(super) fn scheme(self) -> &'static Scheme {
+        match self {
+            Scheduler::Alt => &alt::SCHEME,
+            Scheduler::Asy => &asy::SCHEME,
+        }
+    }
+}
+
+impl std::fmt::Display for Scheduler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.label())
+    }
+}
+
+impl std::str::FromStr for Scheduler {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Scheduler, String> {
+        Scheduler::ALL
+            .into_iter()
+            .find(|m| m.label() == s)
+            .ok_or_else(|| {
+                let labels: Vec<&str> = Scheduler::ALL.iter().map(|m| m.label()).collect();
+                format!("unknown scheduler {s:?}: expected {}", labels.join(" or "))
+            })
+    }
+}
+
+/// Tunables of the decision core.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControllerConfig {
+    /// Alt-DVC or Asy-DVC.
+    pub scheduler: Scheduler,
+    /// Whether lower-priority AGVs also keep out of the left/right/rear
+    /// (passive) zones of higher-priority moving AGVs, as the paper has it.
+    pub passive_zones: bool,
+    /// HR-steps an AGV may be blocked by a resting AGV before that one steps aside.
+    pub yield_after: u32,
+    /// Memory for shortest-path guidance fields, in bytes.
+    pub guidance_budget_bytes: usize,
+    /// Discrete stop-and-go baseline: every move is one Mvx, no cruising
+    /// (how PRIMAL-style discrete methods run on real kinematics).
+    pub stop_and_go: bool,
+    /// HR-steps by which a vehicle may execute a command late (link and
+    /// firmware latency, a stale or dropped state report). Every granted
+    /// path stays claimed this many HR-steps past its command, and while an
+    /// AGV is held (fault, lost driver, invalid state) its grants never
+    /// expire, so a late vehicle always moves inside its own claim.
+    pub command_latency_steps: u32,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            scheduler: Scheduler::Asy,
+            passive_zones: true,
+            yield_after: 12,
+            guidance_budget_bytes: 512 << 20,
+            stop_and_go: false,
+            command_latency_steps: 1,
+        }
+    }
+}
+
+/// Errors of [`ControllerBuilder::build`].
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// Zero AGVs.
+    #[error("a fleet needs at least one AGV")]
+    NoAgents,
+    /// More AGVs than the priority key can tell apart.
+    #[error("{0} AGVs is more than the supported 2,000,000")]
+    TooManyAgents(usize),
+}
+
+/// Errors of [`Controller::step`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum StepError {
+    /// `states` or `commands` does not have one entry per AGV.
+    #[error("expected {expected} states and commands, got {states} states and {commands} commands")]
+    FleetSize {
+        /// Fleet size.
+        expected: usize,
+        /// States given.
+        states: usize,
+        /// Command slots given.
+        commands: usize,
+    },
+}
+
+/// Errors of the operator controls.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum OperatorError {
+    /// No such AGV.
+    #[error("AGV {0} is not in the fleet")]
+    UnknownAgv(u32),
+    /// No such grid.
+    #[error("grid {0} is not on the map")]
+    UnknownGrid(u32),
+    /// Static obstacles are part of the map.
+    #[error("grid {0} is a static obstacle")]
+    StaticObstacle(u32),
+}
+
+/// Errors of [`Controller::set_goal`].
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum GoalError {
+    /// No such AGV.
+    #[error("AGV {0} is not in the fleet")]
+    UnknownAgv(u32),
+    /// Goal off the map or on an obstacle.
+    #[error("AGV {agv}: goal grid {goal} is off the map or blocked")]
+    BadGoal {
+        /// The AGV.
+        agv: u32,
+        /// The goal.
+        goal: GridId,
+    },
+}
+
+/// Builder for [`Controller`].
+pub struct ControllerBuilder {
+    pub(super) map: CoarseMap,
+    pub(super) agents: usize,
+    pub(super) config: ControllerConfig,
+    pub(super) policy: Option<Box<dyn MacroPolicy>>,
+}
+
+impl ControllerBuilder {
+    /// Alt-DVC or Asy-DVC.
+    pub fn scheduler(mut self, s: Scheduler) -> Self {
+        self.config.scheduler = s;
+        self
+    }
+    /// Whole configuration.
+    pub fn config(mut self, c: ControllerConfig) -> Self {
+        self.config = c;
+        self
+    }
+    /// The macro policy (default: [`GreedyGuidancePolicy`]).
+    pub fn policy(mut self, p: Box<dyn MacroPolicy>) -> Self {
+        self.policy = Some(p);
+        self
+    }
+    /// Builds the controller with every buffer sized for the fleet.
+    pub fn build(self) -> Result<Controller, BuildError> {
+        let n = self.agents;
+        if n == 0 {
+            return Err(BuildError::NoAgents);
+        }
+        if n > 2_000_000 {
+            return Err(BuildError::TooManyAgents(n));
+        }
+        let map = self.map;
+        let policy = self
+            .policy
+            .unwrap_or_else(|| Box::new(GreedyGuidancePolicy::new()));
+        let grants = GrantLog::new(n, self.config.command_latency_steps);
+        let obs_len = if policy.needs_observations() {
+            n * OBS_LEN
+        } else {
+            0
+        };
+        Ok(Controller {
+            guidance: GuidanceFields::with_budget(&map, n, self.config.guidance_budget_bytes),
+            claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv()),
+            grants,
+            sat: OccupancySat::new(&map),
+            zone_index: ZoneIndex::new(&map, n),
+            waits: WaitTracker::new(n),
+            away_until: vec![0; n],
+            goal: vec![NONE_ID; n],
+            views: vec![None; n],
+            status: vec![AgvStatus::Invalid; n],
+            keys: vec![0; n],
+            zones: vec![ExclusionZone::default(); n],
+            requests: vec![Request::NONE; n],
+            rows: Vec::with_capacity(n),
+            row_agent: Vec::with_capacity(n),
+            obs: vec![0.0; obs_len],
+            actions: vec![MacroAction::Stay; n],
+            requesters: Vec::with_capacity(n),
+            faults: heapless::Vec::new(),
+            config: self.config,
+            policy,
+            base_map: map.clone(),
+            held: vec![false; n],
+            out_of_service: vec![false; n],
+            pause_all: false,
+            hold_until: 0,
+            map,
+            n,
+        })
+    }
+}
