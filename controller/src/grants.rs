@@ -29,18 +29,8 @@ use hr_model::view::AgvView;
 /// beyond the current one plus the 2 requested.
 pub const MAX_PATH: usize = 6;
 
-#[derive(Debug, Clone, Copy)]
-struct Path {
-    grids: [GridId; MAX_PATH],
-    len: u8,
-}
-
-impl Path {
-    const EMPTY: Path = Path {
-        grids: [0; MAX_PATH],
-        len: 0,
-    };
-}
+/// The grids of one command's path, from the AGV's grid to its limit.
+type Path = heapless::Vec<GridId, MAX_PATH, u8>;
 
 /// The paths of each AGV's last `depth + 1` commands, flat by AGV.
 pub struct GrantLog {
@@ -57,7 +47,7 @@ impl GrantLog {
         let slots = depth.min(u8::MAX as u32 - 1) as usize + 1;
         GrantLog {
             slots,
-            paths: vec![Path::EMPTY; agents * slots],
+            paths: vec![Path::new(); agents * slots],
             next: vec![0; agents],
         }
     }
@@ -78,19 +68,18 @@ impl GrantLog {
         heading: Dir,
         limit: GridId,
     ) {
-        let mut p = Path::EMPTY;
+        let mut p = Path::new();
         for k in 0..MAX_PATH as u32 {
             let Some(g) = map.grid_ahead(v.rear, heading, k) else {
                 break;
             };
-            p.grids[p.len as usize] = g;
-            p.len += 1;
+            let _ = p.push(g); // at most MAX_PATH pushes: never full
             if g == limit {
                 break;
             }
         }
-        if p.grids[..p.len as usize].last() != Some(&limit) {
-            p.len = 1; // not on the line: the vehicle may only stand
+        if p.last() != Some(&limit) {
+            p.truncate(1); // not on the line: the vehicle may only stand
         }
         let slot = self.next[agv] as usize;
         self.paths[agv * self.slots + slot] = p;
@@ -106,7 +95,7 @@ impl GrantLog {
             .iter()
             .enumerate()
             .filter(move |&(k, _)| held || k != oldest)
-            .flat_map(|(_, p)| p.grids[..p.len as usize].iter().copied())
+            .flat_map(|(_, p)| p.iter().copied())
     }
 }
 
