@@ -230,3 +230,64 @@ impl ControllerBuilder {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scheduler_labels_display_and_parse_back() {
+        assert_eq!(Scheduler::Alt.label(), "alt");
+        assert_eq!(Scheduler::Asy.label(), "asy");
+        for s in Scheduler::ALL {
+            assert_eq!(s.to_string(), s.label());
+            assert_eq!(s.label().parse::<Scheduler>(), Ok(s));
+        }
+        let labels: std::collections::HashSet<_> = Scheduler::ALL.map(Scheduler::label).into();
+        assert_eq!(labels.len(), Scheduler::ALL.len(), "labels are distinct");
+    }
+
+    #[test]
+    fn an_unknown_scheduler_names_the_known_ones() {
+        assert_eq!(
+            "pibt".parse::<Scheduler>(),
+            Err("unknown scheduler \"pibt\": expected alt or asy".to_string())
+        );
+        assert!("ASY".parse::<Scheduler>().is_err(), "labels are exact");
+    }
+
+    #[test]
+    fn builder_refuses_empty_and_oversized_fleets() {
+        let map = CoarseMap::new_free("t", 4, 4).unwrap();
+        let build = |n| {
+            Controller::builder(map.clone(), n)
+                .build()
+                .map(|c| c.agents())
+        };
+        assert!(matches!(build(0), Err(BuildError::NoAgents)));
+        assert!(matches!(
+            build(2_000_001),
+            Err(BuildError::TooManyAgents(2_000_001))
+        ));
+        assert_eq!(build(3).unwrap(), 3);
+    }
+
+    #[test]
+    fn builder_defaults_to_asy_and_greedy_and_config_replaces_everything() {
+        let map = CoarseMap::new_free("t", 4, 4).unwrap();
+        let ctl = Controller::builder(map.clone(), 1).build().unwrap();
+        assert_eq!(*ctl.config(), ControllerConfig::default());
+        assert_eq!(ctl.config().scheduler, Scheduler::Asy);
+        assert_eq!(ctl.policy_name(), "greedy-guidance");
+        let custom = ControllerConfig {
+            yield_after: 3,
+            ..ControllerConfig::default()
+        };
+        let ctl = Controller::builder(map, 1)
+            .scheduler(Scheduler::Alt)
+            .config(custom)
+            .build()
+            .unwrap();
+        assert_eq!(*ctl.config(), custom, "config() after scheduler() wins");
+    }
+}

@@ -113,3 +113,89 @@ fn brake_command(v: &AgvView, stop_grid: GridId, flags: u8, base: AgvCommand) ->
         ..base
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hr_model::map::CoarseMap;
+
+    /// AGV 0 on a corridor of 8, in `status` at `view`.
+    fn one(status: AgvStatus, view: Option<AgvView>) -> Controller {
+        let map = CoarseMap::new_free("t", 8, 1).unwrap();
+        let mut ctl = Controller::builder(map, 1).build().unwrap();
+        ctl.status[0] = status;
+        ctl.views[0] = view;
+        ctl
+    }
+
+    fn view(rear: GridId, offset: u32, motion: Motion, stop_distance: u32) -> AgvView {
+        AgvView {
+            rear,
+            heading: Dir::Right,
+            offset,
+            motion,
+            stop_distance,
+        }
+    }
+
+    #[test]
+    fn a_held_cruising_agv_brakes_as_late_as_it_can_to_its_stop_grid() {
+        // Half a grid past 2 at v = 5: the nearest stop is 15 cells on, on 4.
+        let cruise = Motion {
+            mode: VelocityMode::Mvv,
+            phase: 5,
+            velocity: 5,
+        };
+        let c = one(AgvStatus::Held, Some(view(2, 5, cruise, 15))).command(0, 7);
+        assert_eq!((c.step, c.agv_id), (7, 0));
+        assert_eq!(c.flags, command_flags::STOP);
+        assert_eq!(c.velocity_mode, VelocityMode::Brake.code());
+        assert_eq!(c.target_velocity, 5, "15 cells left: no need to slow yet");
+        assert_eq!(c.advance_limit_node, 4);
+        assert_eq!(c.heading, Dir::Right.code());
+    }
+
+    #[test]
+    fn a_held_agv_at_rest_idles_where_it_stands() {
+        let c = one(AgvStatus::Held, Some(view(3, 0, Motion::REST, 0))).command(0, 1);
+        assert_eq!(c.flags, command_flags::STOP);
+        assert_eq!(c.velocity_mode, VelocityMode::Idle.code());
+        assert_eq!((c.target_velocity, c.advance_limit_node), (0, 3));
+    }
+
+    #[test]
+    fn an_agv_without_a_valid_state_gets_stop_and_no_limit() {
+        let c = one(AgvStatus::Invalid, None).command(0, 1);
+        assert_eq!(c.flags, command_flags::STOP);
+        assert_eq!(c.velocity_mode, VelocityMode::Brake.code());
+        assert_eq!((c.target_velocity, c.advance_limit_node), (0, NONE_ID));
+    }
+
+    #[test]
+    fn an_active_agv_braking_on_its_own_keeps_braking_without_stop() {
+        // v = 3, 4 cells past 1: stops on 2, 6 cells on.
+        let braking = Motion {
+            mode: VelocityMode::Brake,
+            phase: 0,
+            velocity: 3,
+        };
+        let c = one(AgvStatus::Active, Some(view(1, 4, braking, 6))).command(0, 1);
+        assert_eq!(c.flags, 0);
+        assert_eq!(c.velocity_mode, VelocityMode::Brake.code());
+        assert_eq!((c.target_velocity, c.advance_limit_node), (3, 2));
+    }
+
+    #[test]
+    fn emit_counts_waiting_only_for_an_agv_under_control() {
+        for (status, waited) in [(AgvStatus::Active, 1), (AgvStatus::Held, 0)] {
+            let mut ctl = one(status, Some(view(3, 0, Motion::REST, 0)));
+            ctl.set_goal(0, 6).unwrap();
+            let mut cmds = [AgvCommand::default()];
+            let mut stats = StepStats::default();
+            ctl.emit(5, &mut cmds, &mut stats);
+            assert_eq!(cmds[0], ctl.command(0, 5));
+            assert_eq!((cmds[0].target_velocity, stats.moving), (0, 0));
+            assert_eq!(ctl.waited(0), waited, "{status:?} short of its goal");
+        }
+    }
+}

@@ -74,3 +74,52 @@ impl Controller {
             || self.out_of_service.get(i).copied().unwrap_or(false)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hr_model::map::CoarseMap;
+
+    fn fleet() -> Controller {
+        let mut map = CoarseMap::new_free("t", 4, 1).unwrap();
+        map.set_blocked(3, true);
+        Controller::builder(map, 2).build().unwrap()
+    }
+
+    #[test]
+    fn controls_refuse_unknown_agvs_and_grids_and_static_obstacles() {
+        let mut ctl = fleet();
+        assert_eq!(
+            ctl.set_grid_blocked(4, true),
+            Err(OperatorError::UnknownGrid(4))
+        );
+        assert_eq!(
+            ctl.set_grid_blocked(3, false),
+            Err(OperatorError::StaticObstacle(3))
+        );
+        assert_eq!(ctl.set_paused(2, true), Err(OperatorError::UnknownAgv(2)));
+        assert_eq!(
+            ctl.set_out_of_service(2, true),
+            Err(OperatorError::UnknownAgv(2))
+        );
+        ctl.set_grid_blocked(1, true).unwrap();
+        assert!(ctl.map().is_blocked(1) && !ctl.base_map().is_blocked(1));
+        ctl.set_grid_blocked(1, false).unwrap();
+        assert!(!ctl.map().is_blocked(1));
+    }
+
+    #[test]
+    fn a_pause_the_fleet_pause_and_out_of_service_each_hold() {
+        let mut ctl = fleet();
+        ctl.set_paused(0, true).unwrap();
+        assert!(ctl.is_operator_held(0) && !ctl.is_operator_held(1));
+        ctl.set_paused(0, false).unwrap();
+        ctl.set_goal(1, 2).unwrap();
+        ctl.set_out_of_service(1, true).unwrap();
+        assert!(!ctl.is_operator_held(0) && ctl.is_operator_held(1));
+        assert_eq!(ctl.goal(1), None, "out of service loses its goal");
+        ctl.set_out_of_service(1, false).unwrap();
+        ctl.set_pause_all(true);
+        assert!(ctl.is_operator_held(0) && ctl.is_operator_held(1));
+    }
+}

@@ -266,3 +266,61 @@ impl Controller {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dvc::Controller;
+    use hr_model::map::CoarseMap;
+    use hr_model::velocity_modes::Motion;
+
+    fn corridor(len: u32, agents: usize) -> Controller {
+        let map = CoarseMap::new_free("t", len, 1).unwrap();
+        Controller::builder(map, agents).build().unwrap()
+    }
+
+    #[test]
+    fn a_request_stops_at_the_map_edge() {
+        let mut ctl = corridor(6, 2);
+        ctl.set_request(0, 4, Dir::Right, ModeChoice::Mxx, 1, 2, false);
+        assert_eq!(ctl.requests[0].grids, [5]);
+        ctl.set_request(1, 5, Dir::Right, ModeChoice::Mvx, 1, 1, false);
+        assert!(
+            ctl.requests[1].grids.is_empty(),
+            "nothing ahead: no request"
+        );
+        assert_eq!(ctl.requesters, [0]);
+        assert!(ctl.zones[0].contains(5) && !ctl.zones[1].contains(4));
+    }
+
+    #[test]
+    fn granting_claims_the_prefix_and_puts_demand_on_a_resting_blocker() {
+        // 0 rests on 0 and wants 1 and 2, priority left it 1; 1 rests on 2;
+        // 2 steps aside from 7 to 6.
+        let mut ctl = corridor(8, 3);
+        ctl.views[1] = Some(AgvView {
+            rear: 2,
+            heading: Dir::Left,
+            offset: 0,
+            motion: Motion::REST,
+            stop_distance: 0,
+        });
+        ctl.claims.claim(2, 1);
+        ctl.set_request(0, 0, Dir::Right, ModeChoice::Mxx, 1, 2, false);
+        ctl.requests[0].granted = 1;
+        ctl.set_request(2, 7, Dir::Left, ModeChoice::Mvx, 1, 1, false);
+        ctl.requests[2].granted = 1;
+        ctl.requests[2].yielding = true;
+        let mut stats = StepStats::default();
+        ctl.grant_claims(10, &mut stats);
+        let owners = [1, 2, 6].map(|g| ctl.claims.owner(g));
+        assert_eq!(owners, [0, 1, 2]);
+        assert_eq!(ctl.requests.iter().map(|r| r.granted).sum::<u8>(), 2);
+        assert_eq!(stats.yielded, 1, "only 0 was cut short");
+        let away = 10 + 3 * ctl.config.yield_after as u64;
+        assert_eq!(ctl.away_until, [0, 0, away], "the yielder stays away");
+        ctl.waits.end_step();
+        assert_eq!(ctl.demand(1), Demand::new(0, 0), "0 waits on 1");
+        assert_eq!(ctl.demand(0), Demand::default());
+    }
+}
