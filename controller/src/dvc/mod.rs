@@ -22,10 +22,10 @@
 //! lock and does no I/O.
 //!
 //! One file per job: `config.rs` (scheduler, tunables, builder, errors),
-//! `operator.rs` (operator controls), `requests.rs` (steps 5 and 6: requests
-//! and grants), `emit.rs` (step 7: commands), `scheme.rs` (the scheduler
-//! seam), `alt.rs` and `asy.rs` (the schemes); this file holds the
-//! controller, its step and its accessors.
+//! `operator.rs` (operator controls), `infer.rs` (step 4), `requests.rs`
+//! (steps 5 and 6: requests and grants), `emit.rs` (step 7: commands),
+//! `scheme.rs` (the scheduler seam), `alt.rs` and `asy.rs` (the schemes);
+//! this file holds the controller, its step and its accessors.
 //!
 //! # Adding a scheduler
 //! A scheme decides whom the macro policy is asked and how requests are cut
@@ -44,6 +44,7 @@ mod alt;
 mod asy;
 mod config;
 mod emit;
+mod infer;
 mod operator;
 mod requests;
 mod scheme;
@@ -57,15 +58,14 @@ use crate::deadlock::{Demand, WaitTracker};
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
-use crate::observe::{self, OBS_LEN, Occupancy};
-use crate::policy::{BatchRow, MacroAction, MacroBatch, MacroPolicy};
+use crate::policy::{BatchRow, MacroAction, MacroPolicy};
 use crate::priority::{OccupancySat, PriorityKey, priority_key};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
 use requests::Request;
-use scheme::{Candidate, Contest};
+use scheme::Contest;
 use shm_types::{AgvCommand, AgvState, NONE_ID, operating_mode, state_flags};
 
 /// Why an AGV is or is not under control this step.
@@ -363,7 +363,8 @@ impl Controller {
                 self.zones[i] = self.zone(cur, v.heading);
             }
         }
-        // The observation channel "zones of higher-priority AGVs" reads this.
+        // Read by the observation channel "zones of higher-priority AGVs"
+        // and by Asy-DVC's resolution.
         self.zone_index.clear();
         for i in 0..self.n {
             self.zone_index
@@ -396,69 +397,6 @@ impl Controller {
             && step >= self.away_until[i]
     }
 
-    /// Macro inference for the AGVs the scheme's rule picks.
-    fn infer(&mut self, step: u64, stats: &mut StepStats) {
-        self.rows.clear();
-        self.row_agent.clear();
-        let inferred = self.config.scheduler.scheme().inferred;
-        let needs_obs = self.policy.needs_observations();
-        for i in 0..self.n {
-            let Some(v) = self.views[i] else { continue };
-            let goal = self.goal[i];
-            let candidate = Candidate {
-                controlled: self.status[i] == AgvStatus::Active && goal != NONE_ID,
-                actionable: self.wants_direction(i, step),
-            };
-            if !inferred(candidate) {
-                continue;
-            }
-            let pos = v.current(&self.map);
-            let row = self.rows.len();
-            let view = ObsView {
-                claims: &self.claims,
-                zones: &self.zone_index,
-                me: i as u32,
-                key: self.keys[i],
-            };
-            let valid = if needs_obs {
-                let out = &mut self.obs[row * OBS_LEN..(row + 1) * OBS_LEN];
-                observe::write_observation(&self.map, &view, pos, goal, out)
-            } else {
-                observe::valid_actions(&self.map, &view, pos)
-            };
-            let waited = self.waits.waited(i);
-            self.rows.push(BatchRow {
-                agv: i as u32,
-                pos,
-                goal,
-                waited,
-                stall: self.waits.stall(i),
-                valid,
-            });
-            self.row_agent.push(i as u32);
-        }
-        let rows = self.rows.len();
-        stats.inferences = rows as u32;
-        if rows == 0 {
-            return;
-        }
-        let obs_len = if needs_obs { rows * OBS_LEN } else { 0 };
-        let batch = MacroBatch {
-            map: &self.map,
-            guidance: &self.guidance,
-            rows: &self.rows,
-            obs: &self.obs[..obs_len],
-            step,
-        };
-        self.policy.decide(&batch, &mut self.actions[..rows]);
-        // A masked-out move is never executed.
-        for (a, row) in self.actions[..rows].iter_mut().zip(&self.rows) {
-            if !row.valid[*a as usize] {
-                *a = MacroAction::Stay;
-            }
-        }
-    }
-
     /// The scheme's priority resolution over this step's requests.
     fn resolve_priorities(&mut self) -> u32 {
         (self.config.scheduler.scheme().resolve)(Contest {
@@ -471,6 +409,8 @@ impl Controller {
     }
 }
 
+/// Whether the vehicle holds itself: paused, faulted, e-stopped, not
+/// localized or in neither automatic nor semi-automatic mode.
 fn is_held(s: &AgvState) -> bool {
     let hold = state_flags::PAUSED | state_flags::FAULT | state_flags::E_STOP;
     s.flags & hold != 0
@@ -479,23 +419,4 @@ fn is_held(s: &AgvState) -> bool {
             s.operating_mode,
             operating_mode::AUTOMATIC | operating_mode::SEMIAUTOMATIC
         )
-}
-
-/// What an observing AGV sees of the others.
-struct ObsView<'a> {
-    claims: &'a ClaimTable,
-    zones: &'a ZoneIndex,
-    me: u32,
-    key: PriorityKey,
-}
-
-impl Occupancy for ObsView<'_> {
-    fn other_agv(&self, g: GridId) -> bool {
-        !self.claims.free_for(g, self.me)
-    }
-    fn higher_priority_zone(&self, g: GridId) -> bool {
-        self.zones
-            .top(g)
-            .is_some_and(|(k, owner)| owner != self.me && k > self.key)
-    }
 }

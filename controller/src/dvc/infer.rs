@@ -1,0 +1,98 @@
+//! Macro inference (paper, "Macro-RL-Routing Layer" and "Observation
+//! Pruning"): the AGVs the scheme picks get their observation (W, u) and
+//! action mask written into one batch, and the policy decides for all of
+//! them in one call; a masked-out move becomes `Stay`.
+
+use super::scheme::Candidate;
+use super::{AgvStatus, Controller, StepStats};
+use crate::claims::ClaimTable;
+use crate::exclusion::ZoneIndex;
+use crate::observe::{self, OBS_LEN, Occupancy};
+use crate::policy::{BatchRow, MacroAction, MacroBatch};
+use crate::priority::PriorityKey;
+use hr_model::map::GridId;
+use shm_types::NONE_ID;
+
+impl Controller {
+    /// Macro inference for the AGVs the scheme's rule picks.
+    pub(super) fn infer(&mut self, step: u64, stats: &mut StepStats) {
+        self.rows.clear();
+        self.row_agent.clear();
+        let inferred = self.config.scheduler.scheme().inferred;
+        let needs_obs = self.policy.needs_observations();
+        for i in 0..self.n {
+            let Some(v) = self.views[i] else { continue };
+            let goal = self.goal[i];
+            let candidate = Candidate {
+                controlled: self.status[i] == AgvStatus::Active && goal != NONE_ID,
+                actionable: self.wants_direction(i, step),
+            };
+            if !inferred(candidate) {
+                continue;
+            }
+            let pos = v.current(&self.map);
+            let row = self.rows.len();
+            let view = ObsView {
+                claims: &self.claims,
+                zones: &self.zone_index,
+                me: i as u32,
+                key: self.keys[i],
+            };
+            let valid = if needs_obs {
+                let out = &mut self.obs[row * OBS_LEN..(row + 1) * OBS_LEN];
+                observe::write_observation(&self.map, &view, pos, goal, out)
+            } else {
+                observe::valid_actions(&self.map, &view, pos)
+            };
+            let waited = self.waits.waited(i);
+            self.rows.push(BatchRow {
+                agv: i as u32,
+                pos,
+                goal,
+                waited,
+                stall: self.waits.stall(i),
+                valid,
+            });
+            self.row_agent.push(i as u32);
+        }
+        let rows = self.rows.len();
+        stats.inferences = rows as u32;
+        if rows == 0 {
+            return;
+        }
+        let obs_len = if needs_obs { rows * OBS_LEN } else { 0 };
+        let batch = MacroBatch {
+            map: &self.map,
+            guidance: &self.guidance,
+            rows: &self.rows,
+            obs: &self.obs[..obs_len],
+            step,
+        };
+        self.policy.decide(&batch, &mut self.actions[..rows]);
+        // A masked-out move is never executed.
+        for (a, row) in self.actions[..rows].iter_mut().zip(&self.rows) {
+            if !row.valid[*a as usize] {
+                *a = MacroAction::Stay;
+            }
+        }
+    }
+}
+
+/// What an observing AGV sees of the others.
+struct ObsView<'a> {
+    claims: &'a ClaimTable,
+    zones: &'a ZoneIndex,
+    me: u32,
+    key: PriorityKey,
+}
+
+impl Occupancy for ObsView<'_> {
+    fn other_agv(&self, g: GridId) -> bool {
+        !self.claims.free_for(g, self.me)
+    }
+    fn higher_priority_zone(&self, g: GridId) -> bool {
+        self.zones
+            .top(g)
+            .is_some_and(|(k, owner)| owner != self.me && k > self.key)
+    }
+}
