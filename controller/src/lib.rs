@@ -11,6 +11,7 @@
 //! - [`observe`]: macro observations (W, u) and action masks.
 //! - [`policy`]: the macro policy seam, its actions and its implementations.
 //! - [`guidance`]: shortest-path distance fields to goals.
+//! - [`pibt`]: priority inheritance with backtracking over AGVs at rest.
 //! - [`deadlock`]: aging, yielding.
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
@@ -23,5 +24,6 @@ pub mod grants;
 pub mod guidance;
 pub mod micro;
 pub mod observe;
+pub mod pibt;
 pub mod policy;
 pub mod priority;

@@ -1,0 +1,628 @@
+//! Priority inheritance with backtracking over the AGVs at rest (Okumura,
+//! Machida, Défago and Tamura, "Priority inheritance with backtracking for
+//! iterative multi-agent path finding", AIJ 2022), the rule by which HiRAD
+//! resolves the macro moves of its decision points in crowds and corridors.
+//!
+//! Every HR-step the AGVs resting on a grid center are the *participants*.
+//! In descending priority each one that is still undecided tries its
+//! candidate grids in the order its macro policy ranks them (a neighbour
+//! or its own grid). A candidate held by a resting, undecided participant
+//! is taken by *pushing* it: the pushed AGV inherits the pusher's turn and
+//! must move away (its own grid is now reserved), never onto its pusher's
+//! grid; if it cannot, the pusher backtracks to its next candidate. An AGV
+//! whose candidates all fail stays where it is.
+//!
+//! What the continuous world adds:
+//! - Grids held by AGVs that do not take part (moving, held, faulted) are
+//!   closed, except the grid a mover is *leaving* (its rear, behind it):
+//!   such a grid, like the grid of a participant that decided to leave, is
+//!   taken without a push, and its taker waits at rest until the claim is
+//!   released. The caller says which grids are open, closed or leaving.
+//! - A decided move is only an intention: the micro layer still asks for
+//!   the grid, and the exclusive claims ([`crate::claims`]) grant it only
+//!   when nobody holds it, so safety never rests on this plan.
+//!
+//! Each participant is decided once per step (a failed AGV is assigned its
+//! own grid at once), so one step costs O(participants x 5) candidate
+//! checks, each O(1) on flat arrays indexed by grid id. The recursion of
+//! the paper runs on an explicit stack sized at start-up: chains of pushes
+//! as long as the fleet need no thread stack and allocate nothing.
+
+use hr_model::map::GridId;
+use shm_types::NONE_ID;
+
+/// Candidates per AGV: four neighbours and its own grid.
+pub const CANDIDATES: usize = 5;
+
+/// How a grid looks to a participant planning a move onto it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// Free, or held by a participant (who may be pushed).
+    Open,
+    /// Being vacated by an AGV that does not take part: take it and wait.
+    Leaving,
+    /// An obstacle, off the map, or held by an AGV that does not take part.
+    Closed,
+}
+
+/// What the planner asks about the world and the participants.
+pub trait Ground {
+    /// The grids `agv` would go to, best first (its own grid among them),
+    /// [`NONE_ID`] in unused slots.
+    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES];
+    /// Whether `g`, not `agv`'s own grid, is open to `agv`.
+    fn access(&self, agv: u32, g: GridId) -> Access;
+    /// Grids from `g` to `agv`'s goal (`u32::MAX`: unknown or no goal).
+    fn distance(&self, agv: u32, g: GridId) -> u32;
+    /// Free neighbours of `g`, [`NONE_ID`] in unused slots.
+    fn neighbors(&self, g: GridId) -> [GridId; 4];
+    /// `agv`'s goal, [`NONE_ID`] without one.
+    fn goal(&self, agv: u32) -> GridId;
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    agv: u32,
+    parent: u32,
+    /// Next candidate to try.
+    k: u8,
+    /// The AGV this one pulls along when its first choice succeeds.
+    swap: u32,
+    cands: [GridId; CANDIDATES],
+}
+
+/// Reservations of one HR-step, every buffer sized at construction.
+pub struct Inheritance {
+    /// Grid a participant rests on, per AGV ([`NONE_ID`]: not taking part).
+    pos: Vec<GridId>,
+    /// Decided next grid per AGV ([`NONE_ID`]: undecided).
+    next: Vec<GridId>,
+    /// The pusher (or puller) of each AGV this step.
+    pushed_by: Vec<u32>,
+    /// Participant resting on each grid.
+    occupant: Vec<u32>,
+    /// Participant that reserved each grid.
+    reserved: Vec<u32>,
+    touched: Vec<GridId>,
+    members: Vec<u32>,
+    stack: Vec<Frame>,
+    /// Whether to emulate swaps in corridors (LaCAM*, Okumura IJCAI 2023).
+    swap: bool,
+}
+
+impl Inheritance {
+    /// Buffers for a map of `grids` grids and a fleet of `agents`.
+    pub fn new(grids: usize, agents: usize) -> Inheritance {
+        Inheritance {
+            pos: vec![NONE_ID; agents],
+            next: vec![NONE_ID; agents],
+            pushed_by: vec![NONE_ID; agents],
+            occupant: vec![NONE_ID; grids],
+            reserved: vec![NONE_ID; grids],
+            touched: Vec::with_capacity(2 * agents),
+            members: Vec::with_capacity(agents),
+            stack: Vec::with_capacity(agents),
+            swap: true,
+        }
+    }
+
+    /// Without the swap emulation: plain PIBT.
+    pub fn without_swaps(mut self) -> Inheritance {
+        self.swap = false;
+        self
+    }
+
+    /// Forgets the last step in O(its participants).
+    pub fn clear(&mut self) {
+        for &g in &self.touched {
+            self.occupant[g as usize] = NONE_ID;
+            self.reserved[g as usize] = NONE_ID;
+        }
+        self.touched.clear();
+        for &i in &self.members {
+            let i = i as usize;
+            self.pos[i] = NONE_ID;
+            self.next[i] = NONE_ID;
+            self.pushed_by[i] = NONE_ID;
+        }
+        self.members.clear();
+    }
+
+    /// Adds AGV `agv`, at rest on `at`, as a participant.
+    pub fn join(&mut self, agv: u32, at: GridId) {
+        debug_assert_eq!(self.occupant[at as usize], NONE_ID, "two AGVs rest on {at}");
+        self.pos[agv as usize] = at;
+        self.occupant[at as usize] = agv;
+        self.touched.push(at);
+        self.members.push(agv);
+    }
+
+    /// The participant resting on `g`, if any.
+    pub fn occupant(&self, g: GridId) -> Option<u32> {
+        let o = self.occupant[g as usize];
+        (o != NONE_ID).then_some(o)
+    }
+
+    /// The grid `agv` decided to go to (its own grid to stay), if decided.
+    pub fn next(&self, agv: u32) -> Option<GridId> {
+        let n = self.next[agv as usize];
+        (n != NONE_ID).then_some(n)
+    }
+
+    /// The AGV whose move pushed or pulled `agv` this step, if any.
+    pub fn pushed_by(&self, agv: u32) -> Option<u32> {
+        let p = self.pushed_by[agv as usize];
+        (p != NONE_ID).then_some(p)
+    }
+
+    /// The participant that reserved `g` this step, if any.
+    pub fn reserved_by(&self, g: GridId) -> Option<u32> {
+        let r = self.reserved[g as usize];
+        (r != NONE_ID).then_some(r)
+    }
+
+    /// Decides `root` and everyone it pushes. Call for every participant in
+    /// descending priority; decided ones are skipped.
+    pub fn solve(&mut self, root: u32, ground: &mut impl Ground) {
+        if self.pos[root as usize] == NONE_ID || self.next[root as usize] != NONE_ID {
+            return;
+        }
+        self.stack.clear();
+        let first = self.frame(root, NONE_ID, ground);
+        self.stack.push(first);
+        // Result of the frame just popped, for the frame below it.
+        let mut child_ok: Option<bool> = None;
+        while let Some(&top) = self.stack.last() {
+            let i = top.agv as usize;
+            match child_ok.take() {
+                Some(true) => {
+                    self.stack.pop();
+                    if top.k == 1 {
+                        self.pull(top.swap, top.agv);
+                    }
+                    child_ok = Some(true);
+                    continue;
+                }
+                Some(false) => {
+                    // Backtrack: the pushed AGV could not leave.
+                    let v = self.next[i];
+                    if self.reserved[v as usize] == top.agv {
+                        self.reserved[v as usize] = NONE_ID;
+                    }
+                    self.next[i] = NONE_ID;
+                }
+                None => {}
+            }
+            let parent_pos = match top.parent {
+                NONE_ID => NONE_ID,
+                p => self.pos[p as usize],
+            };
+            let mut k = top.k as usize;
+            let mut pushed = None;
+            let mut decided = false;
+            while k < CANDIDATES {
+                let v = top.cands[k];
+                k += 1;
+                if v == NONE_ID || v == parent_pos || self.reserved[v as usize] != NONE_ID {
+                    continue;
+                }
+                let own = v == self.pos[i];
+                let o = self.occupant[v as usize];
+                // Its occupant comes our way: a swap, which cannot be driven.
+                if !own && o != NONE_ID && self.next[o as usize] == self.pos[i] {
+                    continue;
+                }
+                if !own && ground.access(top.agv, v) == Access::Closed {
+                    continue;
+                }
+                self.reserve(v, top.agv);
+                self.next[i] = v;
+                if !own && o != NONE_ID && self.next[o as usize] == NONE_ID {
+                    self.pushed_by[o as usize] = top.agv;
+                    pushed = Some(o);
+                }
+                decided = true;
+                break;
+            }
+            if let Some(f) = self.stack.last_mut() {
+                f.k = k as u8;
+            }
+            match (decided, pushed) {
+                (true, Some(o)) => {
+                    let child = self.frame(o, top.agv, ground);
+                    self.stack.push(child);
+                }
+                (true, None) => {
+                    self.stack.pop();
+                    if k == 1 {
+                        self.pull(top.swap, top.agv);
+                    }
+                    child_ok = Some(true);
+                }
+                (false, _) => {
+                    // Nothing works: stay (over a pusher's reservation).
+                    let here = self.pos[i];
+                    self.reserve(here, top.agv);
+                    self.next[i] = here;
+                    self.stack.pop();
+                    child_ok = Some(false);
+                }
+            }
+        }
+    }
+
+    /// A new frame for `agv`, pushed by `parent`, with its candidates (in
+    /// reverse when it must lead a swap).
+    fn frame(&self, agv: u32, parent: u32, ground: &mut impl Ground) -> Frame {
+        let mut cands = ground.candidates(agv);
+        let swap = if self.swap {
+            self.swap_partner(agv, &cands, ground)
+        } else {
+            NONE_ID
+        };
+        if swap != NONE_ID {
+            let n = cands.iter().take_while(|&&g| g != NONE_ID).count();
+            cands[..n].reverse();
+        }
+        Frame {
+            agv,
+            parent,
+            k: 0,
+            swap,
+            cands,
+        }
+    }
+
+    /// `partner` follows `leader` onto the grid `leader` leaves.
+    fn pull(&mut self, partner: u32, leader: u32) {
+        if partner == NONE_ID || self.next[partner as usize] != NONE_ID {
+            return;
+        }
+        let from = self.pos[leader as usize];
+        if self.reserved[from as usize] != NONE_ID {
+            return;
+        }
+        self.reserve(from, partner);
+        self.next[partner as usize] = from;
+        self.pushed_by[partner as usize] = leader;
+    }
+
+    fn reserve(&mut self, g: GridId, agv: u32) {
+        if self.occupant[g as usize] == NONE_ID && self.reserved[g as usize] == NONE_ID {
+            self.touched.push(g);
+        }
+        self.reserved[g as usize] = agv;
+    }
+
+    /// The AGV `i` must swap with, if a swap is needed and possible: an
+    /// undecided AGV on `i`'s best grid that wants `i`'s side of a corridor
+    /// (or, to clear the way, a neighbour behind `i` that wants to go where
+    /// `i` goes). `i` then leads it back to a junction, where they pass.
+    fn swap_partner(&self, i: u32, cands: &[GridId; CANDIDATES], g: &impl Ground) -> u32 {
+        let here = self.pos[i as usize];
+        let best = cands[0];
+        if best == NONE_ID {
+            return NONE_ID;
+        }
+        let j = self.occupant[best as usize];
+        if j != NONE_ID
+            && j != i
+            && self.next[j as usize] == NONE_ID
+            && self.swap_required(i, j, here, best, g)
+            && self.swap_possible(best, here, g)
+        {
+            return j;
+        }
+        if best != here {
+            for u in g.neighbors(here) {
+                if u == NONE_ID {
+                    continue;
+                }
+                let k = self.occupant[u as usize];
+                if k != NONE_ID
+                    && best != self.pos[k as usize]
+                    && self.swap_required(k, i, here, best, g)
+                    && self.swap_possible(best, here, g)
+                {
+                    return k;
+                }
+            }
+        }
+        NONE_ID
+    }
+
+    /// Exits of `v` seen from `from`: free neighbours other than `from`,
+    /// not counting dead ends where an AGV rests on its goal; and one of them.
+    fn exits(&self, v: GridId, from: GridId, g: &impl Ground) -> (usize, GridId) {
+        let mut n = 0;
+        let mut any = NONE_ID;
+        for u in g.neighbors(v) {
+            if u == NONE_ID || u == from {
+                continue;
+            }
+            let o = self.occupant[u as usize];
+            let dead_end = g.neighbors(u).iter().filter(|&&w| w != NONE_ID).count() == 1;
+            if dead_end && o != NONE_ID && g.goal(o) == u {
+                continue;
+            }
+            n += 1;
+            any = u;
+        }
+        (n, any)
+    }
+
+    /// Whether `pusher` (on `v_pusher`) and `puller` (on `v_puller`) face
+    /// each other in a corridor without a junction on the pusher's way.
+    fn swap_required(
+        &self,
+        pusher: u32,
+        puller: u32,
+        mut v_pusher: GridId,
+        mut v_puller: GridId,
+        g: &impl Ground,
+    ) -> bool {
+        let d = |a: u32, v: GridId| g.distance(a, v);
+        while d(pusher, v_puller) < d(pusher, v_pusher) {
+            let (n, next) = self.exits(v_puller, v_pusher, g);
+            if n >= 2 {
+                return false;
+            }
+            if n == 0 {
+                break;
+            }
+            v_pusher = v_puller;
+            v_puller = next;
+        }
+        d(puller, v_pusher) < d(puller, v_puller)
+            && (d(pusher, v_pusher) == 0 || d(pusher, v_puller) < d(pusher, v_pusher))
+    }
+
+    /// Whether backing away from `v_pusher0` through `v_puller0` reaches a
+    /// junction (where two AGVs can pass) before a dead end.
+    fn swap_possible(&self, v_pusher0: GridId, v_puller0: GridId, g: &impl Ground) -> bool {
+        let (mut v_pusher, mut v_puller) = (v_pusher0, v_puller0);
+        // Bounded by the corridor's length; the guard stops a cycle.
+        while v_puller != v_pusher0 {
+            let (n, next) = self.exits(v_puller, v_pusher, g);
+            if n >= 2 {
+                return true;
+            }
+            if n == 0 {
+                return false;
+            }
+            v_pusher = v_puller;
+            v_puller = next;
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hr_model::map::{CoarseMap, Dir};
+
+    /// AGVs ranking their candidates by BFS distance to their goals (their
+    /// own grid by its distance too), with an access rule per grid.
+    struct World {
+        map: CoarseMap,
+        pos: Vec<GridId>,
+        goal: Vec<GridId>,
+        dist: Vec<Vec<u16>>,
+        closed: Vec<GridId>,
+        leaving: Vec<GridId>,
+        /// Plans made so far: ties between equal candidates change with it.
+        t: u64,
+    }
+
+    impl World {
+        fn new(map: CoarseMap, pos: Vec<GridId>, goal: Vec<GridId>) -> World {
+            let mut q = vec![0; map.len()];
+            let dist = goal
+                .iter()
+                .map(|&g| {
+                    let mut f = vec![u16::MAX; map.len()];
+                    map.bfs_distances(g, &mut f, &mut q);
+                    f
+                })
+                .collect();
+            World {
+                map,
+                pos,
+                goal,
+                dist,
+                closed: vec![],
+                leaving: vec![],
+                t: 0,
+            }
+        }
+        fn plan(&mut self, order: &[u32], swap: bool) -> Inheritance {
+            let mut inh = Inheritance::new(self.map.len(), self.pos.len());
+            if !swap {
+                inh = inh.without_swaps();
+            }
+            for (i, &p) in self.pos.iter().enumerate() {
+                inh.join(i as u32, p);
+            }
+            for &i in order {
+                inh.solve(i, self);
+            }
+            self.t += 1;
+            inh
+        }
+    }
+
+    impl Ground for World {
+        fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES] {
+            let at = self.pos[agv as usize];
+            let mut c: Vec<GridId> = Dir::ALL
+                .into_iter()
+                .filter_map(|d| self.map.free_neighbor(at, d))
+                .collect();
+            c.push(at);
+            let tie = |g: GridId| {
+                (g as u64 ^ self.t.wrapping_mul(0x9E37_79B9)).wrapping_mul(0xBF58_476D_1CE4_E5B9)
+                    >> 40
+            };
+            c.sort_by_key(|&g| (self.dist[agv as usize][g as usize], tie(g)));
+            let mut out = [NONE_ID; CANDIDATES];
+            out[..c.len()].copy_from_slice(&c);
+            out
+        }
+        fn access(&self, _: u32, g: GridId) -> Access {
+            if self.closed.contains(&g) {
+                Access::Closed
+            } else if self.leaving.contains(&g) {
+                Access::Leaving
+            } else {
+                Access::Open
+            }
+        }
+        fn distance(&self, agv: u32, g: GridId) -> u32 {
+            self.dist[agv as usize][g as usize] as u32
+        }
+        fn neighbors(&self, g: GridId) -> [GridId; 4] {
+            Dir::ALL.map(|d| self.map.free_neighbor(g, d).unwrap_or(NONE_ID))
+        }
+        fn goal(&self, agv: u32) -> GridId {
+            self.goal[agv as usize]
+        }
+    }
+
+    /// Plans until every AGV stands on its goal; returns the steps taken.
+    fn run_to_goals(
+        w: &mut World,
+        order_of: impl Fn(&World) -> Vec<u32>,
+        limit: u32,
+    ) -> Option<u32> {
+        for t in 0..limit {
+            if w.pos == w.goal {
+                return Some(t);
+            }
+            let order = order_of(w);
+            let inh = w.plan(&order, true);
+            for i in 0..w.pos.len() {
+                w.pos[i] = inh.next(i as u32).expect("every AGV decided");
+            }
+            let mut seen = std::collections::HashSet::new();
+            assert!(
+                w.pos.iter().all(|p| seen.insert(*p)),
+                "two AGVs on one grid"
+            );
+        }
+        None
+    }
+
+    #[test]
+    fn the_higher_priority_agv_pushes_a_blocker_down_the_corridor() {
+        // 1 x 5 corridor: AGV 0 at 1 heading for 4, AGV 1 at 2 heading for 3.
+        let mut w = World::new(
+            CoarseMap::new_free("t", 5, 1).unwrap(),
+            vec![1, 2],
+            vec![4, 3],
+        );
+        let inh = w.plan(&[0, 1], false);
+        assert_eq!(inh.next(0), Some(2), "moves on");
+        assert_eq!(inh.next(1), Some(3), "pushed on, never onto its pusher");
+        assert_eq!(inh.pushed_by(1), Some(0));
+    }
+
+    #[test]
+    fn a_failed_push_backtracks() {
+        // Corridor 0-1-2, AGV 1 on the dead end 2 wants 0, AGV 0 on 1 wants 2.
+        let map = CoarseMap::new_free("t", 3, 1).unwrap();
+        let mut w = World::new(map, vec![1, 2], vec![2, 0]);
+        let inh = w.plan(&[0, 1], false);
+        // AGV 1 cannot leave 2 but onto its pusher: AGV 0 backtracks to
+        // staying, and AGV 1 is decided (stays) by the failed push.
+        assert_eq!(inh.next(0), Some(1));
+        assert_eq!(inh.next(1), Some(2));
+        assert_eq!(inh.reserved_by(2), Some(1));
+    }
+
+    #[test]
+    fn closed_grids_are_never_taken_and_leaving_ones_are_taken_without_a_push() {
+        let mut w = World::new(CoarseMap::new_free("t", 4, 1).unwrap(), vec![1], vec![3]);
+        w.closed = vec![2];
+        assert_eq!(
+            w.plan(&[0], false).next(0),
+            Some(1),
+            "the way on is closed: stays"
+        );
+        w.closed.clear();
+        w.leaving = vec![2];
+        let inh = w.plan(&[0], false);
+        assert_eq!(inh.next(0), Some(2), "waits for the leaving mover");
+        assert_eq!(inh.pushed_by(0), None);
+    }
+
+    #[test]
+    fn every_participant_is_decided_once_with_disjoint_reservations() {
+        // A full 4 x 4 room but one grid, everyone one grid on.
+        let map = CoarseMap::new_free("t", 4, 4).unwrap();
+        let pos: Vec<GridId> = (0..15).collect();
+        let goals: Vec<GridId> = (0..15).map(|g| (g + 1) % 16).collect();
+        let mut w = World::new(map, pos.clone(), goals);
+        let order: Vec<u32> = (0..15).rev().collect();
+        let inh = w.plan(&order, true);
+        let mut seen = std::collections::HashSet::new();
+        for i in 0..15u32 {
+            let n = inh.next(i).expect("decided");
+            assert!(seen.insert(n), "grid {n} reserved twice");
+            assert_eq!(inh.reserved_by(n), Some(i));
+        }
+        assert!(
+            (0..15).any(|i| inh.next(i) != Some(pos[i as usize])),
+            "someone moves"
+        );
+    }
+
+    #[test]
+    fn a_corridor_swap_through_a_side_pocket_succeeds_with_swaps_only() {
+        // Corridor 0..=6 with a pocket above 3 (grid 10 of a 7 x 2 map).
+        let mut blocked = vec![false; 14];
+        for (c, b) in blocked[7..].iter_mut().enumerate() {
+            *b = c != 3;
+        }
+        let map = CoarseMap::from_blocked("t", 7, 2, blocked).unwrap();
+        let start = vec![1, 5];
+        let goal = vec![6, 0];
+        let fixed = |_: &World| vec![0, 1];
+        let mut plain = World::new(map.clone(), start.clone(), goal.clone());
+        // Without swaps the two stall head-on for good.
+        let stuck = {
+            let mut t = 0;
+            while t < 60 && plain.pos != plain.goal {
+                let inh = plain.plan(&[0, 1], false);
+                for i in 0..2 {
+                    plain.pos[i] = inh.next(i as u32).unwrap();
+                }
+                t += 1;
+            }
+            plain.pos != plain.goal
+        };
+        assert!(stuck, "plain PIBT cannot pass in a corridor");
+        let mut w = World::new(map, start, goal);
+        let steps = run_to_goals(&mut w, fixed, 60).expect("both reach their goals");
+        assert!(steps <= 20, "{steps} steps");
+    }
+
+    #[test]
+    fn long_push_chains_need_no_thread_stack() {
+        // 20,000 AGVs in a 1 x 20,001 corridor, all pushed by the last one.
+        let n = 20_000u32;
+        let map = CoarseMap::new_free("t", n + 1, 1).unwrap();
+        let pos: Vec<GridId> = (1..=n).collect();
+        let goal: Vec<GridId> = (0..n).collect();
+        let mut w = World::new(map, pos, goal);
+        let mut inh = Inheritance::new(w.map.len(), n as usize).without_swaps();
+        for i in 0..n {
+            inh.join(i, i + 1);
+        }
+        inh.solve(n - 1, &mut w);
+        assert!(
+            (0..n).all(|i| inh.next(i) == Some(i)),
+            "everyone moved left"
+        );
+    }
+}
