@@ -69,221 +69,17 @@
 //! `journal_events_dropped` and the writer warns on stderr. A write error
 //! likewise ends journaling and is reported; the fleet keeps running.
 
-use crate::tasks::{Arrival, Task, TaskSource};
-use hr_model::map::GridId;
+mod format;
+mod writer;
+
+pub use format::{JournalEvent, JournalHeader};
+pub use writer::{FSYNC_EVERY, FSYNC_EVERY_EVENTS, JournalWriter, RING_CAPACITY, WriterStats};
+
+use crate::tasks::TaskSource;
+use format::{seal, unseal};
 use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Read, Write};
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
-
-/// First word of the header line.
-const MAGIC: &str = "hirad-task-journal";
-/// Format version written and accepted.
-const VERSION: &str = "v1";
-/// The writer fsyncs at least every this many events...
-pub const FSYNC_EVERY_EVENTS: u64 = 256;
-/// ...and at least this often while events are pending.
-pub const FSYNC_EVERY: Duration = Duration::from_millis(100);
-/// Events the ring holds (a few per HR-step are usual).
-pub const RING_CAPACITY: usize = 1 << 15;
-/// How long the writer sleeps when the ring is empty.
-const IDLE_SLEEP: Duration = Duration::from_millis(1);
-
-/// One journaled change of the task source.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum JournalEvent {
-    /// `assign(agv, step)` returned `task`.
-    Issued {
-        /// HR-step.
-        step: u64,
-        /// The AGV.
-        agv: u32,
-        /// The task.
-        task: Task,
-    },
-    /// `arrive(agv, grid, step)` returned `PickedUp(task)`.
-    PickedUp {
-        /// HR-step.
-        step: u64,
-        /// The AGV.
-        agv: u32,
-        /// Task id.
-        task: u32,
-        /// The pick-up grid.
-        grid: GridId,
-    },
-    /// `arrive(agv, grid, step)` returned `Completed(task)`.
-    Completed {
-        /// HR-step.
-        step: u64,
-        /// The AGV.
-        agv: u32,
-        /// Task id.
-        task: u32,
-        /// The goal grid.
-        grid: GridId,
-    },
-}
-
-impl JournalEvent {
-    /// The event for an arrival that changed the source, if any.
-    pub fn of_arrival(arrival: Arrival, agv: u32, grid: GridId, step: u64) -> Option<JournalEvent> {
-        match arrival {
-            Arrival::PickedUp(t) => Some(JournalEvent::PickedUp {
-                step,
-                agv,
-                task: t.id,
-                grid,
-            }),
-            Arrival::Completed(t) => Some(JournalEvent::Completed {
-                step,
-                agv,
-                task: t.id,
-                grid,
-            }),
-            Arrival::NotTarget | Arrival::Idle => None,
-        }
-    }
-
-    fn body(&self) -> String {
-        match *self {
-            JournalEvent::Issued { step, agv, task } => {
-                let pickup = task.pickup.map_or("-".to_string(), |p| p.to_string());
-                format!("I {step} {agv} {} {pickup} {}", task.id, task.goal)
-            }
-            JournalEvent::PickedUp {
-                step,
-                agv,
-                task,
-                grid,
-            } => format!("P {step} {agv} {task} {grid}"),
-            JournalEvent::Completed {
-                step,
-                agv,
-                task,
-                grid,
-            } => format!("C {step} {agv} {task} {grid}"),
-        }
-    }
-
-    fn parse(body: &str) -> Result<JournalEvent, String> {
-        let f: Vec<&str> = body.split(' ').collect();
-        let num = |i: usize, what: &str| -> Result<u64, String> {
-            f.get(i)
-                .ok_or_else(|| format!("missing {what}"))?
-                .parse::<u64>()
-                .map_err(|_| format!("bad {what} {:?}", f[i]))
-        };
-        let small = |i: usize, what: &str| -> Result<u32, String> {
-            u32::try_from(num(i, what)?).map_err(|_| format!("{what} out of range"))
-        };
-        let want = |n: usize| -> Result<(), String> {
-            if f.len() == n {
-                Ok(())
-            } else {
-                Err(format!("{} fields, expected {n}", f.len()))
-            }
-        };
-        let (step, agv) = (num(1, "step")?, small(2, "AGV id")?);
-        match f[0] {
-            "I" => {
-                want(6)?;
-                let pickup = match f[4] {
-                    "-" => None,
-                    _ => Some(small(4, "pick-up grid")?),
-                };
-                let task = Task {
-                    id: small(3, "task id")?,
-                    pickup,
-                    goal: small(5, "goal grid")?,
-                };
-                Ok(JournalEvent::Issued { step, agv, task })
-            }
-            "P" | "C" => {
-                want(5)?;
-                let (task, grid) = (small(3, "task id")?, small(4, "grid")?);
-                Ok(if f[0] == "P" {
-                    JournalEvent::PickedUp {
-                        step,
-                        agv,
-                        task,
-                        grid,
-                    }
-                } else {
-                    JournalEvent::Completed {
-                        step,
-                        agv,
-                        task,
-                        grid,
-                    }
-                })
-            }
-            other => Err(format!("unknown event kind {other:?}")),
-        }
-    }
-}
-
-/// What a journal was written for; a replay must match it exactly.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct JournalHeader {
-    /// Fleet size.
-    pub agents: usize,
-    /// Scenario seed.
-    pub seed: u64,
-    /// `lifelong` or `one-shot`.
-    pub workload: String,
-    /// Tasks in the lifelong stream.
-    pub tasks: u32,
-    /// Map spec as given on the command line.
-    pub map: String,
-}
-
-impl JournalHeader {
-    fn body(&self) -> String {
-        format!(
-            "{MAGIC} {VERSION} agents={} seed={} workload={} tasks={} map={}",
-            self.agents, self.seed, self.workload, self.tasks, self.map
-        )
-    }
-
-    fn parse(body: &str) -> Result<JournalHeader, String> {
-        let rest = body
-            .strip_prefix(MAGIC)
-            .and_then(|r| r.strip_prefix(' '))
-            .ok_or_else(|| format!("not a task journal (no {MAGIC:?} header)"))?;
-        let rest = rest
-            .strip_prefix(VERSION)
-            .and_then(|r| r.strip_prefix(' '))
-            .ok_or_else(|| format!("unsupported journal version (want {VERSION})"))?;
-        let (fields, map) = rest
-            .split_once(" map=")
-            .ok_or_else(|| "header lacks map=".to_string())?;
-        let mut h = JournalHeader {
-            agents: 0,
-            seed: 0,
-            workload: String::new(),
-            tasks: 0,
-            map: map.to_string(),
-        };
-        for kv in fields.split(' ') {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| format!("bad header field {kv:?}"))?;
-            let bad = || format!("bad header value {kv:?}");
-            match k {
-                "agents" => h.agents = v.parse().map_err(|_| bad())?,
-                "seed" => h.seed = v.parse().map_err(|_| bad())?,
-                "workload" => h.workload = v.to_string(),
-                "tasks" => h.tasks = v.parse().map_err(|_| bad())?,
-                _ => return Err(format!("unknown header field {k:?}")),
-            }
-        }
-        Ok(h)
-    }
-}
 
 /// Errors reading, replaying or opening a journal.
 #[derive(Debug, thiserror::Error)]
@@ -306,27 +102,6 @@ pub enum JournalError {
         /// What is wrong.
         reason: String,
     },
-}
-
-/// CRC-32: detection of a garbled line.
-fn checksum(s: &str) -> u32 {
-    crc32fast::hash(s.as_bytes())
-}
-
-fn seal(body: &str) -> String {
-    format!("{body} *{:08x}\n", checksum(body))
-}
-
-/// The text of a line without its checksum, if the checksum matches.
-fn unseal(line: &str) -> Result<&str, String> {
-    let (body, sum) = line
-        .rsplit_once(" *")
-        .ok_or_else(|| "no checksum".to_string())?;
-    let want = u32::from_str_radix(sum, 16).map_err(|_| format!("bad checksum {sum:?}"))?;
-    if sum.len() != 8 || checksum(body) != want {
-        return Err("checksum mismatch (garbled line)".into());
-    }
-    Ok(body)
 }
 
 /// A journal file as read from disk.
@@ -440,11 +215,7 @@ pub fn replay(
     for &(line, ev) in &journal.events {
         apply(ev, source).map_err(|reason| bad(line, reason))?;
         r.events += 1;
-        r.last_step = match ev {
-            JournalEvent::Issued { step, .. }
-            | JournalEvent::PickedUp { step, .. }
-            | JournalEvent::Completed { step, .. } => step,
-        };
+        r.last_step = ev.step();
     }
     let l = source.ledger();
     (r.issued, r.completed, r.in_progress) = (l.issued, l.completed, l.in_progress);
@@ -468,80 +239,25 @@ fn apply(ev: JournalEvent, source: &mut dyn TaskSource) -> Result<(), String> {
             agv,
             task,
             grid,
-        } => match source.arrive(agv, grid, step) {
-            Arrival::PickedUp(t) if t.id == task => Ok(()),
-            other => Err(format!(
-                "AGV {agv} reaching grid {grid} is {other:?}, the journal says pick-up of task {task}"
-            )),
-        },
-        JournalEvent::Completed {
+        }
+        | JournalEvent::Completed {
             step,
             agv,
             task,
             grid,
-        } => match source.arrive(agv, grid, step) {
-            Arrival::Completed(t) if t.id == task => Ok(()),
-            other => Err(format!(
-                "AGV {agv} reaching grid {grid} is {other:?}, the journal says completion of task {task}"
-            )),
-        },
-    }
-}
-
-/// Totals of a journal's writer.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct WriterStats {
-    /// Events appended.
-    pub written: u64,
-    /// Events not written because the ring was full (or journaling had
-    /// ended after a full ring or a write error).
-    pub dropped: u64,
-    /// fdatasync calls.
-    pub fsyncs: u64,
-    /// The first write error, if any.
-    pub error: Option<String>,
-}
-
-/// The loop-thread end of an open journal.
-pub struct JournalWriter {
-    tx: rtrb::Producer<JournalEvent>,
-    /// Set on the first full ring: later events are dropped too.
-    broken: bool,
-    dropped: Arc<AtomicU64>,
-    thread: Option<JoinHandle<WriterStats>>,
-}
-
-impl JournalWriter {
-    /// Queues `ev` for the writer thread. Wait-free and allocation-free;
-    /// on a full ring the event and every later one are dropped (counted).
-    pub fn push(&mut self, ev: JournalEvent) {
-        if !self.broken && self.tx.push(ev).is_ok() {
-            return;
+        } => {
+            let arrival = source.arrive(agv, grid, step);
+            if JournalEvent::of_arrival(arrival, agv, grid, step) == Some(ev) {
+                return Ok(());
+            }
+            let what = match ev {
+                JournalEvent::PickedUp { .. } => "pick-up",
+                _ => "completion",
+            };
+            Err(format!(
+                "AGV {agv} reaching grid {grid} is {arrival:?}, the journal says {what} of task {task}"
+            ))
         }
-        self.broken = true;
-        self.dropped.fetch_add(1, Ordering::Relaxed);
-    }
-
-    /// Events dropped so far.
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
-    }
-
-    /// Closes the ring, lets the writer drain and fsync, and returns its
-    /// totals.
-    pub fn finish(mut self) -> WriterStats {
-        let thread = self.thread.take();
-        let dropped = self.dropped();
-        drop(self); // abandons the ring: the writer drains and exits
-        let mut s = match thread {
-            Some(t) => t.join().unwrap_or_else(|_| WriterStats {
-                error: Some("journal writer thread panicked".into()),
-                ..WriterStats::default()
-            }),
-            None => WriterStats::default(),
-        };
-        s.dropped += dropped;
-        s
     }
 }
 
@@ -577,22 +293,7 @@ pub fn open(
         }
     };
     let file = OpenOptions::new().append(true).open(path).map_err(io)?;
-    let (tx, rx) = rtrb::RingBuffer::new(RING_CAPACITY);
-    let dropped = Arc::new(AtomicU64::new(0));
-    let seen = dropped.clone();
-    let thread = std::thread::Builder::new()
-        .name("hirad-journal".into())
-        .spawn(move || write_loop(rx, file, seen))
-        .map_err(io)?;
-    Ok((
-        JournalWriter {
-            tx,
-            broken: false,
-            dropped,
-            thread: Some(thread),
-        },
-        recovered,
-    ))
+    Ok((JournalWriter::start(file).map_err(io)?, recovered))
 }
 
 /// Makes a new file's directory entry durable (best effort).
@@ -603,60 +304,6 @@ fn sync_parent(path: &Path) {
     };
     if let Ok(d) = File::open(dir) {
         let _ = d.sync_all();
-    }
-}
-
-/// The writer thread: drain, append, hand to the OS, fsync on schedule.
-fn write_loop(
-    mut rx: rtrb::Consumer<JournalEvent>,
-    file: File,
-    dropped: Arc<AtomicU64>,
-) -> WriterStats {
-    let mut s = WriterStats::default();
-    let mut out = BufWriter::with_capacity(1 << 16, file);
-    let (mut unsynced, mut synced_at) = (0u64, Instant::now());
-    let mut warned = false;
-    loop {
-        let mut batch = 0u64;
-        while let Ok(ev) = rx.pop() {
-            if s.error.is_none()
-                && let Err(e) = out.write_all(seal(&ev.body()).as_bytes())
-            {
-                s.error = Some(e.to_string());
-            }
-            if s.error.is_some() {
-                s.dropped += 1;
-            } else {
-                batch += 1;
-            }
-        }
-        let done = rx.is_abandoned() && rx.is_empty();
-        if batch > 0 && s.error.is_none() {
-            // One write(2) per batch: from here a SIGKILL loses nothing.
-            if let Err(e) = out.flush() {
-                s.error = Some(e.to_string());
-            }
-            s.written += batch;
-            unsynced += batch;
-        }
-        let due = unsynced >= FSYNC_EVERY_EVENTS || synced_at.elapsed() >= FSYNC_EVERY || done;
-        if unsynced > 0 && due && s.error.is_none() {
-            match out.get_ref().sync_data() {
-                Ok(()) => s.fsyncs += 1,
-                Err(e) => s.error = Some(e.to_string()),
-            }
-            (unsynced, synced_at) = (0, Instant::now());
-        }
-        if !warned && dropped.load(Ordering::Relaxed) > 0 {
-            warned = true;
-            eprintln!("journal: event ring full, journaling stopped (journal is a prefix)");
-        }
-        if done {
-            return s;
-        }
-        if batch == 0 {
-            std::thread::sleep(IDLE_SLEEP);
-        }
     }
 }
 

@@ -1,6 +1,6 @@
 use super::*;
 use crate::tasks::{LifelongConfig, LifelongTasks, OneShotTasks};
-use hr_model::map::{WarehouseSize, warehouse_a};
+use hr_model::map::{GridId, WarehouseSize, warehouse_a};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -203,35 +203,6 @@ fn a_bad_line_parses_to_a_clear_reason() {
         assert!(err.contains(want), "{body}: {err}");
     }
     assert_eq!(unseal("C 1 2 3 4"), Err("no checksum".into()));
-}
-
-#[test]
-fn full_ring_drops_that_event_and_every_later_one_and_counts_them() {
-    // A ring of 2 nobody drains: the third push finds it full.
-    let (tx, mut rx) = rtrb::RingBuffer::new(2);
-    let mut w = JournalWriter {
-        tx,
-        broken: false,
-        dropped: Arc::new(AtomicU64::new(0)),
-        thread: None,
-    };
-    let ev = |step| JournalEvent::Completed {
-        step,
-        agv: 1,
-        task: 2,
-        grid: 3,
-    };
-    for step in 0..3 {
-        w.push(ev(step));
-    }
-    assert_eq!(w.dropped(), 1);
-    // Room again, but the journal must stay a prefix: still dropped.
-    assert_eq!(rx.pop(), Ok(ev(0)));
-    w.push(ev(3));
-    assert_eq!(w.dropped(), 2);
-    assert_eq!(rx.pop(), Ok(ev(1)));
-    assert!(rx.pop().is_err(), "nothing after the first drop was queued");
-    assert_eq!(w.finish().dropped, 2);
 }
 
 #[test]
