@@ -2,23 +2,37 @@
 //! Modeling" and "Micro Velocity-Control Layer"; lifelong warehouse tasks
 //! of "Warehouse Lifelong Task Testing").
 //!
+//! The simulation:
 //! - [`monitor`]: the safety monitor, checking every HR-step transition of the
 //!   whole fleet for collisions (including swaps within a step), obstacle and
 //!   map-boundary violations, and kinematic violations.
 //! - [`tasks`]: task sources, one-shot (start, goal) scenarios and the
-//!   lifelong pick-up -> drop-off stream with an auditable ledger.
-//! - [`demo`]: the controller process with tasks and monitor, and the
-//!   multi-process demo.
+//!   lifelong pick-up -> drop-off stream with an auditable ledger;
+//!   [`scenario`] builds one from a map spec, [`dispatch`] hands its tasks
+//!   to a [`fleet`] controller, [`journal`] makes it survive a restart.
+//! - [`runner`]: the in-process lockstep episode with the paper's metrics;
+//!   [`baselines`]: PIBT under the same vehicles and monitor.
+//! - [`replay`], [`results`]: what runs leave behind.
 //!
-//! Vehicles (integrator, faults, the driver process) are [`agv_driver`].
+//! The work of each `agv-sim` subcommand (the binary only parses and
+//! dispatches): [`eval`] and its experiment [`suite`]s, [`policy_eval`],
+//! [`control`] (the controller process), [`demo`] (the multi-process demo,
+//! following the controller through [`checkpoint`] lines), [`plot`] and
+//! [`viewer`]. Vehicles (integrator, faults, the driver process of `agv-sim
+//! drive`) are [`agv_driver`].
 #![warn(missing_docs)]
 
 pub mod baselines;
-pub mod cli;
+pub mod checkpoint;
+pub mod control;
 pub mod demo;
+pub mod dispatch;
+pub mod eval;
+pub mod fleet;
 pub mod journal;
 pub mod monitor;
 pub mod plot;
+pub mod policy;
 pub mod policy_eval;
 pub mod replay;
 pub mod results;

@@ -8,6 +8,7 @@
 
 use crate::results::{Row, SuiteFile};
 use clap::Args;
+use controller::dvc::Scheduler;
 use plotters::coord::Shift;
 use plotters::coord::combinators::IntoLogRange;
 use plotters::prelude::*;
@@ -231,7 +232,7 @@ pub fn charts(files: &[SuiteFile]) -> Vec<(String, Chart)> {
     let dvc: Vec<&Row> = random
         .iter()
         .copied()
-        .filter(|r| (r.method == "asy" || r.method == "alt") && r.faults_pct == 0.0)
+        .filter(|r| r.method.parse::<Scheduler>().is_ok() && r.faults_pct == 0.0)
         .collect();
     if !dvc.is_empty() {
         let name = |r: &Row| format!("{}-DVC {}", r.method, world_of(r).unwrap_or("?"));

@@ -4,11 +4,13 @@
 //! the shortest path; SR2, the share of AGVs reaching their goals on a
 //! 160 x 160 map with 1,024 AGVs inside the full controller.
 
-use crate::cli::{EvalArgs, PolicyName, run_eval};
+use crate::eval::{EvalArgs, run_eval};
+use crate::policy::PolicyName;
 use clap::Args;
 use controller::dvc::{ControllerConfig, Scheduler};
 use controller::policy::LearnedPolicy;
 use controller::policy::learned::eval::single_agent_success;
+use hr_model::fleet_args::FleetArgs;
 use hr_model::map::spec::MapSpec;
 use std::process::ExitCode;
 
@@ -55,11 +57,13 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         sr1.steps_ratio
     );
     let eval = EvalArgs {
-        map: a.sr2_map.clone(),
-        scen: None,
-        agents: a.sr2_agents,
-        seed: a.seed,
-        mode: Scheduler::Asy,
+        fleet: FleetArgs {
+            map: a.sr2_map.clone(),
+            scen: None,
+            agents: a.sr2_agents,
+            seed: a.seed,
+        },
+        scheduler: Scheduler::Asy,
         policy: PolicyName::LearnedOnly,
         tasks: 0,
         max_steps: 200_000,

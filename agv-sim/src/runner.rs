@@ -7,13 +7,17 @@
 //! per-step latency of the controller.
 //!
 //! The fleet controller is anything implementing [`FleetControl`] (HiRAD's
-//! [`Controller`], or the PIBT baseline of "Random Map Testing"); an
+//! [`Controller`], or the PIBT baseline of "Random Map Testing"); tasks are
+//! handed out by the [`Dispatcher`] the controller process uses too; an
 //! optional fault layer ([`agv_driver::faults`], the paper's OHSMD-10% setting)
 //! sits between command and vehicle integration.
 
+use crate::dispatch::{DispatchError, Dispatcher};
+use crate::fleet::FleetControl;
+use crate::journal::JournalEvent;
 use crate::monitor::{Counts, SafetyMonitor};
 use crate::replay::{ReplayEvent, ReplaySink, event_kind};
-use crate::tasks::{Arrival, TaskError, TaskSource};
+use crate::tasks::{TaskError, TaskSource};
 use agv_driver::faults::{FaultConfig, FaultLayer};
 use agv_driver::vehicle::{integrate, rest_state};
 use controller::dvc::{Controller, GoalError, StepError, StepStats};
@@ -21,53 +25,6 @@ use hdrhistogram::Histogram;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, heading};
 use std::time::Instant;
-
-/// What the runner needs from a fleet controller.
-pub trait FleetControl {
-    /// The map.
-    fn map(&self) -> &CoarseMap;
-    /// Fleet size.
-    fn agents(&self) -> usize;
-    /// The goal of `agv`, if it has one.
-    fn goal(&self, agv: u32) -> Option<GridId>;
-    /// Sets the goal of `agv`.
-    fn set_goal(&mut self, agv: u32, goal: GridId) -> Result<(), GoalError>;
-    /// Removes the goal of `agv`.
-    fn clear_goal(&mut self, agv: u32);
-    /// One HR-step: states after step `t` in, commands for `t + 1` out.
-    fn step(
-        &mut self,
-        t: u64,
-        states: &[AgvState],
-        commands: &mut [AgvCommand],
-    ) -> Result<StepStats, StepError>;
-}
-
-impl FleetControl for Controller {
-    fn map(&self) -> &CoarseMap {
-        Controller::map(self)
-    }
-    fn agents(&self) -> usize {
-        Controller::agents(self)
-    }
-    fn goal(&self, agv: u32) -> Option<GridId> {
-        Controller::goal(self, agv)
-    }
-    fn set_goal(&mut self, agv: u32, goal: GridId) -> Result<(), GoalError> {
-        Controller::set_goal(self, agv, goal)
-    }
-    fn clear_goal(&mut self, agv: u32) {
-        Controller::clear_goal(self, agv)
-    }
-    fn step(
-        &mut self,
-        t: u64,
-        states: &[AgvState],
-        commands: &mut [AgvCommand],
-    ) -> Result<StepStats, StepError> {
-        Controller::step(self, t, states, commands)
-    }
-}
 
 /// Limits of one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,6 +65,15 @@ pub enum EpisodeError {
         /// Fleet size.
         agents: usize,
     },
+}
+
+impl From<DispatchError> for EpisodeError {
+    fn from(e: DispatchError) -> EpisodeError {
+        match e {
+            DispatchError::Task(e) => EpisodeError::Task(e),
+            DispatchError::Goal(e) => EpisodeError::Goal(e),
+        }
+    }
 }
 
 /// Everything measured in one episode.
@@ -162,7 +128,7 @@ pub struct Episode<'a, C: FleetControl = Controller> {
     next: Vec<AgvState>,
     cmds: Vec<AgvCommand>,
     monitor: SafetyMonitor,
-    arrived_at: Vec<Option<u64>>,
+    dispatcher: Dispatcher,
     cells_moved: Vec<u64>,
     latency: Histogram<u64>,
     last_step_us: u64,
@@ -199,7 +165,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
             monitor: SafetyMonitor::new(&map, n),
             next: states.clone(),
             cmds: vec![AgvCommand::default(); n],
-            arrived_at: vec![None; n],
+            dispatcher: Dispatcher::new(n, one_shot),
             cells_moved: vec![0; n],
             last_step_us: 0,
             latency: Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds"),
@@ -282,7 +248,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         }
         for i in 0..self.states.len() {
             self.next[i] = integrate(&self.map, &self.states[i], Some(&self.cmds[i]), self.t + 1);
-            if self.arrived_at[i].is_none() || !self.one_shot {
+            if self.dispatcher.arrived_at()[i].is_none() || !self.one_shot {
                 self.cells_moved[i] += self.next[i].velocity as u64;
             }
         }
@@ -305,56 +271,32 @@ impl<'a, C: FleetControl> Episode<'a, C> {
 
     /// Arrivals, completions and new tasks for AGVs at rest on a center.
     fn dispatch(&mut self) -> Result<(), EpisodeError> {
-        for i in 0..self.states.len() {
-            let s = self.states[i];
-            if s.velocity != 0 || !s.at_grid_center() {
-                continue;
-            }
-            let Some(g) = self.map.hr().grid_at_center(s.x_cells, s.y_cells) else {
-                continue;
-            };
-            let agv = i as u32;
-            match self.tasks.arrive(agv, g, self.t) {
-                Arrival::Completed(task) => {
-                    self.last_progress = self.t;
-                    self.record_task_done(agv, task.id);
-                    if self.arrived_at[i].is_none() {
-                        self.arrived_at[i] = Some(self.t);
-                    }
-                    if !self.one_shot {
-                        self.ctl.clear_goal(agv);
-                    }
+        let (t, last_progress) = (self.t, &mut self.last_progress);
+        let mut recorder = self.recorder.as_deref_mut();
+        let changed = |ev: JournalEvent| match ev {
+            JournalEvent::Completed { agv, task, .. } => {
+                *last_progress = t;
+                if let Some(rec) = recorder.as_deref_mut() {
+                    rec.push_event(ReplayEvent {
+                        step: t,
+                        kind: event_kind::TASK_DONE,
+                        agv,
+                        value: task,
+                    });
                 }
-                Arrival::PickedUp(_) => self.last_progress = self.t,
-                Arrival::NotTarget | Arrival::Idle => {}
             }
-            if self.tasks.target(agv).is_none() && (!self.one_shot || self.arrived_at[i].is_none())
-            {
-                self.tasks.assign(agv, self.t)?;
-            }
-            if let Some(target) = self.tasks.target(agv)
-                && self.ctl.goal(agv) != Some(target)
-            {
-                self.ctl.set_goal(agv, target)?;
-            }
-        }
-        Ok(())
-    }
-
-    fn record_task_done(&mut self, agv: u32, task: u32) {
-        if let Some(rec) = self.recorder.as_deref_mut() {
-            rec.push_event(ReplayEvent {
-                step: self.t,
-                kind: event_kind::TASK_DONE,
-                agv,
-                value: task,
-            });
-        }
+            JournalEvent::PickedUp { .. } => *last_progress = t,
+            JournalEvent::Issued { .. } => {}
+        };
+        let (states, tasks) = (&self.states, &mut *self.tasks);
+        Ok(self
+            .dispatcher
+            .dispatch(t, states, &[], tasks, &mut self.ctl, changed)?)
     }
 
     fn done(&self) -> bool {
         if self.one_shot {
-            self.arrived_at.iter().all(Option::is_some)
+            self.dispatcher.arrived_at().iter().all(Option::is_some)
         } else {
             self.tasks.is_finished()
         }
@@ -378,7 +320,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         let cells: u64 = self.cells_moved.iter().sum();
         r.flowpath_grids = cells / HR_RESOLUTION as u64;
         if self.one_shot {
-            let arrivals = self.arrived_at.iter().flatten();
+            let arrivals = self.dispatcher.arrived_at().iter().flatten();
             r.success = arrivals.clone().count();
             r.makespan_steps = arrivals.clone().copied().max().unwrap_or(0);
             r.flowtime_steps = arrivals.sum();

@@ -7,11 +7,13 @@
 //! Markdown table (see [`crate::results`]).
 
 use crate::baselines::PibtFleet;
-use crate::cli::{EvalArgs, PolicyName};
+use crate::eval::EvalArgs;
+use crate::fleet::FleetControl;
+use crate::policy::PolicyName;
 use crate::results::{Row, SuiteOutput};
-use crate::runner::{Episode, EpisodeLimits, EpisodeReport, FleetControl};
+use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario::{self, Scenario};
-use agv_driver::faults::{FaultConfig, parse_fraction};
+use agv_driver::faults::FaultConfig;
 use clap::Args;
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use hr_model::map::spec::MapSpec;
@@ -45,12 +47,10 @@ impl SuiteName {
 }
 
 /// Fleet-control methods compared.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
-    /// HiRAD with the Asy-DVC scheduler.
-    Asy,
-    /// HiRAD with the Alt-DVC scheduler (O(n^2) per step).
-    Alt,
+    /// HiRAD with the Asy-DVC or the Alt-DVC (O(n^2) per step) scheduler.
+    Hirad(Scheduler),
     /// Discrete stop-and-go baseline (Asy, every move one Mvx).
     StopAndGo,
     /// PIBT executed as synchronous Mvx rounds.
@@ -58,17 +58,33 @@ pub enum Method {
 }
 
 impl Method {
+    /// Every method, in the order `--help` lists them.
+    pub const ALL: [Method; 4] = [
+        Method::Hirad(Scheduler::Asy),
+        Method::Hirad(Scheduler::Alt),
+        Method::StopAndGo,
+        Method::Pibt,
+    ];
+
     /// Lower-case name.
     pub fn label(self) -> &'static str {
         match self {
-            Method::Asy => "asy",
-            Method::Alt => "alt",
+            Method::Hirad(s) => s.label(),
             Method::StopAndGo => "stop-and-go",
             Method::Pibt => "pibt",
         }
     }
     fn uses_policy(self) -> bool {
         self != Method::Pibt
+    }
+}
+
+impl clap::ValueEnum for Method {
+    fn value_variants<'a>() -> &'a [Method] {
+        &Method::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.label()))
     }
 }
 
@@ -142,7 +158,7 @@ fn instances(
     eval: &EvalArgs,
     a: &SuiteArgs,
 ) -> Result<Vec<(MapSpec, usize, u64)>, BoxError> {
-    let seeds: Vec<u64> = (0..a.maps.max(1)).map(|k| eval.seed + k).collect();
+    let seeds: Vec<u64> = (0..a.maps.max(1)).map(|k| eval.fleet.seed + k).collect();
     let mut out = vec![];
     match name {
         SuiteName::Random => {
@@ -170,14 +186,14 @@ fn instances(
             }
         }
         SuiteName::Movingai => {
-            if !matches!(eval.map, MapSpec::File(_)) || eval.scen.is_none() {
+            if !matches!(eval.fleet.map, MapSpec::File(_)) || eval.fleet.scen.is_none() {
                 return Err("suite movingai needs --map X.map --scen Y.scen".into());
             }
             if a.fleets.is_empty() {
                 return Err("suite movingai needs --fleets N[,N...]".into());
             }
             for &n in &a.fleets {
-                out.push((eval.map.clone(), n, eval.seed));
+                out.push((eval.fleet.map.clone(), n, eval.fleet.seed));
             }
         }
     }
@@ -224,35 +240,22 @@ fn run_with<C: FleetControl>(
     Ok(ep.run(limits)?)
 }
 
-fn run_cell(cell: &Cell, eval: &EvalArgs, fault: Option<f64>) -> Result<EpisodeReport, BoxError> {
+fn run_cell(cell: &Cell, eval: &EvalArgs) -> Result<EpisodeReport, BoxError> {
     let mut sc = scenario::build(
         &cell.map,
-        eval.scen.as_deref(),
+        eval.fleet.scen.as_deref(),
         cell.agents,
         cell.seed,
         eval.tasks,
     )?;
-    let limits = EpisodeLimits {
-        max_steps: eval.max_steps,
-        endurance_steps: eval.endurance,
-    };
-    let faults = match fault {
-        Some(f) => {
-            let mut c = FaultConfig::with_fraction(f, cell.seed);
-            c.late_steps = eval.late;
-            c.validate()?;
-            Some(c)
-        }
-        None => None,
-    };
+    let (limits, faults) = (eval.limits(), eval.fault_config(cell.seed)?);
     let (scheduler, stop_and_go) = match cell.method {
         Method::Pibt => {
             let fleet =
                 PibtFleet::new(sc.map.clone(), cell.agents, cell.seed).cautious(faults.is_some());
             return run_with(fleet, &mut sc, limits, faults);
         }
-        Method::Asy => (Scheduler::Asy, false),
-        Method::Alt => (Scheduler::Alt, false),
+        Method::Hirad(s) => (s, false),
         Method::StopAndGo => (Scheduler::Asy, true),
     };
     let config = ControllerConfig {
@@ -287,7 +290,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
     if !(0.0..1.0).contains(&a.density) {
         return Err(format!("--density {} is not in [0, 1)", a.density).into());
     }
-    let fault = eval.faults.as_deref().map(parse_fraction).transpose()?;
+    let fault = eval.faults;
     let cells = cells(name, eval, a)?;
     let mut out = SuiteOutput::new(name.label(), fault, &a.out)?;
     let started = Instant::now();
@@ -300,7 +303,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
     for (k, cell) in cells.iter().enumerate() {
         let t0 = Instant::now();
         let label = describe(cell);
-        match run_cell(cell, eval, fault) {
+        match run_cell(cell, eval) {
             Ok(r) => {
                 let policy = cell.policy.map_or("-", PolicyName::label);
                 let row = Row::new(

@@ -19,7 +19,7 @@
 //! waiting on it, is cancelled for the round.
 
 use super::pibt::{Pibt, dir_between};
-use crate::runner::FleetControl;
+use crate::fleet::FleetControl;
 use controller::dvc::{GoalError, StepError, StepStats};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::{MVX, min_stop_distance};

@@ -1,0 +1,328 @@
+//! `agv-sim control`: the controller process of a simulated run. It is the
+//! library loop [`hirad_runtime::run`] with a [`SimHook`] that owns the
+//! scenario's task source (lifelong warehouse stream or one-shot goals),
+//! dispatches goals with the same [`crate::dispatch::Dispatcher`] as the
+//! in-process [`crate::runner::Episode`] (one HR-step later: the hook runs
+//! after the commands are published, outside the latency window), and runs
+//! the [`crate::monitor::SafetyMonitor`] over every HR-step transition of
+//! the whole fleet. It prints [`crate::checkpoint`] lines (`progress` at
+//! every `--progress-every` steps, `checkpoint` at those and whenever a
+//! monitor total changes) and, last, one JSON report.
+//!
+//! With `--ledger FILE` every change of the task source is journaled
+//! ([`crate::journal`]); an existing journal is replayed first, so a
+//! restarted controller continues the task stream where it ended, and the
+//! runtime takes over the running drivers at their step. The monitor
+//! starts at that step; the one transition between the killed
+//! predecessor's last check and the new start is not observed.
+//!
+//! The controller crate cannot depend on the simulator, hence this split:
+//! `hirad run` serves static one-shot goals, `agv-sim control` everything
+//! that needs the simulator's task sources and monitor.
+
+mod hook;
+
+pub use hook::SimHook;
+
+use crate::checkpoint::MonitorTotals;
+use crate::journal::{JournalError, JournalHeader};
+use crate::policy::PolicyName;
+use crate::scenario;
+use clap::{Args, FromArgMatches};
+use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::policy::learned::PolicyLoadError;
+use hirad_runtime::{Clock, RuntimeConfig};
+use hr_model::fleet_args::FleetArgs;
+use shm_types::link::LinkArgs;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Options of `agv-sim control`.
+#[derive(Args, Debug, Clone, PartialEq)]
+#[command(
+    mut_arg("map", |a| a.default_value("warehouse-a:g1")),
+    mut_arg("agents", |a| a.default_value("200")),
+    mut_arg("drivers", |a| a.default_value("4"))
+)]
+pub struct ControlArgs {
+    /// Prefix and drivers of the run (the drivers use the same).
+    #[command(flatten)]
+    pub link: LinkArgs,
+    /// Map, scenario, fleet size and seed (the drivers use the same).
+    #[command(flatten)]
+    pub fleet: FleetArgs,
+    /// HR-steps to run (one-shot runs stop when every AGV arrived).
+    #[arg(long, default_value_t = 3_000)]
+    pub steps: u64,
+    /// Lifelong tasks in the stream.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub tasks: u32,
+    /// lockstep, wall (100 ms) or wall:<ms>.
+    #[arg(long, default_value = "lockstep")]
+    pub clock: Clock,
+    /// asy (Asy-DVC) or alt (Alt-DVC).
+    #[arg(long, alias = "mode", default_value = "asy")]
+    pub scheduler: Scheduler,
+    /// Seconds a silent driver is waited for before it is held as lost.
+    #[arg(long, default_value_t = 2.0)]
+    pub driver_timeout: f64,
+    /// Print `progress <steps>` every this many steps (0: never).
+    #[arg(long, default_value_t = 0)]
+    pub progress_every: u64,
+    /// Macro policy: learned (default), learned-only or greedy.
+    #[arg(long, default_value = "learned")]
+    pub policy: PolicyName,
+    /// Task journal: replayed on start if it exists (the run continues
+    /// where the journal ends), appended to while running.
+    #[arg(long)]
+    pub ledger: Option<PathBuf>,
+    /// HR-steps a vehicle may execute a command late
+    /// (`ControllerConfig::command_latency_steps`).
+    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
+    pub command_latency: u32,
+}
+
+impl ControlArgs {
+    /// Parses the options of `agv-sim control` (without the subcommand).
+    pub fn parse_args<I, T>(args: I) -> Result<ControlArgs, clap::Error>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<std::ffi::OsString> + Clone,
+    {
+        let cmd = ControlArgs::augment_args(clap::Command::new("control").no_binary_name(true));
+        ControlArgs::from_arg_matches(&cmd.try_get_matches_from(args)?)
+    }
+
+    /// The same options as command-line arguments, for the demo's child.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = self.link.to_args();
+        a.extend(self.fleet.to_args());
+        for (flag, value) in [
+            ("--steps", self.steps.to_string()),
+            ("--tasks", self.tasks.to_string()),
+            ("--clock", self.clock.label()),
+            ("--scheduler", self.scheduler.to_string()),
+            ("--driver-timeout", self.driver_timeout.to_string()),
+            ("--progress-every", self.progress_every.to_string()),
+            ("--policy", self.policy.label().to_string()),
+            ("--command-latency", self.command_latency.to_string()),
+        ] {
+            a.extend([flag.to_string(), value]);
+        }
+        if let Some(p) = &self.ledger {
+            a.extend(["--ledger".to_string(), p.display().to_string()]);
+        }
+        a
+    }
+}
+
+impl Default for ControlArgs {
+    fn default() -> ControlArgs {
+        ControlArgs::parse_args::<_, &str>([]).expect("the defaults of agv-sim control parse")
+    }
+}
+
+/// Errors of the controller process.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    /// Scenario.
+    #[error("scenario: {0}")]
+    Scenario(#[from] scenario::ScenarioError),
+    /// Run configuration.
+    #[error(transparent)]
+    Config(#[from] hirad_runtime::RuntimeConfigError),
+    /// Controller construction.
+    #[error(transparent)]
+    Build(#[from] controller::dvc::BuildError),
+    /// The real-time loop.
+    #[error(transparent)]
+    Run(#[from] hirad_runtime::RunError),
+    /// The macro policy could not be loaded.
+    #[error("macro policy: {0}")]
+    Policy(#[from] PolicyLoadError),
+    /// Bad timing value.
+    #[error("--driver-timeout {0} is not a positive number of seconds")]
+    Timeout(f64),
+    /// The task journal is unusable.
+    #[error(transparent)]
+    Journal(#[from] JournalError),
+}
+
+/// Runs the controller process and prints its report (JSON last line).
+pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
+    if !(a.driver_timeout.is_finite() && a.driver_timeout > 0.0) {
+        return Err(ControlError::Timeout(a.driver_timeout));
+    }
+    let f = &a.fleet;
+    let sc = scenario::build(&f.map, f.scen.as_deref(), f.agents, f.seed, a.tasks)?;
+    let cfg = RuntimeConfig::builder(f.agents, a.link.drivers)
+        .prefix(&a.link.prefix)
+        .clock(a.clock)
+        .max_steps(a.steps)
+        .driver_timeout(Duration::from_secs_f64(a.driver_timeout))
+        .build()?;
+    let mut ctl = Controller::builder(sc.map.clone(), f.agents)
+        .config(ControllerConfig {
+            scheduler: a.scheduler,
+            command_latency_steps: a.command_latency,
+            ..ControllerConfig::default()
+        })
+        .policy(a.policy.make(f.agents)?)
+        .build()?;
+    let header = JournalHeader {
+        agents: f.agents,
+        seed: f.seed,
+        workload: if sc.workload.is_one_shot() {
+            "one-shot"
+        } else {
+            "lifelong"
+        }
+        .into(),
+        tasks: a.tasks,
+        map: f.map.to_string(),
+    };
+    let mut hook = SimHook::new(&sc.map, sc.workload, f.agents, a.progress_every);
+    if let Some(path) = &a.ledger {
+        hook = hook.with_journal(path, &header)?;
+    }
+    let t0 = Instant::now();
+    let run = hirad_runtime::run(&cfg, &mut ctl, &mut hook);
+    // Drained and fsynced even if the run failed.
+    let journal = hook.finish_journal();
+    let r = run?;
+    let runtime_s = t0.elapsed().as_secs_f64();
+    let tel = &r.telemetry;
+    let ledger = hook.ledger();
+    let recovered = hook.recovered();
+    let tasks = ledger.completed;
+    let this_run = tasks - recovered.completed;
+    let throughput = if r.steps > 0 {
+        this_run as f64 * 1000.0 / r.steps as f64
+    } else {
+        0.0
+    };
+    let journal = journal.unwrap_or_default();
+    let base = serde_json::json!({
+        "map": f.map.to_string(),
+        "agents": f.agents,
+        "drivers": a.link.drivers,
+        "clock": a.clock.label(),
+        "steps": r.steps,
+        "start_step": hook.start_step(),
+        "end_step": hook.start_step() + r.steps,
+        "end": format!("{:?}", r.end),
+        "tasks_completed": tasks,
+    });
+    let ledger_j = serde_json::json!({
+        "completed_this_run": this_run,
+        "tasks_issued": ledger.issued,
+        "tasks_in_progress": ledger.in_progress,
+        "ledger_consistent": ledger.is_consistent(),
+        "ledger": a.ledger.as_ref().map(|p| p.display().to_string()),
+        "recovered_from_journal": recovered.events,
+        "recovered_issued": recovered.issued,
+        "recovered_completed": recovered.completed,
+        "recovered_in_progress": recovered.in_progress,
+        "journal_torn_bytes": recovered.torn_bytes,
+        "journal_last_step": recovered.last_step,
+        "journal_events_written": journal.written,
+        "journal_events_dropped": journal.dropped,
+        "journal_fsyncs": journal.fsyncs,
+        "journal_error": journal.error,
+    });
+    let mut j = serde_json::json!({
+        "throughput_per_1000_steps": throughput,
+        "arrived": hook.arrived(),
+        "not_arrived": hook.not_arrived(),
+        "monitored_steps": hook.monitor().steps_checked(),
+        "step_p50_us": tel.step_p50_us,
+        "step_p99_us": tel.step_p99_us,
+        "step_max_us": tel.step_max_us,
+        "control_p50_us": tel.control_p50_us,
+        "control_p99_us": tel.control_p99_us,
+        "round_trip_p50_us": tel.round_trip_p50_us,
+        "round_trip_p99_us": tel.round_trip_p99_us,
+        "round_trip_max_us": tel.round_trip_max_us,
+        "deadline_misses": tel.deadline_misses,
+        "frame_faults": tel.frame_faults,
+        "state_faults": tel.state_faults,
+        "stale_frames": tel.stale_frames,
+        "repeated_frames": tel.repeated_frames,
+        "retransmits": tel.retransmits,
+        "retransmit_failures": tel.retransmit_failures,
+        "drivers_lost": tel.drivers_lost,
+        "drivers_joined": tel.drivers_joined,
+        "lost_at_end": r.lost_drivers,
+        "moved_while_held": hook.moved_while_held,
+        "monitor_rejoins": hook.rejoins,
+        "dropped_events": tel.dropped_events,
+        "first_faults": tel.first_faults,
+        "runtime_s": runtime_s,
+    });
+    let totals = MonitorTotals::from(hook.monitor().totals());
+    for part in [base, ledger_j, serde_json::json!(totals)] {
+        merge(&mut j, part);
+    }
+    println!("{j}");
+    let _ = std::io::stdout().flush();
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Adds the keys of object `extra` to object `j` (the demo extends the
+/// controller's report this way too).
+pub fn merge(j: &mut serde_json::Value, extra: serde_json::Value) {
+    if let (Some(j), serde_json::Value::Object(extra)) = (j.as_object_mut(), extra) {
+        j.extend(extra);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_demos() {
+        let a = ControlArgs::default();
+        assert_eq!(a.fleet.map.to_string(), "warehouse-a:g1");
+        assert_eq!((a.fleet.agents, a.link.drivers, a.steps), (200, 4, 3_000));
+        assert_eq!(a.link.prefix, "hirad_");
+    }
+
+    #[test]
+    fn to_args_parses_back_to_the_same_options() {
+        let a = ControlArgs {
+            link: LinkArgs {
+                prefix: "hirad_test_".into(),
+                drivers: 3,
+            },
+            fleet: FleetArgs {
+                map: "random:20:0.1".parse().unwrap(),
+                scen: None,
+                agents: 12,
+                seed: 7,
+            },
+            steps: 500,
+            tasks: 40,
+            clock: "wall:20".parse().unwrap(),
+            scheduler: Scheduler::Alt,
+            driver_timeout: 0.25,
+            progress_every: 10,
+            policy: PolicyName::LearnedOnly,
+            ledger: Some("/tmp/x.journal".into()),
+            command_latency: 3,
+        };
+        assert_eq!(ControlArgs::parse_args(a.to_args()).unwrap(), a);
+        assert_eq!(
+            ControlArgs::parse_args(ControlArgs::default().to_args()).unwrap(),
+            ControlArgs::default()
+        );
+    }
+
+    #[test]
+    fn mode_is_an_alias_of_scheduler() {
+        let a = ControlArgs::parse_args(["--mode", "alt"]).unwrap();
+        assert_eq!(a.scheduler, Scheduler::Alt);
+    }
+}

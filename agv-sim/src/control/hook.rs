@@ -1,0 +1,233 @@
+//! The controller-side hook of a simulated run: task dispatch + monitor.
+
+use crate::checkpoint::{Checkpoint, MonitorTotals, Progress};
+use crate::dispatch::{Dispatcher, steer};
+use crate::journal::{self, JournalError, JournalHeader, JournalWriter, Recovered};
+use crate::monitor::SafetyMonitor;
+use crate::scenario::Workload;
+use crate::tasks::{Ledger, TaskSource};
+use controller::dvc::Controller;
+use hirad_runtime::{Flow, HookError, StepHook, StepView};
+use hr_model::map::CoarseMap;
+use shm_types::AgvState;
+use std::path::Path;
+
+/// Task dispatch and the safety monitor inside `agv-sim control`.
+pub struct SimHook {
+    workload: Workload,
+    dispatcher: Dispatcher,
+    monitor: SafetyMonitor,
+    prev: Vec<AgvState>,
+    cur: Vec<AgvState>,
+    /// Cells moved by non-held AGVs while some AGV was held.
+    pub moved_while_held: u64,
+    /// Which AGVs were held at the previous step.
+    prev_held: Vec<bool>,
+    /// Per AGV: its motion this step was observed (kinematics checkable).
+    observed: Vec<bool>,
+    /// AGVs that came back from a hold (lost driver, rejected element,
+    /// driver behind at start): their unobserved transition is checked
+    /// for collisions at the new place only, not for kinematics.
+    pub rejoins: u64,
+    progress_every: u64,
+    journal: Option<JournalWriter>,
+    recovered: Recovered,
+    /// Step the run started at (the drivers' step after a restart).
+    start_step: u64,
+    /// Monitor totals of the last `checkpoint` line.
+    last_checkpoint: MonitorTotals,
+}
+
+impl SimHook {
+    /// A hook over `workload` on `map` for `agents` AGVs.
+    pub fn new(map: &CoarseMap, workload: Workload, agents: usize, progress_every: u64) -> SimHook {
+        SimHook {
+            monitor: SafetyMonitor::new(map, agents),
+            dispatcher: Dispatcher::new(agents, workload.is_one_shot()),
+            prev: Vec::with_capacity(agents),
+            cur: Vec::with_capacity(agents),
+            moved_while_held: 0,
+            prev_held: vec![false; agents],
+            observed: vec![true; agents],
+            rejoins: 0,
+            workload,
+            progress_every,
+            journal: None,
+            recovered: Recovered::default(),
+            start_step: 0,
+            last_checkpoint: MonitorTotals::default(),
+        }
+    }
+
+    /// Journals the task source to `path`; an existing journal is
+    /// replayed first, so the source continues where it ended.
+    pub fn with_journal(
+        mut self,
+        path: &Path,
+        header: &JournalHeader,
+    ) -> Result<SimHook, JournalError> {
+        let (w, r) = journal::open(path, header, self.workload.source())?;
+        self.dispatcher.recover(self.workload.source().completed());
+        self.journal = Some(w);
+        self.recovered = r;
+        Ok(self)
+    }
+
+    /// What the journal replay rebuilt (all zero without a journal).
+    pub fn recovered(&self) -> Recovered {
+        self.recovered
+    }
+
+    /// Step the run started at.
+    pub fn start_step(&self) -> u64 {
+        self.start_step
+    }
+
+    /// The task source's ledger (journal history included).
+    pub fn ledger(&self) -> Ledger {
+        match &self.workload {
+            Workload::OneShot(t) => t.ledger(),
+            Workload::Lifelong(t) => t.ledger(),
+        }
+    }
+
+    /// Ends journaling: drains, fsyncs and returns the writer's totals.
+    pub fn finish_journal(&mut self) -> Option<journal::WriterStats> {
+        self.journal.take().map(JournalWriter::finish)
+    }
+
+    /// Prints `checkpoint` at progress lines and whenever a monitor total
+    /// changes, so that the demo can account for a run that gets killed.
+    fn checkpoint(&mut self, done: u64, progress: bool) {
+        let totals = MonitorTotals::from(self.monitor.totals());
+        if progress || totals != self.last_checkpoint {
+            let completed = self.tasks_completed();
+            println!(
+                "{}",
+                Checkpoint {
+                    step: done,
+                    totals,
+                    completed
+                }
+            );
+            self.last_checkpoint = totals;
+        }
+    }
+
+    /// Safety monitor totals.
+    pub fn monitor(&self) -> &SafetyMonitor {
+        &self.monitor
+    }
+    /// Tasks completed.
+    pub fn tasks_completed(&self) -> u64 {
+        self.ledger().completed
+    }
+    /// AGVs that reached their (first) goal.
+    pub fn arrived(&self) -> usize {
+        self.dispatcher.arrived_at().iter().flatten().count()
+    }
+    /// One-shot: the AGVs that have not reached their goal (at most 32).
+    pub fn not_arrived(&self) -> Vec<u32> {
+        if !self.workload.is_one_shot() {
+            return Vec::new();
+        }
+        let arrived_at = self.dispatcher.arrived_at();
+        (0..arrived_at.len() as u32)
+            .filter(|&i| arrived_at[i as usize].is_none())
+            .take(32)
+            .collect()
+    }
+
+    /// The shared dispatch, skipping AGVs held as obstacles; journals
+    /// every change of the task source.
+    fn dispatch(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<(), HookError> {
+        let journal = &mut self.journal;
+        self.dispatcher.dispatch(
+            view.step,
+            view.states,
+            view.held,
+            self.workload.source(),
+            ctl,
+            |ev| {
+                if let Some(w) = journal.as_mut() {
+                    w.push(ev);
+                }
+            },
+        )?;
+        Ok(())
+    }
+}
+
+impl StepHook for SimHook {
+    fn on_start(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
+        self.start_step = view.step;
+        self.prev.clear();
+        self.prev.extend_from_slice(view.states);
+        self.prev_held.copy_from_slice(view.held);
+        // After a restart AGVs may be under way with a replayed task:
+        // steer them at once, not only when they next come to rest.
+        for agv in 0..view.states.len() as u32 {
+            steer(self.workload.source(), ctl, agv)?;
+        }
+        self.dispatch(view, ctl)?;
+        Ok(Flow::Continue)
+    }
+
+    fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
+        // States of the start step were seen at start; the monitor checks
+        // t-1 -> t.
+        if view.step > self.start_step {
+            self.cur.clear();
+            self.cur.extend_from_slice(view.states);
+            let mut any_held = false;
+            for i in 0..self.cur.len() {
+                self.observed[i] = true;
+                if self.prev_held[i] && !view.held[i] {
+                    // Steps passed unseen since the last known state.
+                    self.rejoins += 1;
+                    self.prev[i] = self.cur[i];
+                    self.observed[i] = false;
+                }
+                if view.held[i] {
+                    // Held at its last known place: a parked disc, still
+                    // checked for collisions with everybody else, but its
+                    // motion is not observed (no kinematic rules).
+                    any_held = true;
+                    self.prev[i] = self.cur[i];
+                    self.observed[i] = false;
+                }
+            }
+            self.monitor
+                .check_observed(&self.prev, &self.cur, &self.observed);
+            if any_held {
+                self.moved_while_held += view
+                    .states
+                    .iter()
+                    .zip(view.held)
+                    .filter(|(_, h)| !**h)
+                    .map(|(s, _)| s.velocity as u64)
+                    .sum::<u64>();
+            }
+            std::mem::swap(&mut self.prev, &mut self.cur);
+            self.prev_held.copy_from_slice(view.held);
+        }
+        self.dispatch(view, ctl)?;
+        let done = view.step + 1;
+        let progress = self.progress_every > 0 && done.is_multiple_of(self.progress_every);
+        self.checkpoint(done, progress);
+        if progress {
+            println!("{}", Progress(done));
+        }
+        if self.workload.is_one_shot()
+            && self
+                .dispatcher
+                .arrived_at()
+                .iter()
+                .zip(view.held)
+                .all(|(a, h)| a.is_some() || *h)
+        {
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Continue)
+    }
+}
