@@ -10,12 +10,16 @@
 //! t in [0, 1], not only at the end points: two AGVs passing through each
 //! other within one step are caught.
 //!
+//! Positions and motions are `glam` integer vectors of cells (`I64Vec2`:
+//! exact for every `i32` coordinate a state can carry, hostile ones too).
+//!
 //! Pairs are found through per-grid buckets (intrusive linked lists over a
 //! flat per-grid head array, reset in O(fleet) after each step), so a check
 //! costs O(fleet) for any map size; only implausible motions (off the map,
 //! or more than [`MAX_VELOCITY`] cells along an axis) fall back to testing
 //! against the whole fleet.
 
+use glam::{I64Vec2, Vec2Swizzles};
 use hr_model::map::{CoarseMap, Dir};
 use shm_types::{AgvState, HR_RESOLUTION, MAX_VELOCITY, NONE_ID};
 
@@ -195,30 +199,34 @@ impl StepReport {
 /// One center's straight motion during a step, in cells.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 struct Seg {
-    x0: i64,
-    y0: i64,
-    x1: i64,
-    y1: i64,
+    from: I64Vec2,
+    to: I64Vec2,
 }
 
 impl Seg {
     fn of(prev: &AgvState, next: &AgvState) -> Seg {
         Seg {
-            x0: prev.x_cells as i64,
-            y0: prev.y_cells as i64,
-            x1: next.x_cells as i64,
-            y1: next.y_cells as i64,
+            from: cell(prev),
+            to: cell(next),
         }
     }
     fn still(s: &AgvState) -> Seg {
         Seg::of(s, s)
     }
-    fn dx(&self) -> i64 {
-        self.x1 - self.x0
+    fn delta(&self) -> I64Vec2 {
+        self.to - self.from
     }
-    fn dy(&self) -> i64 {
-        self.y1 - self.y0
-    }
+}
+
+/// A state's center in cells.
+fn cell(s: &AgvState) -> I64Vec2 {
+    I64Vec2::new(s.x_cells as i64, s.y_cells as i64)
+}
+
+/// `a . b` in i128: the products of hostile coordinates (differences up
+/// to 2^34) overflow i64.
+fn dot_wide(a: I64Vec2, b: I64Vec2) -> i128 {
+    a.x as i128 * b.x as i128 + a.y as i128 * b.y as i128
 }
 
 /// True when the two linear motions come strictly closer than `dist` at
@@ -227,15 +235,14 @@ impl Seg {
 /// at t* = -p.d / d.d, clamped to [0, 1]; in the interior case
 /// min = |p|^2 - (p.d)^2 / d.d, compared after multiplying by d.d.
 fn come_closer_than(a: &Seg, b: &Seg, dist: i64) -> bool {
-    let (px, py) = ((a.x0 - b.x0) as i128, (a.y0 - b.y0) as i128);
-    let (dx, dy) = ((a.dx() - b.dx()) as i128, (a.dy() - b.dy()) as i128);
+    let (p, d) = (a.from - b.from, a.delta() - b.delta());
     let r2 = (dist as i128) * (dist as i128);
-    let (pp, pd, dd) = (px * px + py * py, px * dx + py * dy, dx * dx + dy * dy);
+    let (pp, pd, dd) = (dot_wide(p, p), dot_wide(p, d), dot_wide(d, d));
     if dd == 0 || pd >= 0 {
         pp < r2
     } else if -pd >= dd {
-        let (ex, ey) = (px + dx, py + dy);
-        ex * ex + ey * ey < r2
+        let e = p + d;
+        dot_wide(e, e) < r2
     } else {
         pp * dd - pd * pd < r2 * dd
     }
@@ -244,8 +251,8 @@ fn come_closer_than(a: &Seg, b: &Seg, dist: i64) -> bool {
 /// Checks fleet transitions; keeps cumulative totals.
 #[derive(Debug, Clone)]
 pub struct SafetyMonitor {
-    width: i64,
-    height: i64,
+    /// Map width and height in grids.
+    size: I64Vec2,
     blocked: Vec<bool>,
     /// First AGV index in each grid's bucket, or `NONE_ID`.
     head: Vec<u32>,
@@ -262,8 +269,7 @@ impl SafetyMonitor {
     /// A monitor for `map`, with scratch preallocated for `n_agents`.
     pub fn new(map: &CoarseMap, n_agents: usize) -> SafetyMonitor {
         SafetyMonitor {
-            width: map.width() as i64,
-            height: map.height() as i64,
+            size: I64Vec2::new(map.width() as i64, map.height() as i64),
             blocked: map.blocked_mask().to_vec(),
             head: vec![NONE_ID; map.len()],
             link: Vec::with_capacity(n_agents),
@@ -328,27 +334,26 @@ impl SafetyMonitor {
         report
     }
 
-    /// Grid id holding cell (x, y), or None off the map.
-    fn grid_of(&self, x: i64, y: i64) -> Option<usize> {
-        let c = HR_RESOLUTION as i64;
-        let (col, row) = (x.div_euclid(c), y.div_euclid(c));
-        let inside = (0..self.width).contains(&col) && (0..self.height).contains(&row);
-        inside.then(|| (row * self.width + col) as usize)
+    /// Grid (column, row) holding cell `p`, on the map or not.
+    fn grid_cell(p: I64Vec2) -> I64Vec2 {
+        p.div_euclid(I64Vec2::splat(HR_RESOLUTION as i64))
+    }
+
+    /// Grid id holding cell `p`, or None off the map.
+    fn grid_of(&self, p: I64Vec2) -> Option<usize> {
+        let g = Self::grid_cell(p);
+        let inside = g.cmpge(I64Vec2::ZERO).all() && g.cmplt(self.size).all();
+        inside.then(|| (g.y * self.size.x + g.x) as usize)
     }
 
     /// Off-map and obstacle test over every cell the center passes; each
     /// counted at most once per AGV and step.
     fn check_path(&self, seg: &Seg, q: &AgvState, report: &mut StepReport) {
-        let n = seg
-            .dx()
-            .abs()
-            .max(seg.dy().abs())
-            .clamp(1, MAX_PATH_SAMPLES);
+        let d = seg.delta();
+        let n = d.abs().max_element().clamp(1, MAX_PATH_SAMPLES);
         let (mut off, mut hit) = (false, false);
         for k in 0..=n {
-            let x = seg.x0 + round_div(seg.dx() * k, n);
-            let y = seg.y0 + round_div(seg.dy() * k, n);
-            match self.grid_of(x, y) {
+            match self.grid_of(seg.from + round_div(d * k, n)) {
                 None => off = true,
                 Some(g) => hit |= self.blocked[g],
             }
@@ -390,8 +395,9 @@ impl SafetyMonitor {
         self.strays.clear();
         for i in 0..n {
             let s = self.segs[i];
-            let fast = s.dx().abs() > MAX_VELOCITY as i64 || s.dy().abs() > MAX_VELOCITY as i64;
-            let grid = self.grid_of(s.x0, s.y0).filter(|_| !fast);
+            let max_step = I64Vec2::splat(MAX_VELOCITY as i64);
+            let fast = s.delta().abs().cmpgt(max_step).any();
+            let grid = self.grid_of(s.from).filter(|_| !fast);
             self.stray.push(grid.is_none());
             match grid {
                 Some(g) => {
@@ -407,7 +413,7 @@ impl SafetyMonitor {
     fn clear_buckets(&mut self) {
         for i in 0..self.segs.len() {
             if !self.stray[i]
-                && let Some(g) = self.grid_of(self.segs[i].x0, self.segs[i].y0)
+                && let Some(g) = self.grid_of(self.segs[i].from)
             {
                 self.head[g] = NONE_ID;
             }
@@ -417,12 +423,13 @@ impl SafetyMonitor {
     /// Tests `i` against every higher-indexed bucketed AGV in the grids
     /// within [`NEIGHBOURHOOD`] of its start grid (each pair once).
     fn test_neighbourhood(&self, i: usize, next: &[AgvState], report: &mut StepReport) {
-        let c = HR_RESOLUTION as i64;
-        let (col, row) = (self.segs[i].x0.div_euclid(c), self.segs[i].y0.div_euclid(c));
-        let r = NEIGHBOURHOOD as i64;
-        for nr in (row - r).max(0)..=(row + r).min(self.height - 1) {
-            for nc in (col - r).max(0)..=(col + r).min(self.width - 1) {
-                let mut j = self.head[(nr * self.width + nc) as usize];
+        let g = Self::grid_cell(self.segs[i].from);
+        let r = I64Vec2::splat(NEIGHBOURHOOD as i64);
+        let lo = (g - r).max(I64Vec2::ZERO);
+        let hi = (g + r).min(self.size - I64Vec2::ONE);
+        for nr in lo.y..=hi.y {
+            for nc in lo.x..=hi.x {
+                let mut j = self.head[(nr * self.size.x + nc) as usize];
                 while j != NONE_ID {
                     if j as usize > i {
                         self.test_pair(i, j as usize, next, report);
@@ -455,9 +462,9 @@ fn single(step: u64, kind: ViolationKind, agv: u32) -> Violation {
     }
 }
 
-/// `a / b` rounded to the nearest integer (b > 0).
-fn round_div(a: i64, b: i64) -> i64 {
-    (2 * a + b).div_euclid(2 * b)
+/// `a / b` rounded to the nearest integer, per component (b > 0).
+fn round_div(a: I64Vec2, b: i64) -> I64Vec2 {
+    (a * 2 + b).div_euclid(I64Vec2::splat(2 * b))
 }
 
 /// The per-AGV motion rules of the HR model.
@@ -484,16 +491,16 @@ fn check_kinematics(p: &AgvState, q: &AgvState, report: &mut StepReport) {
 
 /// The displacement must be exactly `velocity` cells along the heading.
 fn displacement_error(p: &AgvState, q: &AgvState) -> Option<ViolationKind> {
-    let dx = q.x_cells as i64 - p.x_cells as i64;
-    let dy = q.y_cells as i64 - p.y_cells as i64;
+    let moved = cell(q) - cell(p);
     let Some(dir) = Dir::from_code(q.heading) else {
-        let moved = dx != 0 || dy != 0 || q.velocity != 0;
+        let moved = moved != I64Vec2::ZERO || q.velocity != 0;
         return moved.then_some(ViolationKind::OffAxisMotion);
     };
     let (dr, dc) = dir.delta();
-    let (dr, dc) = (dr as i64, dc as i64);
-    let along = dx * dc + dy * dr;
-    let across = dx * dr + dy * dc;
+    let heading = I64Vec2::new(dc as i64, dr as i64);
+    let along = moved.dot(heading);
+    // Headings are axis-aligned: the swapped components are the cross axis.
+    let across = moved.dot(heading.yx());
     if across != 0 {
         Some(ViolationKind::OffAxisMotion)
     } else if along != q.velocity as i64 {
@@ -508,7 +515,10 @@ mod tests {
     use super::*;
 
     fn seg(x0: i64, y0: i64, x1: i64, y1: i64) -> Seg {
-        Seg { x0, y0, x1, y1 }
+        Seg {
+            from: I64Vec2::new(x0, y0),
+            to: I64Vec2::new(x1, y1),
+        }
     }
 
     #[test]
@@ -528,10 +538,9 @@ mod tests {
 
     #[test]
     fn round_div_rounds_to_nearest() {
-        assert_eq!(round_div(7, 2), 4);
-        assert_eq!(round_div(-7, 2), -3);
-        assert_eq!(round_div(10, 3), 3);
-        assert_eq!(round_div(0, 5), 0);
+        assert_eq!(round_div(I64Vec2::new(7, -7), 2), I64Vec2::new(4, -3));
+        assert_eq!(round_div(I64Vec2::new(10, 0), 3), I64Vec2::new(3, 0));
+        assert_eq!(round_div(I64Vec2::new(0, 0), 5), I64Vec2::ZERO);
     }
 
     #[test]
@@ -548,22 +557,20 @@ mod tests {
             velocity: 2,
             ..p
         };
-        assert_eq!(displacement_error(&p, &good), None);
         let short = AgvState {
             x_cells: 16,
             ..good
         };
-        assert_eq!(
-            displacement_error(&p, &short),
-            Some(ViolationKind::DisplacementMismatch)
-        );
         let diag = AgvState {
             y_cells: 16,
             ..good
         };
-        assert_eq!(
-            displacement_error(&p, &diag),
-            Some(ViolationKind::OffAxisMotion)
-        );
+        for (q, want) in [
+            (good, None),
+            (short, Some(ViolationKind::DisplacementMismatch)),
+            (diag, Some(ViolationKind::OffAxisMotion)),
+        ] {
+            assert_eq!(displacement_error(&p, &q), want, "{q:?}");
+        }
     }
 }
