@@ -12,13 +12,13 @@
 mod common;
 
 use agv_driver::faults::LateLink;
-use agv_driver::vehicle::{integrate, rest_state};
+use agv_driver::vehicle::integrate;
 use agv_sim::monitor::SafetyMonitor;
-use common::random_fleet;
+use common::{coin_scheduler, random_fleet, rest_at_starts};
 use controller::dvc::{ControllerConfig, Scheduler};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shm_types::{AgvCommand, AgvState, state_flags};
+use shm_types::{AgvCommand, state_flags};
 
 struct Case {
     size: u32,
@@ -55,11 +55,7 @@ fn run_case(c: &Case) -> u64 {
         .map(|_| rng.random_range(0..=c.max_late))
         .collect();
     let mut link = LateLink::new(&lateness);
-    let mut states: Vec<AgvState> = pairs
-        .iter()
-        .enumerate()
-        .map(|(i, p)| rest_state(&map, i as u32, p.start, rng.random_range(0..4), 0))
-        .collect();
+    let mut states = rest_at_starts(&map, &pairs, &mut rng);
     // What the controller last received of each AGV, and dropout spells.
     let depth = c.tolerance as usize + 1;
     let mut history = vec![states.clone(); depth];
@@ -112,11 +108,7 @@ fn case(seed: u64, tolerance: u32, max_late: u32) -> Case {
         max_late,
         p_stale: r.random_range(0.0..0.3),
         p_dropout: r.random_range(0.0..0.01),
-        scheduler: if r.random_bool(0.5) {
-            Scheduler::Alt
-        } else {
-            Scheduler::Asy
-        },
+        scheduler: coin_scheduler(&mut r),
         random_policy: r.random_bool(0.5),
         seed,
     }

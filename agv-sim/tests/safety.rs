@@ -5,9 +5,9 @@
 
 mod common;
 
-use agv_driver::vehicle::{integrate, rest_state};
+use agv_driver::vehicle::integrate;
 use agv_sim::monitor::SafetyMonitor;
-use common::random_fleet;
+use common::{coin_scheduler, random_fleet, rest_at_starts};
 use controller::dvc::{ControllerConfig, Scheduler};
 use controller::observe::MacroAction;
 use rand::{Rng, SeedableRng};
@@ -38,11 +38,7 @@ fn run_case(c: &Case) {
     };
     let agents = pairs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x5eed);
-    let mut states: Vec<_> = pairs
-        .iter()
-        .enumerate()
-        .map(|(i, p)| rest_state(&map, i as u32, p.start, rng.random_range(0..4), 0))
-        .collect();
+    let mut states = rest_at_starts(&map, &pairs, &mut rng);
     let mut next = states.clone();
     let mut cmds = vec![AgvCommand::default(); agents];
     let mut monitor = SafetyMonitor::new(&map, agents);
@@ -90,11 +86,7 @@ fn cases(n: u64, base_seed: u64, dense: bool) -> impl Iterator<Item = Case> {
                 r.random_range(1..40)
             },
             steps: r.random_range(60..260),
-            scheduler: if r.random_bool(0.5) {
-                Scheduler::Alt
-            } else {
-                Scheduler::Asy
-            },
+            scheduler: coin_scheduler(&mut r),
             random_policy: r.random_bool(0.5),
             passive_zones: r.random_bool(0.7),
             seed: base_seed + k,

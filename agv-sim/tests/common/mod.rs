@@ -3,7 +3,7 @@
 //! integrator with the claim limit at the center they would stop at.
 #![allow(dead_code)]
 
-use agv_driver::vehicle::integrate;
+use agv_driver::vehicle::{integrate, rest_state};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice, Motion};
 use shm_types::{AgvCommand, AgvState};
@@ -143,4 +143,28 @@ pub fn random_fleet(
         ctl.set_goal(i as u32, p.goal).unwrap();
     }
     Some((map, ctl, pairs))
+}
+
+/// Alt-DVC or Asy-DVC by a fair coin from `r`.
+pub fn coin_scheduler(r: &mut rand_chacha::ChaCha8Rng) -> controller::dvc::Scheduler {
+    use rand::Rng;
+    if r.random_bool(0.5) {
+        controller::dvc::Scheduler::Alt
+    } else {
+        controller::dvc::Scheduler::Asy
+    }
+}
+
+/// Every AGV at rest on its pair's start, headings drawn from `rng`.
+pub fn rest_at_starts(
+    map: &CoarseMap,
+    pairs: &[hr_model::map::StartGoal],
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<AgvState> {
+    use rand::Rng;
+    pairs
+        .iter()
+        .enumerate()
+        .map(|(i, p)| rest_state(map, i as u32, p.start, rng.random_range(0..4), 0))
+        .collect()
 }
