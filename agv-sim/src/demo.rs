@@ -488,3 +488,53 @@ fn watch(
         rss_end,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use agv_driver::driver::DriveArgs;
+    use clap::FromArgMatches;
+
+    fn parse<A: Args + FromArgMatches>(args: &[String]) -> A {
+        let cmd = A::augment_args(clap::Command::new("t").no_binary_name(true));
+        A::from_arg_matches(&cmd.try_get_matches_from(args).unwrap()).unwrap()
+    }
+
+    fn strings(a: &[&str]) -> Vec<String> {
+        a.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn defaults_are_the_demos() {
+        let a: DemoArgs = parse(&[]);
+        assert_eq!(a.fleet.map.to_string(), "warehouse-a:g1");
+        assert_eq!((a.fleet.agents, a.drivers, a.steps), (200, 4, 3_000));
+        assert_eq!((a.prefix, a.scheduler), (None, Scheduler::Asy));
+    }
+
+    #[test]
+    fn drivers_get_the_demos_world_link_and_faults() {
+        let a: DemoArgs = parse(&strings(&[
+            "--agents",
+            "30",
+            "--seed",
+            "5",
+            "--faults",
+            "10%",
+            "--late",
+            "2",
+            "--drop-states",
+            "0.25",
+        ]));
+        let link = LinkArgs {
+            prefix: "hirad_t_".into(),
+            drivers: a.drivers,
+        };
+        let mut args = drive_args(&a, &link);
+        args.extend(strings(&["--driver", "1"]));
+        let d: DriveArgs = parse(&args);
+        assert_eq!((d.link, d.fleet), (link, a.fleet));
+        assert_eq!((d.faults, d.late, d.drop_states), (Some(0.1), 2, 0.25));
+        assert_eq!((d.dup_states, d.drop_commands), (0.0, 0.0));
+    }
+}

@@ -200,3 +200,24 @@ pub fn eval_main(
         ExitCode::from(2)
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::FromArgMatches;
+
+    fn parse(args: &[&str]) -> EvalArgs {
+        let cmd = EvalArgs::augment_args(clap::Command::new("eval").no_binary_name(true));
+        EvalArgs::from_arg_matches(&cmd.try_get_matches_from(args).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn defaults_and_the_mode_alias() {
+        let a = parse(&[]);
+        assert_eq!(a.fleet.map.to_string(), "random:40:0.1");
+        assert_eq!((a.fleet.agents, a.fleet.seed), (64, 1));
+        assert_eq!((a.scheduler, a.faults), (Scheduler::Asy, None));
+        let a = parse(&["--mode", "alt", "--faults", "10%"]);
+        assert_eq!((a.scheduler, a.faults), (Scheduler::Alt, Some(0.1)));
+    }
+}
