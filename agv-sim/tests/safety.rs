@@ -9,7 +9,7 @@ use agv_driver::vehicle::integrate;
 use agv_sim::monitor::SafetyMonitor;
 use common::{coin_scheduler, random_fleet, rest_at_starts};
 use controller::dvc::{ControllerConfig, Scheduler};
-use controller::observe::MacroAction;
+use controller::policy::MacroAction;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, heading};

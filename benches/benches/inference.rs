@@ -4,10 +4,11 @@
 //! same weights for comparison.
 
 use burn::tensor::{Bool, Device, Tensor, TensorData};
-use controller::observe::{ACTIONS, MacroAction, OBS_LEN, WINDOW_LEN};
+use controller::observe::{OBS_LEN, WINDOW_LEN};
 use controller::policy::LearnedPolicy;
 use controller::policy::learned::model::CellState;
 use controller::policy::learned::{DEFAULT_WEIGHTS, net_from_bytes};
+use controller::policy::{ACTIONS, MacroAction};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -15,7 +15,7 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 
 // The policy's output, re-exported where it always lived: the action mask
 // is indexed by it.
-pub use crate::policy::{ACTIONS, MacroAction};
+use crate::policy::action::{ACTIONS, MacroAction};
 
 /// Window side b.
 pub const WINDOW: usize = 11;

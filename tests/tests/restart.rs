@@ -5,6 +5,7 @@
 //! the run without losing or duplicating a task. Needs the binaries built
 //! first: `cargo build --release --workspace --bins`.
 
+use agv_sim::checkpoint::Checkpoint;
 use agv_sim::journal::{self, JournalEvent};
 use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
 use std::collections::{BTreeMap, BTreeSet};
@@ -45,30 +46,9 @@ fn driver(prefix: &str, d: u32) -> Proc {
     run(prefix).driver(d, &["--delay-ms", "1"])
 }
 
-/// Last `checkpoint` values of a run: (step, collisions, completed).
-#[derive(Debug, Default, Clone, Copy)]
-struct Checkpoint {
-    step: u64,
-    collisions: u64,
-    kinematic: u64,
-    completed: u64,
-}
-
+/// A `checkpoint` line of the controller, if `line` is one.
 fn parse_checkpoint(line: &str) -> Option<Checkpoint> {
-    let rest = line.strip_prefix("checkpoint ")?;
-    let mut c = Checkpoint::default();
-    for kv in rest.split(' ') {
-        let (k, v) = kv.split_once('=')?;
-        let v: u64 = v.parse().ok()?;
-        match k {
-            "step" => c.step = v,
-            "collisions" => c.collisions = v,
-            "kinematic" => c.kinematic = v,
-            "completed" => c.completed = v,
-            _ => {}
-        }
-    }
-    Some(c)
+    line.parse().ok()
 }
 
 /// Reads checkpoints until `completed >= tasks` (None on timeout).
@@ -174,8 +154,11 @@ fn killed_controller_restarts_without_losing_or_duplicating_a_task() {
             last = c;
         }
     }
-    assert_eq!(last.collisions, 0, "no collision before the kill");
-    assert_eq!(last.kinematic, 0, "no kinematic violation before the kill");
+    assert_eq!(last.totals.collisions, 0, "no collision before the kill");
+    assert_eq!(
+        last.totals.kinematic_violations, 0,
+        "no kinematic violation before the kill"
+    );
     assert!(last.step < steps, "killed mid-run, at {}", last.step);
 
     let (mut ctl2, lines2) = control(&prefix, &ledger, steps);

@@ -14,8 +14,8 @@ use std::collections::BinaryHeap;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use controller::observe::{ACTIONS, MacroAction};
 use controller::policy::learned::eval::{Episode, Outcome};
+use controller::policy::{ACTIONS, MacroAction};
 use hr_model::map::{Dir, GridId, MapError};
 
 /// Reward for a move.

@@ -17,7 +17,8 @@ use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use super::rollout::Rollout;
-use controller::observe::{ACTIONS, OBS_LEN};
+use controller::observe::OBS_LEN;
+use controller::policy::ACTIONS;
 use controller::policy::learned::fast::{FastError, FastWeights};
 use controller::policy::learned::model::{CellState, PolicyNet};
 

@@ -13,8 +13,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::env::{TrainEnv, WorldSpec};
-use controller::observe::{ACTIONS, MacroAction, OBS_LEN};
+use controller::observe::OBS_LEN;
 use controller::policy::learned::fast::{FastNet, StateTable, masked_argmax};
+use controller::policy::{ACTIONS, MacroAction};
 use hr_model::map::MapError;
 
 /// One segment of experience, index `t * lanes + lane`.

@@ -100,11 +100,11 @@ impl controller::policy::MacroPolicy for RandomPolicy {
     fn decide(
         &mut self,
         _batch: &controller::policy::MacroBatch<'_>,
-        out: &mut [controller::observe::MacroAction],
+        out: &mut [controller::policy::MacroAction],
     ) {
         use rand::Rng;
         for a in out {
-            *a = controller::observe::MacroAction::from_index(self.0.random_range(0..5));
+            *a = controller::policy::MacroAction::from_index(self.0.random_range(0..5));
         }
     }
 }

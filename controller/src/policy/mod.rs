@@ -10,7 +10,7 @@ use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
 use hr_model::map::{CoarseMap, GridId};
 
-mod action;
+pub mod action;
 pub mod fallback;
 pub mod heuristic;
 pub mod learned;

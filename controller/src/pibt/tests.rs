@@ -1,0 +1,221 @@
+use super::*;
+use hr_model::map::{CoarseMap, Dir};
+
+/// AGVs ranking their candidates by BFS distance to their goals (their
+/// own grid by its distance too), with an access rule per grid.
+struct World {
+    map: CoarseMap,
+    pos: Vec<GridId>,
+    goal: Vec<GridId>,
+    dist: Vec<Vec<u16>>,
+    closed: Vec<GridId>,
+    leaving: Vec<GridId>,
+    /// Plans made so far: ties between equal candidates change with it.
+    t: u64,
+}
+
+impl World {
+    fn new(map: CoarseMap, pos: Vec<GridId>, goal: Vec<GridId>) -> World {
+        let mut q = vec![0; map.len()];
+        let dist = goal
+            .iter()
+            .map(|&g| {
+                let mut f = vec![u16::MAX; map.len()];
+                map.bfs_distances(g, &mut f, &mut q);
+                f
+            })
+            .collect();
+        World {
+            map,
+            pos,
+            goal,
+            dist,
+            closed: vec![],
+            leaving: vec![],
+            t: 0,
+        }
+    }
+    fn plan(&mut self, order: &[u32], swap: bool) -> Inheritance {
+        let mut inh = Inheritance::new(self.map.len(), self.pos.len());
+        if !swap {
+            inh = inh.without_swaps();
+        }
+        for (i, &p) in self.pos.iter().enumerate() {
+            inh.join(i as u32, p);
+        }
+        for &i in order {
+            inh.solve(i, self);
+        }
+        self.t += 1;
+        inh
+    }
+}
+
+impl Ground for World {
+    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES] {
+        let at = self.pos[agv as usize];
+        let mut c: Vec<GridId> = Dir::ALL
+            .into_iter()
+            .filter_map(|d| self.map.free_neighbor(at, d))
+            .collect();
+        c.push(at);
+        let tie = |g: GridId| {
+            (g as u64 ^ self.t.wrapping_mul(0x9E37_79B9)).wrapping_mul(0xBF58_476D_1CE4_E5B9) >> 40
+        };
+        c.sort_by_key(|&g| (self.dist[agv as usize][g as usize], tie(g)));
+        let mut out = [NONE_ID; CANDIDATES];
+        out[..c.len()].copy_from_slice(&c);
+        out
+    }
+    fn access(&self, _: u32, g: GridId) -> Access {
+        if self.closed.contains(&g) {
+            Access::Closed
+        } else if self.leaving.contains(&g) {
+            Access::Leaving
+        } else {
+            Access::Open
+        }
+    }
+    fn distance(&self, agv: u32, g: GridId) -> u32 {
+        self.dist[agv as usize][g as usize] as u32
+    }
+    fn neighbors(&self, g: GridId) -> [GridId; 4] {
+        Dir::ALL.map(|d| self.map.free_neighbor(g, d).unwrap_or(NONE_ID))
+    }
+    fn goal(&self, agv: u32) -> GridId {
+        self.goal[agv as usize]
+    }
+}
+
+/// Plans until every AGV stands on its goal; returns the steps taken.
+fn run_to_goals(w: &mut World, order_of: impl Fn(&World) -> Vec<u32>, limit: u32) -> Option<u32> {
+    for t in 0..limit {
+        if w.pos == w.goal {
+            return Some(t);
+        }
+        let order = order_of(w);
+        let inh = w.plan(&order, true);
+        for i in 0..w.pos.len() {
+            w.pos[i] = inh.next(i as u32).expect("every AGV decided");
+        }
+        let mut seen = std::collections::HashSet::new();
+        assert!(
+            w.pos.iter().all(|p| seen.insert(*p)),
+            "two AGVs on one grid"
+        );
+    }
+    None
+}
+
+#[test]
+fn the_higher_priority_agv_pushes_a_blocker_down_the_corridor() {
+    // 1 x 5 corridor: AGV 0 at 1 heading for 4, AGV 1 at 2 heading for 3.
+    let mut w = World::new(
+        CoarseMap::new_free("t", 5, 1).unwrap(),
+        vec![1, 2],
+        vec![4, 3],
+    );
+    let inh = w.plan(&[0, 1], false);
+    assert_eq!(inh.next(0), Some(2), "moves on");
+    assert_eq!(inh.next(1), Some(3), "pushed on, never onto its pusher");
+    assert_eq!(inh.pushed_by(1), Some(0));
+}
+
+#[test]
+fn a_failed_push_backtracks() {
+    // Corridor 0-1-2, AGV 1 on the dead end 2 wants 0, AGV 0 on 1 wants 2.
+    let map = CoarseMap::new_free("t", 3, 1).unwrap();
+    let mut w = World::new(map, vec![1, 2], vec![2, 0]);
+    let inh = w.plan(&[0, 1], false);
+    // AGV 1 cannot leave 2 but onto its pusher: AGV 0 backtracks to
+    // staying, and AGV 1 is decided (stays) by the failed push.
+    assert_eq!(inh.next(0), Some(1));
+    assert_eq!(inh.next(1), Some(2));
+    assert_eq!(inh.reserved_by(2), Some(1));
+}
+
+#[test]
+fn closed_grids_are_never_taken_and_leaving_ones_are_taken_without_a_push() {
+    let mut w = World::new(CoarseMap::new_free("t", 4, 1).unwrap(), vec![1], vec![3]);
+    w.closed = vec![2];
+    assert_eq!(
+        w.plan(&[0], false).next(0),
+        Some(1),
+        "the way on is closed: stays"
+    );
+    w.closed.clear();
+    w.leaving = vec![2];
+    let inh = w.plan(&[0], false);
+    assert_eq!(inh.next(0), Some(2), "waits for the leaving mover");
+    assert_eq!(inh.pushed_by(0), None);
+}
+
+#[test]
+fn every_participant_is_decided_once_with_disjoint_reservations() {
+    // A full 4 x 4 room but one grid, everyone one grid on.
+    let map = CoarseMap::new_free("t", 4, 4).unwrap();
+    let pos: Vec<GridId> = (0..15).collect();
+    let goals: Vec<GridId> = (0..15).map(|g| (g + 1) % 16).collect();
+    let mut w = World::new(map, pos.clone(), goals);
+    let order: Vec<u32> = (0..15).rev().collect();
+    let inh = w.plan(&order, true);
+    let mut seen = std::collections::HashSet::new();
+    for i in 0..15u32 {
+        let n = inh.next(i).expect("decided");
+        assert!(seen.insert(n), "grid {n} reserved twice");
+        assert_eq!(inh.reserved_by(n), Some(i));
+    }
+    assert!(
+        (0..15).any(|i| inh.next(i) != Some(pos[i as usize])),
+        "someone moves"
+    );
+}
+
+#[test]
+fn a_corridor_swap_through_a_side_pocket_succeeds_with_swaps_only() {
+    // Corridor 0..=6 with a pocket above 3 (grid 10 of a 7 x 2 map).
+    let mut blocked = vec![false; 14];
+    for (c, b) in blocked[7..].iter_mut().enumerate() {
+        *b = c != 3;
+    }
+    let map = CoarseMap::from_blocked("t", 7, 2, blocked).unwrap();
+    let start = vec![1, 5];
+    let goal = vec![6, 0];
+    let fixed = |_: &World| vec![0, 1];
+    let mut plain = World::new(map.clone(), start.clone(), goal.clone());
+    // Without swaps the two stall head-on for good.
+    let stuck = {
+        let mut t = 0;
+        while t < 60 && plain.pos != plain.goal {
+            let inh = plain.plan(&[0, 1], false);
+            for i in 0..2 {
+                plain.pos[i] = inh.next(i as u32).unwrap();
+            }
+            t += 1;
+        }
+        plain.pos != plain.goal
+    };
+    assert!(stuck, "plain PIBT cannot pass in a corridor");
+    let mut w = World::new(map, start, goal);
+    let steps = run_to_goals(&mut w, fixed, 60).expect("both reach their goals");
+    assert!(steps <= 20, "{steps} steps");
+}
+
+#[test]
+fn long_push_chains_need_no_thread_stack() {
+    // 20,000 AGVs in a 1 x 20,001 corridor, all pushed by the last one.
+    let n = 20_000u32;
+    let map = CoarseMap::new_free("t", n + 1, 1).unwrap();
+    let pos: Vec<GridId> = (1..=n).collect();
+    let goal: Vec<GridId> = (0..n).collect();
+    let mut w = World::new(map, pos, goal);
+    let mut inh = Inheritance::new(w.map.len(), n as usize).without_swaps();
+    for i in 0..n {
+        inh.join(i, i + 1);
+    }
+    inh.solve(n - 1, &mut w);
+    assert!(
+        (0..n).all(|i| inh.next(i) == Some(i)),
+        "everyone moved left"
+    );
+}
