@@ -12,12 +12,11 @@
 //! - [`policy`]: the macro policy seam, its actions and its implementations.
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`pibt`]: priority inheritance with backtracking over AGVs at rest.
-//! - [`deadlock`]: aging, yielding.
+//! - [`waiting`]: waiting and stall times (aging, the learned fallback).
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
 
 pub mod claims;
-pub mod deadlock;
 pub mod dvc;
 pub mod exclusion;
 pub mod grants;
@@ -27,3 +26,4 @@ pub mod observe;
 pub mod pibt;
 pub mod policy;
 pub mod priority;
+pub mod waiting;

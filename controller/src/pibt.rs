@@ -15,9 +15,13 @@
 //! What the continuous world adds:
 //! - Grids held by AGVs that do not take part (moving, held, faulted) are
 //!   closed, except the grid a mover is *leaving* (its rear, behind it):
-//!   such a grid, like the grid of a participant that decided to leave, is
-//!   taken without a push, and its taker waits at rest until the claim is
-//!   released. The caller says which grids are open, closed or leaving.
+//!   that one is taken without a push, and its taker waits at rest until
+//!   the claim is released. The caller says which grids are open, closed
+//!   or leaving.
+//! - A move onto the grid of a participant is a *wait* for that AGV to
+//!   leave: nobody moves into a grid before it is empty. Discrete PIBT may
+//!   rotate a cycle of agents at once; here a cycle of waits would never
+//!   move, so an AGV only follows one whose own move does not wait.
 //! - A decided move is only an intention: the micro layer still asks for
 //!   the grid, and the exclusive claims ([`crate::claims`]) grant it only
 //!   when nobody holds it, so safety never rests on this plan.
@@ -52,12 +56,6 @@ pub trait Ground {
     fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES];
     /// Whether `g`, not `agv`'s own grid, is open to `agv`.
     fn access(&self, agv: u32, g: GridId) -> Access;
-    /// Grids from `g` to `agv`'s goal (`u32::MAX`: unknown or no goal).
-    fn distance(&self, agv: u32, g: GridId) -> u32;
-    /// Free neighbours of `g`, [`NONE_ID`] in unused slots.
-    fn neighbors(&self, g: GridId) -> [GridId; 4];
-    /// `agv`'s goal, [`NONE_ID`] without one.
-    fn goal(&self, agv: u32) -> GridId;
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -66,8 +64,6 @@ struct Frame {
     parent: u32,
     /// Next candidate to try.
     k: u8,
-    /// The AGV this one pulls along when its first choice succeeds.
-    swap: u32,
     cands: [GridId; CANDIDATES],
 }
 
@@ -77,8 +73,12 @@ pub struct Inheritance {
     pos: Vec<GridId>,
     /// Decided next grid per AGV ([`NONE_ID`]: undecided).
     next: Vec<GridId>,
-    /// The pusher (or puller) of each AGV this step.
+    /// The pusher of each AGV this step.
     pushed_by: Vec<u32>,
+    /// Whether an AGV's decided move waits on another participant (its
+    /// target is that one's grid): such an AGV is not followed, so that
+    /// waits never close a cycle (a rotation cannot be driven).
+    waits: Vec<bool>,
     /// Participant resting on each grid.
     occupant: Vec<u32>,
     /// Participant that reserved each grid.
@@ -86,8 +86,6 @@ pub struct Inheritance {
     touched: Vec<GridId>,
     members: Vec<u32>,
     stack: Vec<Frame>,
-    /// Whether to emulate swaps in corridors (LaCAM*, Okumura IJCAI 2023).
-    swap: bool,
 }
 
 impl Inheritance {
@@ -97,19 +95,13 @@ impl Inheritance {
             pos: vec![NONE_ID; agents],
             next: vec![NONE_ID; agents],
             pushed_by: vec![NONE_ID; agents],
+            waits: vec![false; agents],
             occupant: vec![NONE_ID; grids],
             reserved: vec![NONE_ID; grids],
             touched: Vec::with_capacity(2 * agents),
             members: Vec::with_capacity(agents),
             stack: Vec::with_capacity(agents),
-            swap: true,
         }
-    }
-
-    /// Without the swap emulation: plain PIBT.
-    pub fn without_swaps(mut self) -> Inheritance {
-        self.swap = false;
-        self
     }
 
     /// Forgets the last step in O(its participants).
@@ -124,6 +116,7 @@ impl Inheritance {
             self.pos[i] = NONE_ID;
             self.next[i] = NONE_ID;
             self.pushed_by[i] = NONE_ID;
+            self.waits[i] = false;
         }
         self.members.clear();
     }
@@ -149,7 +142,7 @@ impl Inheritance {
         (n != NONE_ID).then_some(n)
     }
 
-    /// The AGV whose move pushed or pulled `agv` this step, if any.
+    /// The AGV whose move pushed `agv` this step, if any.
     pub fn pushed_by(&self, agv: u32) -> Option<u32> {
         let p = self.pushed_by[agv as usize];
         (p != NONE_ID).then_some(p)
@@ -177,9 +170,6 @@ impl Inheritance {
             match child_ok.take() {
                 Some(true) => {
                     self.stack.pop();
-                    if top.k == 1 {
-                        self.pull(top.swap, top.agv);
-                    }
                     child_ok = Some(true);
                     continue;
                 }
@@ -189,7 +179,12 @@ impl Inheritance {
                     if self.reserved[v as usize] == top.agv {
                         self.reserved[v as usize] = NONE_ID;
                     }
+                    let o = self.occupant[v as usize];
+                    if o != NONE_ID && self.pushed_by[o as usize] == top.agv {
+                        self.pushed_by[o as usize] = NONE_ID;
+                    }
                     self.next[i] = NONE_ID;
+                    self.waits[i] = false;
                 }
                 None => {}
             }
@@ -199,7 +194,7 @@ impl Inheritance {
             };
             let mut k = top.k as usize;
             let mut pushed = None;
-            let mut decided = false;
+            let mut chosen = false;
             while k < CANDIDATES {
                 let v = top.cands[k];
                 k += 1;
@@ -208,8 +203,10 @@ impl Inheritance {
                 }
                 let own = v == self.pos[i];
                 let o = self.occupant[v as usize];
-                // Its occupant comes our way: a swap, which cannot be driven.
-                if !own && o != NONE_ID && self.next[o as usize] == self.pos[i] {
+                let decided = !own && o != NONE_ID && self.next[o as usize] != NONE_ID;
+                // Following is only behind an AGV whose own move does not
+                // wait: no swap, rotation or other cycle of waits.
+                if decided && (self.next[o as usize] == self.pos[i] || self.waits[o as usize]) {
                     continue;
                 }
                 if !own && ground.access(top.agv, v) == Access::Closed {
@@ -217,26 +214,24 @@ impl Inheritance {
                 }
                 self.reserve(v, top.agv);
                 self.next[i] = v;
-                if !own && o != NONE_ID && self.next[o as usize] == NONE_ID {
+                self.waits[i] = !own && o != NONE_ID;
+                if !own && o != NONE_ID && !decided {
                     self.pushed_by[o as usize] = top.agv;
                     pushed = Some(o);
                 }
-                decided = true;
+                chosen = true;
                 break;
             }
             if let Some(f) = self.stack.last_mut() {
                 f.k = k as u8;
             }
-            match (decided, pushed) {
+            match (chosen, pushed) {
                 (true, Some(o)) => {
                     let child = self.frame(o, top.agv, ground);
                     self.stack.push(child);
                 }
                 (true, None) => {
                     self.stack.pop();
-                    if k == 1 {
-                        self.pull(top.swap, top.agv);
-                    }
                     child_ok = Some(true);
                 }
                 (false, _) => {
@@ -244,6 +239,7 @@ impl Inheritance {
                     let here = self.pos[i];
                     self.reserve(here, top.agv);
                     self.next[i] = here;
+                    self.waits[i] = false;
                     self.stack.pop();
                     child_ok = Some(false);
                 }
@@ -251,40 +247,14 @@ impl Inheritance {
         }
     }
 
-    /// A new frame for `agv`, pushed by `parent`, with its candidates (in
-    /// reverse when it must lead a swap).
+    /// A new frame for `agv`, pushed by `parent`, with its candidates.
     fn frame(&self, agv: u32, parent: u32, ground: &mut impl Ground) -> Frame {
-        let mut cands = ground.candidates(agv);
-        let swap = if self.swap {
-            self.swap_partner(agv, &cands, ground)
-        } else {
-            NONE_ID
-        };
-        if swap != NONE_ID {
-            let n = cands.iter().take_while(|&&g| g != NONE_ID).count();
-            cands[..n].reverse();
-        }
         Frame {
             agv,
             parent,
             k: 0,
-            swap,
-            cands,
+            cands: ground.candidates(agv),
         }
-    }
-
-    /// `partner` follows `leader` onto the grid `leader` leaves.
-    fn pull(&mut self, partner: u32, leader: u32) {
-        if partner == NONE_ID || self.next[partner as usize] != NONE_ID {
-            return;
-        }
-        let from = self.pos[leader as usize];
-        if self.reserved[from as usize] != NONE_ID {
-            return;
-        }
-        self.reserve(from, partner);
-        self.next[partner as usize] = from;
-        self.pushed_by[partner as usize] = leader;
     }
 
     fn reserve(&mut self, g: GridId, agv: u32) {
@@ -292,108 +262,6 @@ impl Inheritance {
             self.touched.push(g);
         }
         self.reserved[g as usize] = agv;
-    }
-
-    /// The AGV `i` must swap with, if a swap is needed and possible: an
-    /// undecided AGV on `i`'s best grid that wants `i`'s side of a corridor
-    /// (or, to clear the way, a neighbour behind `i` that wants to go where
-    /// `i` goes). `i` then leads it back to a junction, where they pass.
-    fn swap_partner(&self, i: u32, cands: &[GridId; CANDIDATES], g: &impl Ground) -> u32 {
-        let here = self.pos[i as usize];
-        let best = cands[0];
-        if best == NONE_ID {
-            return NONE_ID;
-        }
-        let j = self.occupant[best as usize];
-        if j != NONE_ID
-            && j != i
-            && self.next[j as usize] == NONE_ID
-            && self.swap_required(i, j, here, best, g)
-            && self.swap_possible(best, here, g)
-        {
-            return j;
-        }
-        if best != here {
-            for u in g.neighbors(here) {
-                if u == NONE_ID {
-                    continue;
-                }
-                let k = self.occupant[u as usize];
-                if k != NONE_ID
-                    && best != self.pos[k as usize]
-                    && self.swap_required(k, i, here, best, g)
-                    && self.swap_possible(best, here, g)
-                {
-                    return k;
-                }
-            }
-        }
-        NONE_ID
-    }
-
-    /// Exits of `v` seen from `from`: free neighbours other than `from`,
-    /// not counting dead ends where an AGV rests on its goal; and one of them.
-    fn exits(&self, v: GridId, from: GridId, g: &impl Ground) -> (usize, GridId) {
-        let mut n = 0;
-        let mut any = NONE_ID;
-        for u in g.neighbors(v) {
-            if u == NONE_ID || u == from {
-                continue;
-            }
-            let o = self.occupant[u as usize];
-            let dead_end = g.neighbors(u).iter().filter(|&&w| w != NONE_ID).count() == 1;
-            if dead_end && o != NONE_ID && g.goal(o) == u {
-                continue;
-            }
-            n += 1;
-            any = u;
-        }
-        (n, any)
-    }
-
-    /// Whether `pusher` (on `v_pusher`) and `puller` (on `v_puller`) face
-    /// each other in a corridor without a junction on the pusher's way.
-    fn swap_required(
-        &self,
-        pusher: u32,
-        puller: u32,
-        mut v_pusher: GridId,
-        mut v_puller: GridId,
-        g: &impl Ground,
-    ) -> bool {
-        let d = |a: u32, v: GridId| g.distance(a, v);
-        while d(pusher, v_puller) < d(pusher, v_pusher) {
-            let (n, next) = self.exits(v_puller, v_pusher, g);
-            if n >= 2 {
-                return false;
-            }
-            if n == 0 {
-                break;
-            }
-            v_pusher = v_puller;
-            v_puller = next;
-        }
-        d(puller, v_pusher) < d(puller, v_puller)
-            && (d(pusher, v_pusher) == 0 || d(pusher, v_puller) < d(pusher, v_pusher))
-    }
-
-    /// Whether backing away from `v_pusher0` through `v_puller0` reaches a
-    /// junction (where two AGVs can pass) before a dead end.
-    fn swap_possible(&self, v_pusher0: GridId, v_puller0: GridId, g: &impl Ground) -> bool {
-        let (mut v_pusher, mut v_puller) = (v_pusher0, v_puller0);
-        // Bounded by the corridor's length; the guard stops a cycle.
-        while v_puller != v_pusher0 {
-            let (n, next) = self.exits(v_puller, v_pusher, g);
-            if n >= 2 {
-                return true;
-            }
-            if n == 0 {
-                return false;
-            }
-            v_pusher = v_puller;
-            v_puller = next;
-        }
-        false
     }
 }
 

@@ -18,8 +18,10 @@ fn inferred(agv: Candidate) -> bool {
     agv.controlled
 }
 
-/// Grants each request the prefix of grids outside every higher-priority
-/// zone. Returns the number of requests cut short (as Asy-DVC counts them).
+/// Grants each cruising request the prefix of grids outside every
+/// higher-priority zone, and each coordinated move from rest all of its
+/// grids (the claims still check them). Returns the number of requests cut
+/// short (as Asy-DVC counts them).
 fn resolve(c: Contest<'_>) -> u32 {
     let Contest {
         zones,
@@ -30,11 +32,15 @@ fn resolve(c: Contest<'_>) -> u32 {
     let n = zones.len();
     let mut cut = 0;
     for i in 0..n {
-        let zi = zones[i];
-        if zi.grids().next().is_none() {
+        let wanted = &requests[i].grids;
+        if wanted.is_empty() {
             continue;
         }
-        let wanted = &requests[i].grids;
+        if !requests[i].cruising {
+            requests[i].granted = wanted.len() as u8;
+            continue;
+        }
+        let zi = zones[i];
         let mut limit = wanted.len();
         for j in 0..n {
             if j == i || keys[j] <= keys[i] || !zi.potential_collision(&zones[j]) {
@@ -45,10 +51,8 @@ fn resolve(c: Contest<'_>) -> u32 {
                 limit = p;
             }
         }
-        if !wanted.is_empty() {
-            cut += (limit < wanted.len()) as u32;
-            requests[i].granted = limit as u8;
-        }
+        cut += (limit < wanted.len()) as u32;
+        requests[i].granted = limit as u8;
     }
     cut
 }

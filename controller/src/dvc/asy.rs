@@ -1,10 +1,10 @@
 //! Asy-DVC (paper, "Inference Efficiency Optimization", "Observation
 //! Pruning" and "Map-Oriented Priority"): the macro policy is asked only
 //! where a direction is actionable (at rest on a grid center), and every
-//! exclusion zone goes into a grid-indexed structure keeping the
-//! top-priority AGV per grid ([`ZoneIndex`]); a request is granted up to its
-//! first grid whose top entry is another AGV. O(n) per HR-step instead of
-//! Alt-DVC's O(n^2) pairwise checks, same outcome.
+//! moving AGV's exclusion zone goes into a grid-indexed structure keeping
+//! the top-priority AGV per grid ([`ZoneIndex`]); a cruising request is
+//! granted up to its first grid whose top entry is another AGV. O(n) per
+//! HR-step instead of Alt-DVC's O(n^2) pairwise checks, same outcome.
 //!
 //! [`ZoneIndex`]: crate::exclusion::ZoneIndex
 
@@ -25,22 +25,22 @@ fn inferred(agv: Candidate) -> bool {
 /// Returns the number of requests cut short by a higher-priority zone.
 fn resolve(c: Contest<'_>) -> u32 {
     let Contest {
-        zones,
-        keys,
         requesters,
         requests,
         zone_index,
+        ..
     } = c;
-    // Zones of moving AGVs went in while ranking; add resting requesters'.
-    for &i in requesters {
-        let i = i as usize;
-        if !requests[i].cruising {
-            zone_index.insert(&zones[i], keys[i], i as u32);
-        }
-    }
+    // Moves from rest were coordinated among the resting AGVs, and only
+    // the claims stop them; a cruising AGV's request stops at the first grid
+    // a higher-priority moving AGV's zone covers (zones of moving AGVs went
+    // into the index while ranking).
     let mut cut = 0;
     for &i in requesters {
         let r = &mut requests[i as usize];
+        if !r.cruising {
+            r.granted = r.grids.len() as u8;
+            continue;
+        }
         let granted = r
             .grids
             .iter()

@@ -7,13 +7,14 @@ use super::requests::Request;
 use super::scheme::Scheme;
 use super::{AgvStatus, Controller, alt, asy};
 use crate::claims::ClaimTable;
-use crate::deadlock::WaitTracker;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
-use crate::policy::{GreedyGuidancePolicy, MacroAction, MacroPolicy};
+use crate::pibt::Inheritance;
+use crate::policy::{ACTIONS, GreedyGuidancePolicy, MacroAction, MacroPolicy};
 use crate::priority::OccupancySat;
+use crate::waiting::WaitTracker;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::NONE_ID;
 
@@ -71,8 +72,6 @@ pub struct ControllerConfig {
     /// Whether lower-priority AGVs also keep out of the left/right/rear
     /// (passive) zones of higher-priority moving AGVs, as the paper has it.
     pub passive_zones: bool,
-    /// HR-steps an AGV may be blocked by a resting AGV before that one steps aside.
-    pub yield_after: u32,
     /// Memory for shortest-path guidance fields, in bytes.
     pub guidance_budget_bytes: usize,
     /// Discrete stop-and-go baseline: every move is one Mvx, no cruising
@@ -91,7 +90,6 @@ impl Default for ControllerConfig {
         ControllerConfig {
             scheduler: Scheduler::Asy,
             passive_zones: true,
-            yield_after: 12,
             guidance_budget_bytes: 512 << 20,
             stop_and_go: false,
             command_latency_steps: 1,
@@ -205,7 +203,6 @@ impl ControllerBuilder {
             sat: OccupancySat::new(&map),
             zone_index: ZoneIndex::new(&map, n),
             waits: WaitTracker::new(n),
-            away_until: vec![0; n],
             goal: vec![NONE_ID; n],
             views: vec![None; n],
             status: vec![AgvStatus::Invalid; n],
@@ -218,6 +215,12 @@ impl ControllerBuilder {
             actions: vec![MacroAction::Stay; n],
             requesters: Vec::with_capacity(n),
             faults: heapless::Vec::new(),
+            inheritance: Inheritance::new(map.len(), n),
+            prefs: vec![[0.0; ACTIONS]; n],
+            row_of: vec![NONE_ID; n],
+            goal_since: vec![0; n],
+            order: Vec::with_capacity(n),
+            now: 0,
             config: self.config,
             policy,
             base_map: map.clone(),
@@ -280,7 +283,7 @@ mod tests {
         assert_eq!(ctl.config().scheduler, Scheduler::Asy);
         assert_eq!(ctl.policy_name(), "greedy-guidance");
         let custom = ControllerConfig {
-            yield_after: 3,
+            command_latency_steps: 3,
             ..ControllerConfig::default()
         };
         let ctl = Controller::builder(map, 1)

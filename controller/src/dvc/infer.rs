@@ -1,14 +1,16 @@
 //! Macro inference (paper, "Macro-RL-Routing Layer" and "Observation
 //! Pruning"): the AGVs the scheme picks get their observation (W, u) and
-//! action mask written into one batch, and the policy decides for all of
-//! them in one call; a masked-out move becomes `Stay`.
+//! action mask (static obstacles only: a grid another AGV rests on may be
+//! pushed free) written into one batch, and the policy ranks every action
+//! of all of them in one call; coordination then decides
+//! ([`super::coordinate`]).
 
 use super::scheme::Candidate;
 use super::{AgvStatus, Controller, StepStats};
 use crate::claims::ClaimTable;
 use crate::exclusion::ZoneIndex;
 use crate::observe::{self, OBS_LEN, Occupancy};
-use crate::policy::{BatchRow, MacroAction, MacroBatch};
+use crate::policy::{BatchRow, MacroBatch};
 use crate::priority::PriorityKey;
 use hr_model::map::GridId;
 use shm_types::NONE_ID;
@@ -18,6 +20,9 @@ impl Controller {
     pub(super) fn infer(&mut self, step: u64, stats: &mut StepStats) {
         self.rows.clear();
         self.row_agent.clear();
+        for r in &mut self.row_of {
+            *r = NONE_ID;
+        }
         let inferred = self.config.scheduler.scheme().inferred;
         let needs_obs = self.policy.needs_observations();
         for i in 0..self.n {
@@ -25,7 +30,7 @@ impl Controller {
             let goal = self.goal[i];
             let candidate = Candidate {
                 controlled: self.status[i] == AgvStatus::Active && goal != NONE_ID,
-                actionable: self.wants_direction(i, step),
+                actionable: self.wants_direction(i),
             };
             if !inferred(candidate) {
                 continue;
@@ -38,12 +43,13 @@ impl Controller {
                 me: i as u32,
                 key: self.keys[i],
             };
-            let valid = if needs_obs {
+            if needs_obs {
                 let out = &mut self.obs[row * OBS_LEN..(row + 1) * OBS_LEN];
-                observe::write_observation(&self.map, &view, pos, goal, out)
-            } else {
-                observe::valid_actions(&self.map, &view, pos)
-            };
+                observe::write_observation(&self.map, &view, pos, goal, out);
+            }
+            // Occupied grids stay candidates: their occupants may be pushed.
+            let valid = observe::valid_actions(&self.map, &observe::Empty, pos);
+            self.row_of[i] = row as u32;
             let waited = self.waits.waited(i);
             self.rows.push(BatchRow {
                 agv: i as u32,
@@ -68,13 +74,8 @@ impl Controller {
             obs: &self.obs[..obs_len],
             step,
         };
-        self.policy.decide(&batch, &mut self.actions[..rows]);
-        // A masked-out move is never executed.
-        for (a, row) in self.actions[..rows].iter_mut().zip(&self.rows) {
-            if !row.valid[*a as usize] {
-                *a = MacroAction::Stay;
-            }
-        }
+        self.policy
+            .rank(&batch, &mut self.actions[..rows], &mut self.prefs[..rows]);
     }
 }
 

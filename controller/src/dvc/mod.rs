@@ -11,19 +11,24 @@
 //!    ([`crate::exclusion`]), those of moving AGVs in the grid index;
 //! 4. macro inference ([`crate::policy`]) for the AGVs the scheme picks:
 //!    every controlled AGV (Alt-DVC) or only those at rest on a grid center
-//!    (Asy-DVC, observation pruning);
-//! 5. requests: the micro layer ([`crate::micro`]) turns a direction into the
-//!    grids wanted ahead; cruising AGVs ask for one more grid or brake;
-//! 6. priority resolution by the scheme: pairwise (Alt-DVC) or the
-//!    map-oriented grid index (Asy-DVC); then the hard claim check;
-//! 7. commands, and bookkeeping against deadlock ([`crate::deadlock`]).
+//!    (Asy-DVC, observation pruning); the policy ranks every action;
+//! 5. coordination of the AGVs at rest: priority inheritance with
+//!    backtracking over those rankings ([`crate::pibt`], `coordinate.rs`);
+//! 6. requests: the micro layer ([`crate::micro`]) turns a coordinated
+//!    direction into the grids wanted ahead; cruising AGVs ask for one more
+//!    grid or brake;
+//! 7. priority resolution of cruising requests by the scheme: pairwise
+//!    (Alt-DVC) or the map-oriented grid index (Asy-DVC); then the hard
+//!    claim check, cruising AGVs first;
+//! 8. commands, and waiting times ([`crate::waiting`]).
 //!
 //! Every buffer is sized at construction; `step` allocates nothing, takes no
 //! lock and does no I/O.
 //!
 //! One file per job: `config.rs` (scheduler, tunables, builder, errors),
-//! `operator.rs` (operator controls), `infer.rs` (step 4), `requests.rs`
-//! (steps 5 and 6: requests and grants), `emit.rs` (step 7: commands),
+//! `operator.rs` (operator controls), `infer.rs` (step 4), `coordinate.rs`
+//! (step 5), `requests.rs` (steps 6 and 7: requests and grants), `emit.rs`
+//! (step 8: commands),
 //! `scheme.rs` (the scheduler seam), `alt.rs` and `asy.rs` (the schemes);
 //! this file holds the controller, its step and its accessors.
 //!
@@ -43,6 +48,7 @@
 mod alt;
 mod asy;
 mod config;
+mod coordinate;
 mod emit;
 mod infer;
 mod operator;
@@ -54,12 +60,13 @@ pub use config::{
 };
 
 use crate::claims::ClaimTable;
-use crate::deadlock::{Demand, WaitTracker};
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
-use crate::policy::{BatchRow, MacroAction, MacroPolicy};
+use crate::pibt::Inheritance;
+use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{OccupancySat, PriorityKey, priority_key};
+use crate::waiting::WaitTracker;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
@@ -134,8 +141,6 @@ pub struct Controller {
     guidance: GuidanceFields,
     goal: Vec<GridId>,
     waits: WaitTracker,
-    /// After stepping aside, an AGV stays away until this HR-step.
-    away_until: Vec<u64>,
     /// Paths of recent commands a late vehicle may still execute.
     grants: GrantLog,
     // Per-step scratch, sized at construction.
@@ -153,6 +158,17 @@ pub struct Controller {
     obs: Vec<f32>,
     actions: Vec<MacroAction>,
     faults: heapless::Vec<StateError, 32>,
+    /// Coordination of the AGVs at rest ([`crate::pibt`]).
+    inheritance: Inheritance,
+    /// Action preferences of the inferred rows, and each AGV's row.
+    prefs: Vec<Preference>,
+    row_of: Vec<u32>,
+    /// HR-step from which each AGV has had its goal.
+    goal_since: Vec<u64>,
+    /// Participants in priority order: (elapsed, tie-break, id).
+    order: Vec<(u64, u64, u32)>,
+    /// HR-step being decided (or last decided).
+    now: u64,
 }
 
 impl Controller {
@@ -201,10 +217,6 @@ impl Controller {
     pub fn waited(&self, agv: u32) -> u32 {
         self.waits.waited(agv as usize)
     }
-    /// Strongest demand on `agv`'s grid from blocked AGVs, last step.
-    pub fn demand(&self, agv: u32) -> Demand {
-        self.waits.demand(agv as usize)
-    }
 
     /// Sets the goal of `agv` (computing its guidance field if a slot is
     /// free). Call between steps, e.g. when a task is assigned.
@@ -219,6 +231,7 @@ impl Controller {
         self.clear_goal(agv);
         self.guidance.acquire(&self.map, goal);
         self.goal[i] = goal;
+        self.goal_since[i] = self.now + 1;
         self.waits.reset(i);
         self.policy.reset_agent(agv);
         Ok(())
@@ -253,16 +266,17 @@ impl Controller {
             });
         }
         let mut stats = StepStats::default();
+        self.now = t;
         self.ingest(t, states, &mut stats);
         self.track_progress();
         self.claim_all(states, &mut stats);
         self.rank_and_zone();
         self.infer(t, &mut stats);
-        self.make_requests(t, &mut stats);
+        self.coordinate(t);
+        self.make_requests(&mut stats);
         stats.potential_collisions = self.resolve_priorities();
-        self.grant_claims(t, &mut stats);
+        self.grant_claims(&mut stats);
         self.emit(t + 1, commands, &mut stats);
-        self.waits.end_step();
         Ok(stats)
     }
 
@@ -387,14 +401,11 @@ impl Controller {
             && self.views[i].is_some_and(|v| v.motion.decision_point() == DecisionPoint::AtRest)
     }
 
-    /// At rest on a center, with a goal elsewhere and not staying away after
-    /// stepping aside: the macro decision of this AGV is actionable.
-    fn wants_direction(&self, i: usize, step: u64) -> bool {
+    /// At rest on a center with a goal elsewhere: the macro decision of
+    /// this AGV is actionable.
+    fn wants_direction(&self, i: usize) -> bool {
         let goal = self.goal[i];
-        self.at_rest(i)
-            && goal != NONE_ID
-            && self.views[i].is_some_and(|v| v.rear != goal)
-            && step >= self.away_until[i]
+        self.at_rest(i) && goal != NONE_ID && self.views[i].is_some_and(|v| v.rear != goal)
     }
 
     /// The scheme's priority resolution over this step's requests.

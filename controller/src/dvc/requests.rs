@@ -1,11 +1,10 @@
 //! Requests and grants (paper, "Micro Velocity-Control Layer" and
 //! "Alternating Decision-Velocity Control"): an AGV at a decision point asks
-//! for grids ahead, the scheme cuts the request by priority, and the hard
-//! claim check grants what is left. Yielding demands (against deadlock,
-//! [`crate::deadlock`]) are noted on the way.
+//! for grids ahead (a resting one in the direction coordination chose), the
+//! scheme cuts the request by priority, and the hard claim check grants
+//! what is left.
 
 use super::{AgvStatus, Controller, StepStats};
-use crate::deadlock::{Demand, pick_yield_move};
 use crate::micro::{self, DistancesAhead};
 use hr_model::map::{Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice};
@@ -23,10 +22,10 @@ pub(super) struct Request {
     pub grids: heapless::Vec<GridId, 2, u8>,
     /// Of those, how many were granted (a prefix).
     pub granted: u8,
-    /// A cruising AGV (decision "keep going or stop").
+    /// A cruising AGV (decision "keep going or stop"); otherwise a move
+    /// from rest that coordination decided, which priority no longer cuts
+    /// (only the claims do).
     pub cruising: bool,
-    /// A parked AGV stepping aside for a blocked one.
-    pub yielding: bool,
 }
 
 impl Request {
@@ -36,39 +35,25 @@ impl Request {
         grids: heapless::Vec::new(),
         granted: 0,
         cruising: false,
-        yielding: false,
     };
 }
 
 impl Controller {
-    /// Turns macro actions (AGVs at rest) and cruise decisions into requests
-    /// for grids ahead.
-    pub(super) fn make_requests(&mut self, t: u64, stats: &mut StepStats) {
+    /// Turns coordinated moves (AGVs at rest) and cruise decisions into
+    /// requests for grids ahead.
+    pub(super) fn make_requests(&mut self, stats: &mut StepStats) {
         self.requesters.clear();
-        self.note_demands();
-        for row in 0..self.rows.len() {
-            let i = self.row_agent[row] as usize;
-            if self.wants_direction(i, t) {
-                self.request_from_rest(i, self.actions[row].dir());
-            }
-        }
         for i in 0..self.n {
             let Some(v) = self.views[i] else { continue };
             if self.status[i] != AgvStatus::Active {
                 continue;
             }
             match v.motion.decision_point() {
+                DecisionPoint::AtRest => self.request_from_rest(i, self.coordinated_move(i)),
                 DecisionPoint::Cruising => self.request_cruise(i, &v),
-                // Resting AGVs the policy was not asked about (no goal, at the
-                // goal) still step aside when they block others for long.
-                DecisionPoint::AtRest if self.requests[i].grids.is_empty() => {
-                    self.request_yield(i, &v)
-                }
-                _ => {}
+                DecisionPoint::None => continue,
             }
-            if v.motion.decision_point() != DecisionPoint::None {
-                stats.decisions += 1;
-            }
+            stats.decisions += 1;
         }
     }
 
@@ -85,48 +70,6 @@ impl Controller {
         if n > 0 {
             self.set_request(i, v.rear, d, want, 1, n, false);
         }
-    }
-
-    /// A resting AGV that blocks a long-waiting one moves to a free
-    /// neighbour; with none free it passes the demand on to the resting AGVs
-    /// around it (a push chain, one hop per HR-step).
-    fn request_yield(&mut self, i: usize, v: &AgvView) {
-        if !self.waits.must_yield(i, self.config.yield_after) {
-            return;
-        }
-        let goal = self.goal[i];
-        let mv = pick_yield_move(
-            &self.map,
-            &self.claims,
-            &self.guidance,
-            v.rear,
-            goal,
-            i as u32,
-            v.heading,
-        );
-        if let Some(d) = mv {
-            self.set_request(i, v.rear, d, ModeChoice::Mvx, 1, 1, false);
-            self.requests[i].yielding = true;
-            return;
-        }
-        let demand = self.waits.demand(i);
-        for d in Dir::ALL {
-            let Some(n) = self.map.free_neighbor(v.rear, d) else {
-                continue;
-            };
-            let o = self.claims.owner(n);
-            if o != NONE_ID && o != demand.from() && self.resting(o) {
-                self.waits.add_demand(o as usize, demand);
-            }
-        }
-    }
-
-    fn resting(&self, agv: u32) -> bool {
-        self.views
-            .get(agv as usize)
-            .copied()
-            .flatten()
-            .is_some_and(|o| o.motion.velocity == 0)
     }
 
     fn request_cruise(&mut self, i: usize, v: &AgvView) {
@@ -190,7 +133,13 @@ impl Controller {
                 break;
             }
             dist[k as usize] = dist_of(g);
-            open &= self.claims.free_for(g, i as u32);
+            // Beyond the first grid, one another resting AGV was given is
+            // not ours either.
+            open &= self.claims.free_for(g, i as u32)
+                && self
+                    .inheritance
+                    .reserved_by(g)
+                    .is_none_or(|o| o as usize == i);
             if open {
                 free = k;
             }
@@ -199,71 +148,35 @@ impl Controller {
     }
 
     /// The hard check: a request keeps only a prefix of grids nobody else
-    /// claims; granted grids become claims at once.
-    pub(super) fn grant_claims(&mut self, t: u64, stats: &mut StepStats) {
-        for k in 0..self.requesters.len() {
-            let i = self.requesters[k] as usize;
-            let r = &self.requests[i];
-            let mut granted = 0;
-            for &g in &r.grids[..r.granted as usize] {
-                if !self.claims.free_for(g, i as u32) {
-                    // Priority resolution already separated requesters.
-                    debug_assert!(false, "grid {g} granted twice");
-                    break;
-                }
-                self.claims.claim(g, i as u32);
-                granted += 1;
-            }
-            let r = &mut self.requests[i];
-            r.granted = granted;
-            if r.yielding && granted > 0 {
-                // Long enough for the blocked AGV to pass before it returns.
-                self.away_until[i] = t + 3 * self.config.yield_after as u64;
-            }
-            if let Some(&blocked) = r.grids.get(granted as usize) {
-                stats.yielded += 1;
-                self.note_blocker(i, blocked);
-            }
-        }
-    }
-
-    /// Policy-independent yielding signal: an AGV waiting at rest whose
-    /// shortest-path next grid is held by a resting AGV puts demand on it.
-    fn note_demands(&mut self) {
-        for i in 0..self.n {
-            let waited = self.waits.waited(i);
-            let goal = self.goal[i];
-            if waited == 0 || goal == NONE_ID || !self.at_rest(i) {
-                continue;
-            }
-            let Some(v) = self.views[i] else { continue };
-            let here = self.guidance.distance(goal, v.rear);
-            let best = Dir::ALL
-                .into_iter()
-                .filter_map(|d| self.map.free_neighbor(v.rear, d))
-                .map(|n| (self.guidance.distance(goal, n), n))
-                .filter(|&(d, _)| d < here)
-                .min();
-            if let Some((_, n)) = best {
-                let owner = self.claims.owner(n);
-                if owner != NONE_ID && owner as usize != i && self.resting(owner) {
-                    self.waits
-                        .add_demand(owner as usize, Demand::new(self.waits.stall(i), i as u32));
+    /// claims; granted grids become claims at once. Cruising AGVs go first
+    /// (velocity ranks first in the paper's priority): a move from rest
+    /// never makes a moving AGV brake.
+    pub(super) fn grant_claims(&mut self, stats: &mut StepStats) {
+        for cruising in [true, false] {
+            for k in 0..self.requesters.len() {
+                let i = self.requesters[k] as usize;
+                if self.requests[i].cruising == cruising {
+                    self.grant(i, stats);
                 }
             }
         }
     }
 
-    /// Remembers who blocked a resting requester, for yielding.
-    fn note_blocker(&mut self, i: usize, g: GridId) {
-        if self.requests[i].cruising {
-            return;
+    fn grant(&mut self, i: usize, stats: &mut StepStats) {
+        let r = &self.requests[i];
+        let mut granted = 0;
+        for &g in &r.grids[..r.granted as usize] {
+            if !self.claims.free_for(g, i as u32) {
+                break;
+            }
+            self.claims.claim(g, i as u32);
+            granted += 1;
         }
-        let owner = self.claims.owner(g);
-        if owner != NONE_ID && owner as usize != i && self.resting(owner) {
-            let d = Demand::new(self.waits.stall(i), i as u32);
-            self.waits.add_demand(owner as usize, d);
+        let r = &mut self.requests[i];
+        if granted < r.grids.len() as u8 {
+            stats.yielded += 1;
         }
+        r.granted = granted;
     }
 }
 
@@ -272,7 +185,6 @@ mod tests {
     use super::*;
     use crate::dvc::Controller;
     use hr_model::map::CoarseMap;
-    use hr_model::velocity_modes::Motion;
 
     fn corridor(len: u32, agents: usize) -> Controller {
         let map = CoarseMap::new_free("t", len, 1).unwrap();
@@ -294,33 +206,26 @@ mod tests {
     }
 
     #[test]
-    fn granting_claims_the_prefix_and_puts_demand_on_a_resting_blocker() {
-        // 0 rests on 0 and wants 1 and 2, priority left it 1; 1 rests on 2;
-        // 2 steps aside from 7 to 6.
-        let mut ctl = corridor(8, 3);
-        ctl.views[1] = Some(AgvView {
-            rear: 2,
-            heading: Dir::Left,
-            offset: 0,
-            motion: Motion::REST,
-            stop_distance: 0,
-        });
+    fn granting_claims_a_free_prefix_and_cruisers_go_first() {
+        // 0 rests on 0 and wants 1 and 2 (priority left it both); 1 rests
+        // on 2. 2 cruises from 7 and keeps going into 5; 3 rests on 4 and
+        // was told to move into 5 as well.
+        let mut ctl = corridor(8, 4);
         ctl.claims.claim(2, 1);
         ctl.set_request(0, 0, Dir::Right, ModeChoice::Mxx, 1, 2, false);
-        ctl.requests[0].granted = 1;
-        ctl.set_request(2, 7, Dir::Left, ModeChoice::Mvx, 1, 1, false);
+        ctl.requests[0].granted = 2;
+        ctl.set_request(3, 4, Dir::Right, ModeChoice::Mvx, 1, 1, false);
+        ctl.requests[3].granted = 1;
+        ctl.set_request(2, 7, Dir::Left, ModeChoice::Mvv, 2, 1, true);
         ctl.requests[2].granted = 1;
-        ctl.requests[2].yielding = true;
         let mut stats = StepStats::default();
-        ctl.grant_claims(10, &mut stats);
-        let owners = [1, 2, 6].map(|g| ctl.claims.owner(g));
-        assert_eq!(owners, [0, 1, 2]);
-        assert_eq!(ctl.requests.iter().map(|r| r.granted).sum::<u8>(), 2);
-        assert_eq!(stats.yielded, 1, "only 0 was cut short");
-        let away = 10 + 3 * ctl.config.yield_after as u64;
-        assert_eq!(ctl.away_until, [0, 0, away], "the yielder stays away");
-        ctl.waits.end_step();
-        assert_eq!(ctl.demand(1), Demand::new(0, 0), "0 waits on 1");
-        assert_eq!(ctl.demand(0), Demand::default());
+        ctl.grant_claims(&mut stats);
+        let owners = [1, 2, 5].map(|g| ctl.claims.owner(g));
+        assert_eq!(owners, [0, 1, 2], "the cruiser got 5 first");
+        assert_eq!(
+            ctl.requests.iter().map(|r| r.granted).collect::<Vec<_>>(),
+            [1, 0, 1, 0]
+        );
+        assert_eq!(stats.yielded, 2, "0 and 3 were cut short");
     }
 }

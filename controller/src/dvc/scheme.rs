@@ -55,10 +55,12 @@ mod tests {
     use hr_model::map::{CoarseMap, Dir, GridId};
     use hr_model::velocity_modes::ModeChoice;
 
+    /// A cruising request (moving AGVs meet by priority).
     fn request(dir: Dir, grids: &[GridId]) -> Request {
         let mut r = Request {
-            want: ModeChoice::Mxx,
+            want: ModeChoice::Mvv,
             dir,
+            cruising: true,
             ..Request::NONE
         };
         r.grids.extend(grids.iter().copied());
@@ -90,8 +92,8 @@ mod tests {
         (requests.iter().map(|r| r.granted).collect(), cut)
     }
 
-    /// A corridor of 8: A rests on 1 facing right and asks for 2 and 3, B
-    /// rests on 5 facing left and asks for 4 and 3.
+    /// A corridor of 8: A cruises on 1 facing right and asks for 2 and 3, B
+    /// cruises on 5 facing left and asks for 4 and 3.
     fn head_on(s: Scheduler, key_a: PriorityKey, key_b: PriorityKey) -> (Vec<u8>, u32) {
         let map = CoarseMap::new_free("t", 8, 1).unwrap();
         let zones = [
@@ -104,7 +106,7 @@ mod tests {
             &map,
             &zones,
             &[key_a, key_b],
-            &[],
+            &[0, 1],
             &[0, 1],
             &mut requests,
         )
@@ -127,15 +129,17 @@ mod tests {
         ];
         for s in Scheduler::ALL {
             let mut requests = [request(Dir::Right, &[2, 3]), request(Dir::Right, &[7])];
-            let got = resolve(s, &map, &zones, &[5, 9], &[], &[0, 1], &mut requests);
+            let got = resolve(s, &map, &zones, &[5, 9], &[0, 1], &[0, 1], &mut requests);
             assert_eq!(got, (vec![2, 1], 0), "{s}");
         }
     }
 
     #[test]
-    fn a_moving_agvs_zone_cuts_a_resting_request() {
-        // A rests on (1, 1) facing right; C, higher and moving down through
-        // (0, 3), asks for nothing but its zone covers (1, 3).
+    fn a_higher_zone_cuts_a_cruising_request_but_not_a_move_from_rest() {
+        // A on (1, 1) facing right asks for (1, 2) and (1, 3); C, higher and
+        // moving down through (0, 3), asks for nothing but its zone covers
+        // (1, 3). Cruising, A stops short of it; moving off from rest (a
+        // coordinated move), only the claims may stop A.
         let map = CoarseMap::new_free("t", 8, 3).unwrap();
         let g = |r, c| map.id(r, c).unwrap();
         let zones = [
@@ -144,8 +148,11 @@ mod tests {
         ];
         for s in Scheduler::ALL {
             let mut requests = [request(Dir::Right, &[g(1, 2), g(1, 3)]), Request::NONE];
+            let got = resolve(s, &map, &zones, &[5, 9], &[0, 1], &[0], &mut requests);
+            assert_eq!(got, (vec![1, 0], 1), "{s}: cruising");
+            requests[0].cruising = false;
             let got = resolve(s, &map, &zones, &[5, 9], &[1], &[0], &mut requests);
-            assert_eq!(got, (vec![1, 0], 1), "{s}");
+            assert_eq!(got, (vec![2, 0], 0), "{s}: from rest");
         }
     }
 

@@ -6,7 +6,6 @@ use hr_model::map::{CoarseMap, Dir};
 struct World {
     map: CoarseMap,
     pos: Vec<GridId>,
-    goal: Vec<GridId>,
     dist: Vec<Vec<u16>>,
     closed: Vec<GridId>,
     leaving: Vec<GridId>,
@@ -28,18 +27,14 @@ impl World {
         World {
             map,
             pos,
-            goal,
             dist,
             closed: vec![],
             leaving: vec![],
             t: 0,
         }
     }
-    fn plan(&mut self, order: &[u32], swap: bool) -> Inheritance {
+    fn plan(&mut self, order: &[u32]) -> Inheritance {
         let mut inh = Inheritance::new(self.map.len(), self.pos.len());
-        if !swap {
-            inh = inh.without_swaps();
-        }
         for (i, &p) in self.pos.iter().enumerate() {
             inh.join(i as u32, p);
         }
@@ -76,35 +71,6 @@ impl Ground for World {
             Access::Open
         }
     }
-    fn distance(&self, agv: u32, g: GridId) -> u32 {
-        self.dist[agv as usize][g as usize] as u32
-    }
-    fn neighbors(&self, g: GridId) -> [GridId; 4] {
-        Dir::ALL.map(|d| self.map.free_neighbor(g, d).unwrap_or(NONE_ID))
-    }
-    fn goal(&self, agv: u32) -> GridId {
-        self.goal[agv as usize]
-    }
-}
-
-/// Plans until every AGV stands on its goal; returns the steps taken.
-fn run_to_goals(w: &mut World, order_of: impl Fn(&World) -> Vec<u32>, limit: u32) -> Option<u32> {
-    for t in 0..limit {
-        if w.pos == w.goal {
-            return Some(t);
-        }
-        let order = order_of(w);
-        let inh = w.plan(&order, true);
-        for i in 0..w.pos.len() {
-            w.pos[i] = inh.next(i as u32).expect("every AGV decided");
-        }
-        let mut seen = std::collections::HashSet::new();
-        assert!(
-            w.pos.iter().all(|p| seen.insert(*p)),
-            "two AGVs on one grid"
-        );
-    }
-    None
 }
 
 #[test]
@@ -115,7 +81,7 @@ fn the_higher_priority_agv_pushes_a_blocker_down_the_corridor() {
         vec![1, 2],
         vec![4, 3],
     );
-    let inh = w.plan(&[0, 1], false);
+    let inh = w.plan(&[0, 1]);
     assert_eq!(inh.next(0), Some(2), "moves on");
     assert_eq!(inh.next(1), Some(3), "pushed on, never onto its pusher");
     assert_eq!(inh.pushed_by(1), Some(0));
@@ -126,7 +92,7 @@ fn a_failed_push_backtracks() {
     // Corridor 0-1-2, AGV 1 on the dead end 2 wants 0, AGV 0 on 1 wants 2.
     let map = CoarseMap::new_free("t", 3, 1).unwrap();
     let mut w = World::new(map, vec![1, 2], vec![2, 0]);
-    let inh = w.plan(&[0, 1], false);
+    let inh = w.plan(&[0, 1]);
     // AGV 1 cannot leave 2 but onto its pusher: AGV 0 backtracks to
     // staying, and AGV 1 is decided (stays) by the failed push.
     assert_eq!(inh.next(0), Some(1));
@@ -138,14 +104,10 @@ fn a_failed_push_backtracks() {
 fn closed_grids_are_never_taken_and_leaving_ones_are_taken_without_a_push() {
     let mut w = World::new(CoarseMap::new_free("t", 4, 1).unwrap(), vec![1], vec![3]);
     w.closed = vec![2];
-    assert_eq!(
-        w.plan(&[0], false).next(0),
-        Some(1),
-        "the way on is closed: stays"
-    );
+    assert_eq!(w.plan(&[0]).next(0), Some(1), "the way on is closed: stays");
     w.closed.clear();
     w.leaving = vec![2];
-    let inh = w.plan(&[0], false);
+    let inh = w.plan(&[0]);
     assert_eq!(inh.next(0), Some(2), "waits for the leaving mover");
     assert_eq!(inh.pushed_by(0), None);
 }
@@ -158,7 +120,7 @@ fn every_participant_is_decided_once_with_disjoint_reservations() {
     let goals: Vec<GridId> = (0..15).map(|g| (g + 1) % 16).collect();
     let mut w = World::new(map, pos.clone(), goals);
     let order: Vec<u32> = (0..15).rev().collect();
-    let inh = w.plan(&order, true);
+    let inh = w.plan(&order);
     let mut seen = std::collections::HashSet::new();
     for i in 0..15u32 {
         let n = inh.next(i).expect("decided");
@@ -172,33 +134,37 @@ fn every_participant_is_decided_once_with_disjoint_reservations() {
 }
 
 #[test]
-fn a_corridor_swap_through_a_side_pocket_succeeds_with_swaps_only() {
-    // Corridor 0..=6 with a pocket above 3 (grid 10 of a 7 x 2 map).
-    let mut blocked = vec![false; 14];
-    for (c, b) in blocked[7..].iter_mut().enumerate() {
-        *b = c != 3;
-    }
-    let map = CoarseMap::from_blocked("t", 7, 2, blocked).unwrap();
-    let start = vec![1, 5];
-    let goal = vec![6, 0];
-    let fixed = |_: &World| vec![0, 1];
-    let mut plain = World::new(map.clone(), start.clone(), goal.clone());
-    // Without swaps the two stall head-on for good.
-    let stuck = {
-        let mut t = 0;
-        while t < 60 && plain.pos != plain.goal {
-            let inh = plain.plan(&[0, 1], false);
-            for i in 0..2 {
-                plain.pos[i] = inh.next(i as u32).unwrap();
-            }
-            t += 1;
-        }
-        plain.pos != plain.goal
+fn a_full_ring_is_not_rotated_but_a_ring_with_a_gap_moves() {
+    // 2 x 2: AGVs on 0, 1, 3 each want the next grid clockwise (0 -> 1 ->
+    // 3 -> 2 -> 0). With the gap on 2 it is a push chain ending in the gap
+    // (each waits for the one ahead, the last for nobody); a full ring must
+    // not be planned as a rotation, which the claims would never let move.
+    let ring = |g: GridId| match g {
+        0 => 1,
+        1 => 3,
+        3 => 2,
+        _ => 0,
     };
-    assert!(stuck, "plain PIBT cannot pass in a corridor");
-    let mut w = World::new(map, start, goal);
-    let steps = run_to_goals(&mut w, fixed, 60).expect("both reach their goals");
-    assert!(steps <= 20, "{steps} steps");
+    let map = CoarseMap::new_free("t", 2, 2).unwrap();
+    let pos: Vec<GridId> = vec![0, 1, 3];
+    let mut w = World::new(
+        map.clone(),
+        pos.clone(),
+        pos.iter().map(|&g| ring(g)).collect(),
+    );
+    let inh = w.plan(&[0, 1, 2]);
+    for i in 0..3u32 {
+        assert_eq!(inh.next(i), Some(ring(pos[i as usize])), "AGV {i} moves on");
+    }
+    assert_eq!(inh.pushed_by(2), Some(1), "the chain ends in the gap");
+    // Full ring of four: nobody may follow into a grid whose occupant waits.
+    let pos: Vec<GridId> = vec![0, 1, 3, 2];
+    let mut w = World::new(map, pos.clone(), pos.iter().map(|&g| ring(g)).collect());
+    let inh = w.plan(&[0, 1, 2, 3]);
+    let moving: Vec<u32> = (0..4)
+        .filter(|&i| inh.next(i) != Some(pos[i as usize]))
+        .collect();
+    assert!(moving.len() < 4, "a rotation was planned: {moving:?}");
 }
 
 #[test]
@@ -209,7 +175,7 @@ fn long_push_chains_need_no_thread_stack() {
     let pos: Vec<GridId> = (1..=n).collect();
     let goal: Vec<GridId> = (0..n).collect();
     let mut w = World::new(map, pos, goal);
-    let mut inh = Inheritance::new(w.map.len(), n as usize).without_swaps();
+    let mut inh = Inheritance::new(w.map.len(), n as usize);
     for i in 0..n {
         inh.join(i, i + 1);
     }

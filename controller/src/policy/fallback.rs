@@ -6,13 +6,16 @@
 //! obstacles and never learned to break multi-AGV standoffs; this bounds
 //! such standoffs without changing its decisions anywhere else.
 
-use super::{GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy};
+use super::{
+    GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
+};
 
 /// Learned policy, greedy fallback for stalled AGVs.
 pub struct LearnedWithFallback {
     learned: LearnedPolicy,
     greedy: GreedyGuidancePolicy,
     greedy_out: Vec<MacroAction>,
+    greedy_prefs: Vec<Preference>,
     after: u32,
 }
 
@@ -27,6 +30,7 @@ impl LearnedWithFallback {
             learned,
             greedy: GreedyGuidancePolicy::new(),
             greedy_out: vec![MacroAction::Stay; n],
+            greedy_prefs: vec![[0.0; super::ACTIONS]; n],
             after,
         }
     }
@@ -49,6 +53,24 @@ impl MacroPolicy for LearnedWithFallback {
         for (i, row) in batch.rows[..n].iter().enumerate() {
             if row.stall >= self.after {
                 out[i] = self.greedy_out[i];
+            }
+        }
+    }
+    fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
+        self.learned.rank(batch, out, prefs);
+        let n = batch.rows.len().min(self.greedy_out.len());
+        if !batch.rows[..n].iter().any(|r| r.stall >= self.after) {
+            return;
+        }
+        self.greedy.rank(
+            batch,
+            &mut self.greedy_out[..n],
+            &mut self.greedy_prefs[..n],
+        );
+        for (i, row) in batch.rows[..n].iter().enumerate() {
+            if row.stall >= self.after {
+                out[i] = self.greedy_out[i];
+                prefs[i] = self.greedy_prefs[i];
             }
         }
     }

@@ -5,7 +5,7 @@
 //! the best free neighbour, with a deterministic per-AGV jitter so two AGVs
 //! blocking each other do not mirror each other forever.
 
-use super::{MacroAction, MacroBatch, MacroPolicy};
+use super::{MacroAction, MacroBatch, MacroPolicy, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Greedy descent of the guidance field with patience.
@@ -60,6 +60,34 @@ impl MacroPolicy for GreedyGuidancePolicy {
     }
     fn needs_observations(&self) -> bool {
         false
+    }
+    /// Preference: minus the goal distance the action leads to (staying
+    /// keeps today's), ties broken along the longer remaining axis.
+    fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
+        self.decide(batch, out);
+        for (row, p) in batch.rows.iter().zip(prefs.iter_mut()) {
+            let axis = axis_preference(batch.map, row.pos, row.goal);
+            let here = batch.guidance.distance(row.goal, row.pos);
+            for a in MacroAction::ALL {
+                let d = match a.dir() {
+                    Some(d) => batch
+                        .map
+                        .free_neighbor(row.pos, d)
+                        .map_or(u32::MAX, |n| batch.guidance.distance(row.goal, n)),
+                    None => here,
+                };
+                p[a as usize] = if !row.valid[a as usize] || d == u32::MAX {
+                    f32::NEG_INFINITY
+                } else {
+                    // Below 0.5: it only breaks ties, towards the longer axis.
+                    let tie = a.dir().map_or(0.0, |d| {
+                        let along = (u32::MAX - axis(d)) as f32;
+                        0.5 * along / (along + 1.0)
+                    });
+                    -(d as f32) - 0.25 + tie
+                };
+            }
+        }
     }
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         for (row, a) in batch.rows.iter().zip(out.iter_mut()) {

@@ -3,8 +3,9 @@
 //!
 //! The decision core builds one [`MacroBatch`] per HR-step (buffers sized at
 //! start-up) and calls [`MacroPolicy::decide`] once, which answers one
-//! [`MacroAction`] per row. Implementations must not allocate in `decide` in
-//! the steady state.
+//! [`MacroAction`] per row, or [`MacroPolicy::rank`], which also says how much
+//! each action is preferred. Implementations must not allocate in `decide`
+//! or `rank` in the steady state.
 
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
@@ -59,6 +60,10 @@ impl MacroBatch<'_> {
     }
 }
 
+/// How much a policy prefers each action of one row (indexed like
+/// [`MacroAction`]): larger first; a masked action is `f32::NEG_INFINITY`.
+pub type Preference = [f32; ACTIONS];
+
 /// A macro routing policy shared by every AGV.
 pub trait MacroPolicy: Send {
     /// Name for reports ("learned", "greedy-guidance", ...).
@@ -68,6 +73,20 @@ pub trait MacroPolicy: Send {
     /// Fills `out[i]` with the direction for `batch.rows[i]`. A returned move
     /// whose mask entry is false is treated as `Stay` by the caller.
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]);
+    /// [`decide`](Self::decide), and the preference of every action of
+    /// each row in `prefs`, for the decision core to try in ranked order
+    /// (priority inheritance). The default ranks the decided action first
+    /// and every other unmasked action after it, alike.
+    fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
+        self.decide(batch, out);
+        for ((p, &a), row) in prefs.iter_mut().zip(out.iter()).zip(batch.rows) {
+            *p = std::array::from_fn(|k| match (k == a as usize, row.valid[k]) {
+                (_, false) => f32::NEG_INFINITY,
+                (true, true) => 1.0,
+                (false, true) => 0.0,
+            });
+        }
+    }
     /// Forget per-AGV memory (LSTM state) of `agv`, e.g. on a new task.
     fn reset_agent(&mut self, _agv: u32) {}
 }

@@ -16,7 +16,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 
-use super::{MacroBatch, MacroPolicy};
+use super::{MacroBatch, MacroPolicy, Preference};
 use crate::observe::OBS_LEN;
 use crate::policy::{ACTIONS, MacroAction};
 use fast::{BatchError, FastError, FastNet, FastWeights, StateTable, masked_argmax};
@@ -180,6 +180,20 @@ impl MacroPolicy for LearnedPolicy {
         }
         self.agvs = agvs;
         self.valid = valid;
+    }
+
+    /// Preference: the network's logits, masked actions at minus infinity.
+    fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
+        self.decide(batch, out);
+        let n = batch.rows.len().min(prefs.len());
+        let ran = n <= self.max_agents() && batch.obs.len() >= n * OBS_LEN;
+        for (i, (p, row)) in prefs[..n].iter_mut().zip(batch.rows).enumerate() {
+            *p = std::array::from_fn(|k| match (row.valid[k], ran) {
+                (false, _) => f32::NEG_INFINITY,
+                (true, true) => self.net.logits(i)[k],
+                (true, false) => 0.0,
+            });
+        }
     }
 
     fn reset_agent(&mut self, agv: u32) {

@@ -1,0 +1,175 @@
+//! Coordination of the AGVs at rest by priority inheritance with
+//! backtracking ([`crate::pibt`], Okumura et al., AIJ 2022): after the macro
+//! policy ranked the actions of the AGVs it was asked about, every AGV
+//! resting on a grid center under control takes part. In descending
+//! priority each tries its ranked grids, pushing resting AGVs out of its
+//! way; the pushed inherit its turn and move on, or the pusher backtracks.
+//!
+//! Priority: HR-steps since the AGV got its goal or last stood on it (zero
+//! there or without one), PIBT's clock, so that the longest-travelling AGV
+//! eventually goes first until it arrives, and one pushed off its goal
+//! ranks low and does not fight back; ties by a fixed per-AGV order. The
+//! paper's key (velocity, obstacle awareness, local flexibility) still
+//! orders the moving AGVs among themselves (exclusion zones, [`super::asy`]).
+//!
+//! A grid is closed to a resting AGV when an AGV that does not take part
+//! (moving, held, faulted) holds it, except the grid a mover is leaving
+//! behind it. Exclusion zones do not close grids to coordinated moves:
+//! measured on the shared MovingAI maps and the lifelong warehouse, letting
+//! zones cut them left rooms gridlocked and lost a quarter of the warehouse
+//! throughput, and the claims keep every such move safe regardless. The
+//! moves decided here become requests ([`super::requests`]) that the claims
+//! check, so a plan can delay an AGV but never make it collide.
+//!
+//! Cost: O(participants) candidate checks, each O(1) on flat arrays, plus
+//! sorting the participants by priority.
+
+use super::{AgvStatus, Controller};
+use crate::claims::ClaimTable;
+use crate::guidance::GuidanceFields;
+use crate::pibt::{Access, CANDIDATES, Ground};
+use crate::policy::{MacroAction, Preference};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::velocity_modes::DecisionPoint;
+use hr_model::view::AgvView;
+use shm_types::NONE_ID;
+
+impl Controller {
+    /// Whether AGV i takes part in this step's coordination: under control
+    /// and at rest on a grid center.
+    pub(super) fn participates(&self, i: usize) -> bool {
+        participant(&self.status, &self.views, i)
+    }
+
+    /// Decides the macro move of every participant.
+    pub(super) fn coordinate(&mut self, t: u64) {
+        self.inheritance.clear();
+        self.order.clear();
+        for i in 0..self.n {
+            if !self.participates(i) {
+                continue;
+            }
+            let Some(v) = self.views[i] else { continue };
+            self.inheritance.join(i as u32, v.rear);
+            let goal = self.goal[i];
+            if goal == NONE_ID || v.rear == goal {
+                self.goal_since[i] = t;
+            }
+            let elapsed = t - self.goal_since[i].min(t);
+            // A fixed order among equals (PIBT's random tie-break): a
+            // position-dependent one would let the top AGV change every step.
+            let tie = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            self.order.push((elapsed, tie, i as u32));
+        }
+        self.order.sort_unstable_by(|a, b| b.cmp(a));
+        let mut ground = Terrain {
+            map: &self.map,
+            claims: &self.claims,
+            views: &self.views,
+            status: &self.status,
+            goal: &self.goal,
+            guidance: &self.guidance,
+            prefs: &self.prefs,
+            row_of: &self.row_of,
+            step: t,
+        };
+        for k in 0..self.order.len() {
+            let agv = self.order[k].2;
+            self.inheritance.solve(agv, &mut ground);
+        }
+    }
+
+    /// The direction coordination chose for participant `i`, if it moves.
+    pub(super) fn coordinated_move(&self, i: usize) -> Option<Dir> {
+        let v = self.views[i]?;
+        let next = self.inheritance.next(i as u32)?;
+        Dir::ALL
+            .into_iter()
+            .find(|&d| self.map.neighbor(v.rear, d) == Some(next))
+    }
+}
+
+fn participant(status: &[AgvStatus], views: &[Option<AgvView>], i: usize) -> bool {
+    status[i] == AgvStatus::Active
+        && views[i].is_some_and(|v| v.motion.decision_point() == DecisionPoint::AtRest)
+}
+
+/// [`Ground`] over the controller's claims, guidance and rankings, borrowed
+/// for one step.
+struct Terrain<'a> {
+    map: &'a CoarseMap,
+    claims: &'a ClaimTable,
+    views: &'a [Option<AgvView>],
+    status: &'a [AgvStatus],
+    goal: &'a [GridId],
+    guidance: &'a GuidanceFields,
+    prefs: &'a [Preference],
+    row_of: &'a [u32],
+    step: u64,
+}
+
+impl Terrain<'_> {
+    /// Deterministic jitter that breaks ties between equal candidates
+    /// differently every HR-step (PIBT's random tie-break).
+    fn jitter(&self, agv: u32, g: GridId) -> u64 {
+        let mut z = (agv as u64) << 32 ^ (g as u64) ^ self.step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+}
+
+impl Ground for Terrain<'_> {
+    /// The policy's ranking for AGVs it was asked about; the others (no
+    /// goal, at it) rest unless pushed, then go by their goal distance.
+    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES] {
+        let i = agv as usize;
+        let mut out = [NONE_ID; CANDIDATES];
+        let Some(v) = self.views[i] else { return out };
+        let here = v.rear;
+        // (score, jitter, grid), larger first.
+        let mut scored = [(f32::NEG_INFINITY, 0u64, NONE_ID); CANDIDATES];
+        let row = self.row_of[i];
+        for a in MacroAction::ALL {
+            let g = match a.dir() {
+                Some(d) => match self.map.free_neighbor(here, d) {
+                    Some(n) => n,
+                    None => continue,
+                },
+                None => here,
+            };
+            let score = match (row, a) {
+                (NONE_ID, MacroAction::Stay) => f32::INFINITY,
+                (NONE_ID, _) => match self.goal[i] {
+                    NONE_ID => 0.0,
+                    goal => -(self.guidance.distance(goal, g) as f32),
+                },
+                (row, a) => self.prefs[row as usize][a as usize],
+            };
+            if score > f32::NEG_INFINITY {
+                scored[a as usize] = (score, self.jitter(agv, g), g);
+            }
+        }
+        scored.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+        for (o, s) in out.iter_mut().zip(scored) {
+            *o = s.2;
+        }
+        out
+    }
+
+    fn access(&self, agv: u32, g: GridId) -> Access {
+        if self.map.is_blocked(g) {
+            return Access::Closed;
+        }
+        let owner = self.claims.owner(g);
+        if owner == NONE_ID || owner == agv || participant(self.status, self.views, owner as usize)
+        {
+            return Access::Open;
+        }
+        // A mover's rear grid is free once it reaches its next center.
+        match self.views[owner as usize] {
+            Some(o) if o.motion.velocity > 0 && o.rear == g && o.span() > 0 => Access::Leaving,
+            _ => Access::Closed,
+        }
+    }
+}
