@@ -72,7 +72,7 @@
 mod format;
 mod writer;
 
-pub use format::{JournalEvent, JournalHeader};
+pub use format::{JournalEvent, JournalHeader, Reached};
 pub use writer::{FSYNC_EVERY, FSYNC_EVERY_EVENTS, JournalWriter, RING_CAPACITY, WriterStats};
 
 use crate::tasks::TaskSource;
@@ -234,28 +234,18 @@ fn apply(ev: JournalEvent, source: &mut dyn TaskSource) -> Result<(), String> {
             Ok(None) => Err(format!("task stream has no task left for AGV {agv}")),
             Err(e) => Err(e.to_string()),
         },
-        JournalEvent::PickedUp {
-            step,
-            agv,
-            task,
-            grid,
-        }
-        | JournalEvent::Completed {
-            step,
-            agv,
-            task,
-            grid,
-        } => {
-            let arrival = source.arrive(agv, grid, step);
-            if JournalEvent::of_arrival(arrival, agv, grid, step) == Some(ev) {
+        JournalEvent::PickedUp(r) | JournalEvent::Completed(r) => {
+            let arrival = source.arrive(r.agv, r.grid, r.step);
+            if JournalEvent::of_arrival(arrival, r.agv, r.grid, r.step) == Some(ev) {
                 return Ok(());
             }
             let what = match ev {
-                JournalEvent::PickedUp { .. } => "pick-up",
+                JournalEvent::PickedUp(_) => "pick-up",
                 _ => "completion",
             };
             Err(format!(
-                "AGV {agv} reaching grid {grid} is {arrival:?}, the journal says {what} of task {task}"
+                "AGV {} reaching grid {} is {arrival:?}, the journal says {what} of task {}",
+                r.agv, r.grid, r.task
             ))
         }
     }

@@ -14,7 +14,7 @@
 
 use crate::dispatch::{DispatchError, Dispatcher};
 use crate::fleet::FleetControl;
-use crate::journal::JournalEvent;
+use crate::journal::{JournalEvent, Reached};
 use crate::monitor::{Counts, SafetyMonitor};
 use crate::replay::{ReplayEvent, ReplaySink, event_kind};
 use crate::tasks::{TaskError, TaskSource};
@@ -274,7 +274,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         let (t, last_progress) = (self.t, &mut self.last_progress);
         let mut recorder = self.recorder.as_deref_mut();
         let changed = |ev: JournalEvent| match ev {
-            JournalEvent::Completed { agv, task, .. } => {
+            JournalEvent::Completed(Reached { agv, task, .. }) => {
                 *last_progress = t;
                 if let Some(rec) = recorder.as_deref_mut() {
                     rec.push_event(ReplayEvent {
@@ -285,7 +285,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
                     });
                 }
             }
-            JournalEvent::PickedUp { .. } => *last_progress = t,
+            JournalEvent::PickedUp(_) => *last_progress = t,
             JournalEvent::Issued { .. } => {}
         };
         let (states, tasks) = (&self.states, &mut *self.tasks);

@@ -6,7 +6,7 @@
 //! first: `cargo build --release --workspace --bins`.
 
 use agv_sim::checkpoint::Checkpoint;
-use agv_sim::journal::{self, JournalEvent};
+use agv_sim::journal::{self, JournalEvent, Reached};
 use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -105,12 +105,12 @@ fn audit(path: &Path, after: u64) -> (u64, u64, u64, u64) {
                     "line {line}: AGV {agv} got a second task"
                 );
             }
-            JournalEvent::PickedUp { agv, task, .. } => {
+            JournalEvent::PickedUp(Reached { agv, task, .. }) => {
                 assert_eq!(busy.get(&agv), Some(&task), "line {line}: pick-up");
             }
-            JournalEvent::Completed {
+            JournalEvent::Completed(Reached {
                 step, agv, task, ..
-            } => {
+            }) => {
                 assert_eq!(busy.remove(&agv), Some(task), "line {line}: completion");
                 assert!(
                     done.insert(task),
@@ -215,12 +215,12 @@ fn garbled_journal_is_refused_with_file_and_line() {
         sc.workload.source(),
     )
     .expect("journal created");
-    w.push(JournalEvent::Completed {
+    w.push(JournalEvent::Completed(Reached {
         step: 1,
         agv: 0,
         task: 0,
         grid: 0,
-    });
+    }));
     w.finish();
     let mut text = std::fs::read_to_string(&ledger).unwrap();
     text = text.replacen("C 1 0", "C 7 0", 1);

@@ -21,46 +21,39 @@ pub enum JournalEvent {
         /// The task.
         task: Task,
     },
-    /// `arrive(agv, grid, step)` returned `PickedUp(task)`.
-    PickedUp {
-        /// HR-step.
-        step: u64,
-        /// The AGV.
-        agv: u32,
-        /// Task id.
-        task: u32,
-        /// The pick-up grid.
-        grid: GridId,
-    },
-    /// `arrive(agv, grid, step)` returned `Completed(task)`.
-    Completed {
-        /// HR-step.
-        step: u64,
-        /// The AGV.
-        agv: u32,
-        /// Task id.
-        task: u32,
-        /// The goal grid.
-        grid: GridId,
-    },
+    /// `arrive(agv, grid, step)` returned `PickedUp(task)`; `grid` is the
+    /// pick-up grid.
+    PickedUp(Reached),
+    /// `arrive(agv, grid, step)` returned `Completed(task)`; `grid` is the
+    /// goal grid.
+    Completed(Reached),
+}
+
+/// The call `arrive(agv, grid, step)` that advanced task `task`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Reached {
+    /// HR-step.
+    pub step: u64,
+    /// The AGV.
+    pub agv: u32,
+    /// Task id.
+    pub task: u32,
+    /// The grid reached.
+    pub grid: GridId,
 }
 
 impl JournalEvent {
     /// The event for an arrival that changed the source, if any.
     pub fn of_arrival(arrival: Arrival, agv: u32, grid: GridId, step: u64) -> Option<JournalEvent> {
+        let reached = |t: Task| Reached {
+            step,
+            agv,
+            task: t.id,
+            grid,
+        };
         match arrival {
-            Arrival::PickedUp(t) => Some(JournalEvent::PickedUp {
-                step,
-                agv,
-                task: t.id,
-                grid,
-            }),
-            Arrival::Completed(t) => Some(JournalEvent::Completed {
-                step,
-                agv,
-                task: t.id,
-                grid,
-            }),
+            Arrival::PickedUp(t) => Some(JournalEvent::PickedUp(reached(t))),
+            Arrival::Completed(t) => Some(JournalEvent::Completed(reached(t))),
             Arrival::NotTarget | Arrival::Idle => None,
         }
     }
@@ -68,9 +61,8 @@ impl JournalEvent {
     /// HR-step of the call.
     pub fn step(&self) -> u64 {
         match *self {
-            JournalEvent::Issued { step, .. }
-            | JournalEvent::PickedUp { step, .. }
-            | JournalEvent::Completed { step, .. } => step,
+            JournalEvent::Issued { step, .. } => step,
+            JournalEvent::PickedUp(r) | JournalEvent::Completed(r) => r.step,
         }
     }
 
@@ -78,8 +70,8 @@ impl JournalEvent {
     fn kind(&self) -> char {
         match self {
             JournalEvent::Issued { .. } => 'I',
-            JournalEvent::PickedUp { .. } => 'P',
-            JournalEvent::Completed { .. } => 'C',
+            JournalEvent::PickedUp(_) => 'P',
+            JournalEvent::Completed(_) => 'C',
         }
     }
 
@@ -90,18 +82,9 @@ impl JournalEvent {
                 let pickup = task.pickup.map_or("-".to_string(), |p| p.to_string());
                 format!("{kind} {step} {agv} {} {pickup} {}", task.id, task.goal)
             }
-            JournalEvent::PickedUp {
-                step,
-                agv,
-                task,
-                grid,
+            JournalEvent::PickedUp(r) | JournalEvent::Completed(r) => {
+                format!("{kind} {} {} {} {}", r.step, r.agv, r.task, r.grid)
             }
-            | JournalEvent::Completed {
-                step,
-                agv,
-                task,
-                grid,
-            } => format!("{kind} {step} {agv} {task} {grid}"),
         }
     }
 
@@ -140,21 +123,16 @@ impl JournalEvent {
             }
             "P" | "C" => {
                 want(5)?;
-                let (task, grid) = (small(3, "task id")?, small(4, "grid")?);
+                let r = Reached {
+                    step,
+                    agv,
+                    task: small(3, "task id")?,
+                    grid: small(4, "grid")?,
+                };
                 Ok(if f[0] == "P" {
-                    JournalEvent::PickedUp {
-                        step,
-                        agv,
-                        task,
-                        grid,
-                    }
+                    JournalEvent::PickedUp(r)
                 } else {
-                    JournalEvent::Completed {
-                        step,
-                        agv,
-                        task,
-                        grid,
-                    }
+                    JournalEvent::Completed(r)
                 })
             }
             other => Err(format!("unknown event kind {other:?}")),

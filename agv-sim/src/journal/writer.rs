@@ -148,6 +148,7 @@ fn write_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::journal::Reached;
 
     #[test]
     fn full_ring_drops_that_event_and_every_later_one_and_counts_them() {
@@ -159,11 +160,13 @@ mod tests {
             dropped: Arc::new(AtomicU64::new(0)),
             thread: None,
         };
-        let ev = |step| JournalEvent::Completed {
-            step,
-            agv: 1,
-            task: 2,
-            grid: 3,
+        let ev = |step| {
+            JournalEvent::Completed(Reached {
+                step,
+                agv: 1,
+                task: 2,
+                grid: 3,
+            })
         };
         for step in 0..3 {
             w.push(ev(step));
