@@ -162,7 +162,7 @@ pub fn run_drive(a: &DriveArgs) -> Result<DriveReport, DriveError> {
         .create::<ipc::Service>()
         .map_err(|e| ws_err(&e))?;
     let _guard = ws
-        .attach_notification(&ports.commands_listener)
+        .attach_notification(&ports.commands.listener)
         .map_err(|e| ws_err(&e))?;
     let idle = Duration::from_secs_f64(a.idle_exit);
     drv.start(&ports)?;
@@ -170,7 +170,7 @@ pub fn run_drive(a: &DriveArgs) -> Result<DriveReport, DriveError> {
         let r = ws
             .wait_and_process_once_with_timeout(
                 |_| {
-                    let _ = ports.commands_listener.try_wait(|_| {});
+                    let _ = ports.commands.listener.try_wait(|_| {});
                     CallbackProgression::Continue
                 },
                 WAIT_SLICE,
@@ -330,7 +330,7 @@ impl<'a> Driver<'a> {
     fn apply_queued(&mut self, ports: &DriverPorts) -> Result<Option<DriveEnd>, DriveError> {
         let d = self.a.driver;
         loop {
-            let sample = match ports.commands.receive() {
+            let sample = match ports.commands.subscriber.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => return Ok(None),
                 Err(e) => {
@@ -454,10 +454,10 @@ impl<'a> Driver<'a> {
             self.report.dropped_states += 1;
             return Ok(());
         }
-        ports.send_states(self.out_step, &self.out)?;
+        ports.states.send(self.out_step, &self.out)?;
         self.report.published += 1;
         if self.link.roll(self.link.dup_states) {
-            ports.send_states(self.out_step, &self.out)?;
+            ports.states.send(self.out_step, &self.out)?;
             self.report.published += 1;
             self.report.duplicated_states += 1;
         }

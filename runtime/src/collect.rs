@@ -162,7 +162,7 @@ impl Collector {
         }
         let link = &ports.links[d as usize];
         loop {
-            let sample = match link.states.receive() {
+            let sample = match link.states.subscriber.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => return,
                 Err(_) => {
@@ -195,7 +195,7 @@ impl Collector {
     /// last control step published, still in `self.cmds`.
     fn resend(&self, link: &DriverLink, d: u32, t: u64, tel: &mut TelemetryTx) {
         let range = self.slots[d as usize].range.clone();
-        let sent = link.send_commands(t, &self.cmds[range]).is_ok();
+        let sent = link.commands.send(t, &self.cmds[range]).is_ok();
         tel.send(Event::Retransmit {
             step: t,
             driver: d,

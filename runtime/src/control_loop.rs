@@ -169,7 +169,7 @@ fn run_with(
     let mut guards = Vec::with_capacity(ports.links.len());
     for link in &ports.links {
         guards.push(
-            ws.attach_notification(&link.states_listener)
+            ws.attach_notification(&link.states.listener)
                 .map_err(ws_err)?,
         );
     }
@@ -187,7 +187,7 @@ fn run_with(
                         tick = true;
                     }
                     for link in &ports.links {
-                        let _ = link.states_listener.try_wait(|a| {
+                        let _ = link.states.listener.try_wait(|a| {
                             if a.id == dead_id {
                                 dead_event = true;
                             }
@@ -299,10 +299,11 @@ fn run_with(
         let stats = ctl.step(t, &fleet.states, &mut fleet.cmds)?;
         let control_ns = c0.elapsed().as_nanos() as u64;
         for (link, slot) in ports.links.iter().zip(&fleet.slots) {
-            link.publish_commands(t + 1, &fleet.cmds[slot.range.clone()])?;
+            link.commands
+                .publish(t + 1, &fleet.cmds[slot.range.clone()])?;
         }
         for link in &ports.links {
-            link.wake()?;
+            link.commands.wake()?;
         }
         let done = Instant::now();
         let latency_ns = done.duration_since(received).as_nanos() as u64;

@@ -33,7 +33,10 @@ pub use args::LinkArgs;
 pub use config::{LinkConfig, LinkConfigBuilder, LinkConfigError, ServiceLimits, iceoryx_config};
 pub use frames::{FrameFault, check_element, check_header};
 pub use node::{OpenError, open_node};
-pub use ports::{ControllerPorts, DriverLink, DriverPorts, ObserverPorts, SendFrameError};
+pub use ports::{
+    ControllerPorts, DriverLink, DriverPorts, FrameReceiver, FrameSender, ObserverPorts,
+    SendFrameError,
+};
 
 use std::ops::Range;
 

@@ -86,45 +86,62 @@ fn event(
         })
 }
 
-/// Sends one slice frame and raises the paired event.
-fn send_frame<T: Debug + ZeroCopySend + Copy + 'static>(
-    publisher: &Publisher<ipc::Service, [T], FrameHeader>,
-    notifier: &Notifier<ipc::Service>,
+/// The sending end of one direction of a driver's link: slice frames and
+/// the notifier of the paired event service, which wakes the receiver.
+pub struct FrameSender<T: Debug + ZeroCopySend + Copy + 'static> {
     driver: u32,
-    step: u64,
-    items: &[T],
-) -> Result<(), SendFrameError> {
-    publish_frame(publisher, driver, step, items)?;
-    notifier
-        .notify()
-        .map_err(|_| SendFrameError::Notify { driver })?;
-    Ok(())
+    publisher: Publisher<ipc::Service, [T], FrameHeader>,
+    notifier: Notifier<ipc::Service>,
 }
 
-/// Sends one slice frame without raising the event.
-fn publish_frame<T: Debug + ZeroCopySend + Copy + 'static>(
-    publisher: &Publisher<ipc::Service, [T], FrameHeader>,
-    driver: u32,
-    step: u64,
-    items: &[T],
-) -> Result<(), SendFrameError> {
-    let mut sample =
-        publisher
-            .loan_slice_uninit(items.len())
-            .map_err(|_| SendFrameError::Loan {
-                driver,
-                len: items.len(),
-            })?;
-    *sample.user_header_mut() = FrameHeader {
-        protocol_version: PROTOCOL_VERSION,
-        driver_id: driver,
-        step,
-        count: items.len() as u32,
-        reserved: 0,
-    };
-    let sample = sample.write_from_slice(items);
-    sample.send().map_err(|_| SendFrameError::Send { driver })?;
-    Ok(())
+impl<T: Debug + ZeroCopySend + Copy + 'static> FrameSender<T> {
+    /// Publishes the frame of HR-step `step` and wakes the receiver.
+    pub fn send(&self, step: u64, items: &[T]) -> Result<(), SendFrameError> {
+        self.publish(step, items)?;
+        self.wake()
+    }
+
+    /// Publishes the frame of `step` without waking the receiver: the
+    /// controller publishes every driver's frame first and then wakes each,
+    /// so that woken drivers do not preempt it halfway through publishing.
+    pub fn publish(&self, step: u64, items: &[T]) -> Result<(), SendFrameError> {
+        let driver = self.driver;
+        let mut sample =
+            self.publisher
+                .loan_slice_uninit(items.len())
+                .map_err(|_| SendFrameError::Loan {
+                    driver,
+                    len: items.len(),
+                })?;
+        *sample.user_header_mut() = FrameHeader {
+            protocol_version: PROTOCOL_VERSION,
+            driver_id: driver,
+            step,
+            count: items.len() as u32,
+            reserved: 0,
+        };
+        let sample = sample.write_from_slice(items);
+        sample.send().map_err(|_| SendFrameError::Send { driver })?;
+        Ok(())
+    }
+
+    /// Raises the paired event.
+    pub fn wake(&self) -> Result<(), SendFrameError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|_| SendFrameError::Notify {
+                driver: self.driver,
+            })
+    }
+}
+
+/// The receiving end of one direction of a driver's link.
+pub struct FrameReceiver<T: Debug + ZeroCopySend + 'static> {
+    /// Slice frames.
+    pub subscriber: Subscriber<ipc::Service, [T], FrameHeader>,
+    /// Raised by the sender after each frame (attach it to a WaitSet).
+    pub listener: Listener<ipc::Service>,
 }
 
 /// The controller's ports towards one driver.
@@ -132,91 +149,80 @@ pub struct DriverLink {
     /// Driver id.
     pub driver: u32,
     /// State frames from the driver.
-    pub states: Subscriber<ipc::Service, [AgvState], FrameHeader>,
-    /// Wakes the controller when the driver sent.
-    pub states_listener: Listener<ipc::Service>,
+    pub states: FrameReceiver<AgvState>,
     /// Command frames to the driver.
-    pub commands: Publisher<ipc::Service, [AgvCommand], FrameHeader>,
-    /// Wakes the driver.
-    pub commands_notifier: Notifier<ipc::Service>,
+    pub commands: FrameSender<AgvCommand>,
 }
 
 impl DriverLink {
-    /// Publishes the commands for HR-step `step` (one per AGV of the driver).
-    pub fn send_commands(&self, step: u64, cmds: &[AgvCommand]) -> Result<(), SendFrameError> {
-        send_frame(
-            &self.commands,
-            &self.commands_notifier,
-            self.driver,
-            step,
-            cmds,
-        )
-    }
-    /// Publishes the commands for `step` without waking the driver: the
-    /// loop publishes every driver's frame first and then calls
-    /// [`DriverLink::wake`] on each, so that woken drivers do not preempt
-    /// the controller halfway through publishing.
-    pub fn publish_commands(&self, step: u64, cmds: &[AgvCommand]) -> Result<(), SendFrameError> {
-        publish_frame(&self.commands, self.driver, step, cmds)
-    }
-    /// Raises the driver's command event.
-    pub fn wake(&self) -> Result<(), SendFrameError> {
-        self.commands_notifier
-            .notify()
-            .map(|_| ())
-            .map_err(|_| SendFrameError::Notify {
-                driver: self.driver,
-            })
-    }
     /// Sends the end-of-run frame.
     pub fn send_end(&self) -> Result<(), SendFrameError> {
-        send_frame(
-            &self.commands,
-            &self.commands_notifier,
-            self.driver,
-            END_OF_RUN,
-            &[],
-        )
+        self.commands.send(END_OF_RUN, &[])
     }
 }
 
-/// Driver `d`'s four services, opened alike by both ends of the link.
-struct DriverServices {
-    len: usize,
-    states_name: String,
-    commands_name: String,
-    states: PubSubFactory<ipc::Service, [AgvState], FrameHeader>,
-    states_event: EventFactory<ipc::Service>,
-    commands: PubSubFactory<ipc::Service, [AgvCommand], FrameHeader>,
-    commands_event: EventFactory<ipc::Service>,
+/// One direction's services of a driver: slice frames plus the paired event
+/// service of the same name, opened alike by both ends of the link.
+struct Direction<T: Debug + ZeroCopySend + Copy + 'static> {
+    name: String,
+    frames: PubSubFactory<ipc::Service, [T], FrameHeader>,
+    event: EventFactory<ipc::Service>,
 }
 
-impl DriverServices {
-    fn open(node: &Node<ipc::Service>, cfg: &LinkConfig, d: u32) -> Result<Self, OpenError> {
-        let states_name = service_names::states(&cfg.prefix, d);
-        let commands_name = service_names::commands(&cfg.prefix, d);
-        Ok(DriverServices {
-            len: cfg.range(d).len(),
-            states: pubsub(node, &states_name, &cfg.limits)?,
-            states_event: event(node, &states_name, &cfg.limits)?,
-            commands: pubsub(node, &commands_name, &cfg.limits)?,
-            commands_event: event(node, &commands_name, &cfg.limits)?,
-            states_name,
-            commands_name,
+impl<T: Debug + ZeroCopySend + Copy + 'static> Direction<T> {
+    fn open(node: &Node<ipc::Service>, name: String, cfg: &LinkConfig) -> Result<Self, OpenError> {
+        Ok(Direction {
+            frames: pubsub(node, &name, &cfg.limits)?,
+            event: event(node, &name, &cfg.limits)?,
+            name,
+        })
+    }
+
+    /// The sending end of driver `driver`, frames of up to `len` elements.
+    fn sender(&self, driver: u32, len: usize) -> Result<FrameSender<T>, OpenError> {
+        Ok(FrameSender {
+            driver,
+            publisher: self
+                .frames
+                .publisher_builder()
+                .initial_max_slice_len(len.max(1))
+                .create()
+                .map_err(|e| port_err("publisher", &self.name, e))?,
+            notifier: self
+                .event
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("notifier", &self.name, e))?,
+        })
+    }
+
+    fn receiver(&self) -> Result<FrameReceiver<T>, OpenError> {
+        Ok(FrameReceiver {
+            subscriber: subscriber(&self.frames, &self.name)?,
+            listener: self
+                .event
+                .listener_builder()
+                .create()
+                .map_err(|e| port_err("listener", &self.name, e))?,
         })
     }
 }
 
-/// A slice publisher sized for `len` elements.
-fn publisher<T: Debug + ZeroCopySend + 'static>(
-    svc: &PubSubFactory<ipc::Service, [T], FrameHeader>,
-    name: &str,
+/// Driver `d`'s services: its AGVs' states and commands.
+struct DriverServices {
     len: usize,
-) -> Result<Publisher<ipc::Service, [T], FrameHeader>, OpenError> {
-    svc.publisher_builder()
-        .initial_max_slice_len(len.max(1))
-        .create()
-        .map_err(|e| port_err("publisher", name, e))
+    states: Direction<AgvState>,
+    commands: Direction<AgvCommand>,
+}
+
+impl DriverServices {
+    fn open(node: &Node<ipc::Service>, cfg: &LinkConfig, d: u32) -> Result<Self, OpenError> {
+        Ok(DriverServices {
+            len: cfg.range(d).len(),
+            states: Direction::open(node, service_names::states(&cfg.prefix, d), cfg)?,
+            commands: Direction::open(node, service_names::commands(&cfg.prefix, d), cfg)?,
+        })
+    }
 }
 
 fn subscriber<T: Debug + ZeroCopySend + 'static>(
@@ -226,24 +232,6 @@ fn subscriber<T: Debug + ZeroCopySend + 'static>(
     svc.subscriber_builder()
         .create()
         .map_err(|e| port_err("subscriber", name, e))
-}
-
-fn notifier(
-    ev: &EventFactory<ipc::Service>,
-    name: &str,
-) -> Result<Notifier<ipc::Service>, OpenError> {
-    ev.notifier_builder()
-        .create()
-        .map_err(|e| port_err("notifier", name, e))
-}
-
-fn listener(
-    ev: &EventFactory<ipc::Service>,
-    name: &str,
-) -> Result<Listener<ipc::Service>, OpenError> {
-    ev.listener_builder()
-        .create()
-        .map_err(|e| port_err("listener", name, e))
 }
 
 /// All ports of the controller process.
@@ -265,10 +253,8 @@ impl ControllerPorts {
             let s = DriverServices::open(&node, cfg, d)?;
             links.push(DriverLink {
                 driver: d,
-                states: subscriber(&s.states, &s.states_name)?,
-                states_listener: listener(&s.states_event, &s.states_name)?,
-                commands: publisher(&s.commands, &s.commands_name, s.len)?,
-                commands_notifier: notifier(&s.commands_event, &s.commands_name)?,
+                states: s.states.receiver()?,
+                commands: s.commands.sender(d, s.len)?,
             });
         }
         let operator = super::operator::OperatorPorts::open(&node, &cfg.prefix)?;
@@ -286,14 +272,10 @@ pub struct DriverPorts {
     pub node: Node<ipc::Service>,
     /// Driver id.
     pub driver: u32,
-    /// State frames to the controller.
-    pub states: Publisher<ipc::Service, [AgvState], FrameHeader>,
-    /// Wakes the controller.
-    pub states_notifier: Notifier<ipc::Service>,
+    /// State frames to the controller (all of this driver's AGVs).
+    pub states: FrameSender<AgvState>,
     /// Command frames from the controller.
-    pub commands: Subscriber<ipc::Service, [AgvCommand], FrameHeader>,
-    /// Wakes the driver.
-    pub commands_listener: Listener<ipc::Service>,
+    pub commands: FrameReceiver<AgvCommand>,
 }
 
 impl DriverPorts {
@@ -302,24 +284,11 @@ impl DriverPorts {
         let node = open_node(cfg, &driver_node_name(d))?;
         let s = DriverServices::open(&node, cfg, d)?;
         Ok(DriverPorts {
-            states: publisher(&s.states, &s.states_name, s.len)?,
-            states_notifier: notifier(&s.states_event, &s.states_name)?,
-            commands: subscriber(&s.commands, &s.commands_name)?,
-            commands_listener: listener(&s.commands_event, &s.commands_name)?,
+            states: s.states.sender(d, s.len)?,
+            commands: s.commands.receiver()?,
             node,
             driver: d,
         })
-    }
-
-    /// Publishes the states of HR-step `step` (all of this driver's AGVs).
-    pub fn send_states(&self, step: u64, states: &[AgvState]) -> Result<(), SendFrameError> {
-        send_frame(
-            &self.states,
-            &self.states_notifier,
-            self.driver,
-            step,
-            states,
-        )
     }
 }
 
