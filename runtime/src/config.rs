@@ -70,6 +70,20 @@ impl RuntimeConfig {
     }
 }
 
+/// Setters that store their value in the configuration as given (checked
+/// in `build`).
+macro_rules! stored {
+    ($($(#[doc = $doc:literal])* $field:ident: $ty:ty,)*) => {
+        $(
+            $(#[doc = $doc])*
+            pub fn $field(mut self, v: $ty) -> Self {
+                self.config.$field = v;
+                self
+            }
+        )*
+    };
+}
+
 /// Builder of [`RuntimeConfig`].
 #[derive(Debug, Clone)]
 pub struct RuntimeConfigBuilder {
@@ -89,44 +103,25 @@ impl RuntimeConfigBuilder {
         self.config.deadline = c.period();
         self
     }
-    /// HR-steps to run.
-    pub fn max_steps(mut self, n: u64) -> Self {
-        self.config.max_steps = n;
-        self
-    }
-    /// Wait for the first frame of every driver.
-    pub fn startup_timeout(mut self, d: Duration) -> Self {
-        self.config.startup_timeout = d;
-        self
-    }
-    /// Silence after which a driver is lost.
-    pub fn driver_timeout(mut self, d: Duration) -> Self {
-        self.config.driver_timeout = d;
-        self
-    }
-    /// Dead-node scan period.
-    pub fn liveness_period(mut self, d: Duration) -> Self {
-        self.config.liveness_period = d;
-        self
-    }
-    /// End the run after this long without any live driver.
-    pub fn all_lost_timeout(mut self, d: Duration) -> Self {
-        self.config.all_lost_timeout = d;
-        self
-    }
-    /// Latency deadline (default: the clock's period).
-    pub fn deadline(mut self, d: Duration) -> Self {
-        self.config.deadline = d;
-        self
+    stored! {
+        /// HR-steps to run.
+        max_steps: u64,
+        /// Wait for the first frame of every driver.
+        startup_timeout: Duration,
+        /// Silence after which a driver is lost.
+        driver_timeout: Duration,
+        /// Dead-node scan period.
+        liveness_period: Duration,
+        /// End the run after this long without any live driver.
+        all_lost_timeout: Duration,
+        /// Latency deadline (default: the clock's period).
+        deadline: Duration,
+        /// Print events as they happen.
+        log_events: bool,
     }
     /// Telemetry ring capacity.
     pub fn telemetry_capacity(mut self, n: usize) -> Self {
         self.config.telemetry_capacity = n.max(16);
-        self
-    }
-    /// Print events as they happen.
-    pub fn log_events(mut self, on: bool) -> Self {
-        self.config.log_events = on;
         self
     }
     /// Checks and returns the configuration.
@@ -154,20 +149,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn builder_checks_fleet_and_prefix() {
+    fn builder_passes_link_errors_on_and_checks_timings() {
         assert!(RuntimeConfig::builder(10, 2).prefix("t_1").build().is_ok());
-        assert_eq!(
-            RuntimeConfig::builder(0, 1).build(),
-            Err(RuntimeConfigError::Link(LinkConfigError::NoAgents))
-        );
-        assert!(matches!(
-            RuntimeConfig::builder(2, 3).build(),
-            Err(RuntimeConfigError::Link(LinkConfigError::Drivers { .. }))
-        ));
-        assert!(matches!(
-            RuntimeConfig::builder(2, 1).prefix("a/b").build(),
-            Err(RuntimeConfigError::Link(LinkConfigError::Prefix(_)))
-        ));
+        let too_many = LinkConfigError::Drivers {
+            drivers: 3,
+            agents: 2,
+        };
+        let bad_links = [
+            (0, 1, "t_1", LinkConfigError::NoAgents),
+            (2, 3, "t_1", too_many),
+            (2, 1, "a/b", LinkConfigError::Prefix("a/b".into())),
+        ];
+        for (agents, drivers, prefix, e) in bad_links {
+            assert_eq!(
+                RuntimeConfig::builder(agents, drivers)
+                    .prefix(prefix)
+                    .build(),
+                Err(RuntimeConfigError::Link(e))
+            );
+        }
         assert!(matches!(
             RuntimeConfig::builder(2, 1)
                 .driver_timeout(Duration::ZERO)
