@@ -27,9 +27,22 @@ pub struct Progress {
     pub best: f64,
 }
 
-/// File names inside the output directory.
+/// The files of a run, all inside its output directory.
 pub struct Paths {
-    dir: PathBuf,
+    /// The output directory.
+    pub dir: PathBuf,
+    /// Latest network.
+    pub model: PathBuf,
+    /// Latest optimiser state.
+    pub optim: PathBuf,
+    /// Progress file.
+    pub progress: PathBuf,
+    /// Best-scoring network.
+    pub best: PathBuf,
+    /// Scores of the best network.
+    pub best_report: PathBuf,
+    /// Training log.
+    pub log: PathBuf,
 }
 
 impl Paths {
@@ -37,31 +50,13 @@ impl Paths {
     pub fn new(dir: &Path) -> Paths {
         Paths {
             dir: dir.to_path_buf(),
+            model: dir.join("model.bpk"),
+            optim: dir.join("optim.bpk"),
+            progress: dir.join("progress.txt"),
+            best: dir.join("best.bpk"),
+            best_report: dir.join("best.txt"),
+            log: dir.join("train.log"),
         }
-    }
-    /// Latest network.
-    pub fn model(&self) -> PathBuf {
-        self.dir.join("model.bpk")
-    }
-    /// Latest optimiser state.
-    pub fn optim(&self) -> PathBuf {
-        self.dir.join("optim.bpk")
-    }
-    /// Progress file.
-    pub fn progress(&self) -> PathBuf {
-        self.dir.join("progress.txt")
-    }
-    /// Best-scoring network.
-    pub fn best(&self) -> PathBuf {
-        self.dir.join("best.bpk")
-    }
-    /// Scores of the best network.
-    pub fn best_report(&self) -> PathBuf {
-        self.dir.join("best.txt")
-    }
-    /// Training log.
-    pub fn log(&self) -> PathBuf {
-        self.dir.join("train.log")
     }
 }
 
@@ -77,15 +72,13 @@ pub fn save(
     p: &Progress,
 ) -> Result<(), TrainError> {
     fs::create_dir_all(&paths.dir).map_err(|e| io(&paths.dir, e))?;
-    save_net(model, &paths.model())?;
-    optim
-        .save(paths.optim())
-        .map_err(|e| io(&paths.optim(), e))?;
+    save_net(model, &paths.model)?;
+    optim.save(&paths.optim).map_err(|e| io(&paths.optim, e))?;
     let text = format!(
         "stage={}\nstage_updates={}\nupdates={}\nseconds={}\nbest={}\n",
         p.stage, p.stage_updates, p.updates, p.seconds, p.best
     );
-    fs::write(paths.progress(), text).map_err(|e| io(&paths.progress(), e))
+    fs::write(&paths.progress, text).map_err(|e| io(&paths.progress, e))
 }
 
 /// Writes the inference copy of `model` to `path` (burnpack).
@@ -101,12 +94,10 @@ pub fn load(
 ) -> Result<(PolicyNet, ModuleOptimizer, Progress), TrainError> {
     let model = PolicyConfig::new()
         .init(dev)
-        .try_load_file(paths.model())
-        .map_err(|e| io(&paths.model(), e))?;
-    let optim = optim
-        .load(paths.optim())
-        .map_err(|e| io(&paths.optim(), e))?;
-    let text = fs::read_to_string(paths.progress()).map_err(|e| io(&paths.progress(), e))?;
+        .try_load_file(&paths.model)
+        .map_err(|e| io(&paths.model, e))?;
+    let optim = optim.load(&paths.optim).map_err(|e| io(&paths.optim, e))?;
+    let text = fs::read_to_string(&paths.progress).map_err(|e| io(&paths.progress, e))?;
     Ok((model, optim, parse_progress(&text)?))
 }
 

@@ -224,49 +224,59 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    #[test]
-    fn expert_follows_shortest_paths_on_free_maps() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let spec = WorldSpec {
-            size: 20,
-            density: 0.2,
-            agv_density: 0.0,
-            goal_reward: 5.0,
-        };
-        for _ in 0..20 {
-            let mut env = TrainEnv::new(&spec, &mut rng).unwrap();
-            let mut obs = vec![0.0; controller::observe::OBS_LEN];
-            while !env.ep.reached() {
-                let valid = env.ep.observe(&mut obs);
-                let opt = env.expert(&valid);
-                let a = opt.iter().position(|&o| o).unwrap();
-                assert_ne!(a, MacroAction::Stay as usize);
-                env.step(MacroAction::from_index(a));
-            }
-            assert_eq!(env.ep.steps, env.ep.shortest);
-        }
-    }
-
-    #[test]
-    fn expert_routes_around_other_agvs() {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let spec = WorldSpec {
-            size: 30,
-            density: 0.1,
-            agv_density: 0.05,
-            goal_reward: 5.0,
-        };
+    /// Follows the expert through 20 episodes on worlds of `spec` (seeded
+    /// `seed`), up to each episode's step limit; `each` sees every chosen
+    /// action and its step, `end` every finished episode.
+    fn follow_expert(
+        seed: u64,
+        spec: WorldSpec,
+        mut each: impl FnMut(MacroAction, &Step),
+        end: impl Fn(&TrainEnv),
+    ) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for _ in 0..20 {
             let mut env = TrainEnv::new(&spec, &mut rng).unwrap();
             let mut obs = vec![0.0; controller::observe::OBS_LEN];
             while !env.ep.reached() && env.ep.steps < env.limit {
                 let valid = env.ep.observe(&mut obs);
                 let opt = env.expert(&valid);
-                let a = opt.iter().position(|&o| o).unwrap();
-                let s = env.step(MacroAction::from_index(a));
-                assert_ne!(s.reward, REWARD_COLLISION);
+                let a = MacroAction::from_index(opt.iter().position(|&o| o).unwrap());
+                let s = env.step(a);
+                each(a, &s);
             }
-            assert!(env.ep.reached());
+            end(&env);
         }
+    }
+
+    #[test]
+    fn expert_follows_shortest_paths_on_free_maps() {
+        let spec = WorldSpec {
+            size: 20,
+            density: 0.2,
+            agv_density: 0.0,
+            goal_reward: 5.0,
+        };
+        follow_expert(
+            3,
+            spec,
+            |a, _| assert_ne!(a, MacroAction::Stay),
+            |env| assert_eq!(env.ep.steps, env.ep.shortest),
+        );
+    }
+
+    #[test]
+    fn expert_routes_around_other_agvs() {
+        let spec = WorldSpec {
+            size: 30,
+            density: 0.1,
+            agv_density: 0.05,
+            goal_reward: 5.0,
+        };
+        follow_expert(
+            4,
+            spec,
+            |_, s| assert_ne!(s.reward, REWARD_COLLISION),
+            |env| assert!(env.ep.reached()),
+        );
     }
 }

@@ -267,8 +267,8 @@ impl Run {
         let log = OpenOptions::new()
             .create(true)
             .append(true)
-            .open(paths.log())
-            .map_err(|e| TrainError::Io(format!("{}: {e}", paths.log().display())))?;
+            .open(&paths.log)
+            .map_err(|e| TrainError::Io(format!("{}: {e}", paths.log.display())))?;
         let bar = ProgressBar::new((cfg.minutes * 60.0) as u64);
         bar.set_style(
             ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len}s {msg}")
@@ -436,7 +436,7 @@ impl Run {
         let w = self.stage().world;
         let r = self.sr1(w.size, w.density, self.cfg.eval_episodes)?;
         let s = score(&r);
-        let better = !self.paths.best().exists() || s > self.progress.best;
+        let better = !self.paths.best.exists() || s > self.progress.best;
         self.say(&format!(
             "eval at update {}: SR1 {:.4} ({} / {}) steps {:.2} shortest {:.2} ratio {:.4} score {:.4}{}",
             self.progress.updates,
@@ -462,7 +462,7 @@ impl Run {
         let Some(net) = self.learner.inference_net() else {
             return Ok(());
         };
-        checkpoint::save_net(&net, &self.paths.best())?;
+        checkpoint::save_net(&net, &self.paths.best)?;
         let text = format!(
             "updates={}\nseconds={:.0}\nsize={}\ndensity={}\nepisodes={}\nsuccess_rate={}\nmean_steps={}\nmean_shortest={}\nsteps_ratio={}\n",
             self.progress.updates,
@@ -475,8 +475,8 @@ impl Run {
             r.mean_shortest,
             r.steps_ratio
         );
-        std::fs::write(self.paths.best_report(), text)
-            .map_err(|e| TrainError::Io(format!("{}: {e}", self.paths.best_report().display())))
+        std::fs::write(&self.paths.best_report, text)
+            .map_err(|e| TrainError::Io(format!("{}: {e}", self.paths.best_report.display())))
     }
 
     fn save(&mut self) -> Result<(), TrainError> {
@@ -493,12 +493,12 @@ impl Run {
         }
         self.bar.finish_and_clear();
         if let Some(ship) = &self.cfg.ship {
-            let src = if self.paths.best().exists() {
-                self.paths.best()
+            let src = if self.paths.best.exists() {
+                &self.paths.best
             } else {
-                self.paths.model()
+                &self.paths.model
             };
-            std::fs::copy(&src, ship).map_err(|e| {
+            std::fs::copy(src, ship).map_err(|e| {
                 TrainError::Io(format!("{} -> {}: {e}", src.display(), ship.display()))
             })?;
             let line = format!("shipped {} to {}", src.display(), ship.display());
