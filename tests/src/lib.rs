@@ -247,12 +247,21 @@ impl<'a> Run<'a> {
         args
     }
 
-    /// `agv-sim control` with the run's options and `extra`; its stdout.
-    pub fn control(&self, extra: &[&str]) -> (Proc, Lines) {
-        let args = self.with(&["control"], extra);
-        let mut p = Proc::start("controller", &bin("agv-sim"), &args, true);
+    /// Starts `program args` as `name` with its stdout read.
+    fn piped(name: &str, program: &str, args: &[String]) -> (Proc, Lines) {
+        let mut p = Proc::start(name, &bin(program), args, true);
         let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
         (p, lines)
+    }
+
+    /// `agv-sim control` with the run's options and `extra`; its stdout.
+    pub fn control(&self, extra: &[&str]) -> (Proc, Lines) {
+        Run::piped("controller", "agv-sim", &self.with(&["control"], extra))
+    }
+
+    /// `agv-sim demo` with the run's options and `extra`; its stdout.
+    pub fn demo(&self, extra: &[&str]) -> (Proc, Lines) {
+        Run::piped("demo", "agv-sim", &self.with(&["demo"], extra))
     }
 
     /// `agv-driver --driver d` with the run's options and `extra`.
@@ -280,8 +289,6 @@ impl<'a> Run<'a> {
     /// The same driver with its stdout read (for `--json` summaries).
     pub fn driver_lines(&self, d: u32, extra: &[&str]) -> (Proc, Lines) {
         let args = self.with(&["--driver", &d.to_string()], extra);
-        let mut p = Proc::start(&format!("driver {d}"), &bin("agv-driver"), &args, true);
-        let lines = Lines::new(p.child.stdout.take().expect("piped stdout"));
-        (p, lines)
+        Run::piped(&format!("driver {d}"), "agv-driver", &args)
     }
 }

@@ -60,9 +60,9 @@ fn run(tag: &str, ctl_extra: &[&str], per_driver: [&[&str]; 2]) -> (Value, Vec<V
     (r, summaries)
 }
 
-/// Nobody collided or broke physics, the run ended normally with every
-/// driver live, and the fleet got its work done.
-fn assert_safe_and_done(r: &Value) {
+/// Nobody collided or broke physics in any monitored HR-step, and every
+/// driver was live at the end.
+fn assert_safe(r: &Value) {
     assert_eq!(u(r, "collisions"), 0, "{r}");
     assert_eq!(u(r, "obstacle_hits") + u(r, "off_map"), 0, "{r}");
     assert_eq!(u(r, "kinematic_violations"), 0, "{r}");
@@ -71,9 +71,14 @@ fn assert_safe_and_done(r: &Value) {
         u(r, "steps"),
         "every HR-step monitored: {r}"
     );
+    assert_eq!(r["lost_at_end"], serde_json::json!([]), "{r}");
+}
+
+/// Safe, and the fleet got its work done.
+fn assert_safe_and_done(r: &Value) {
+    assert_safe(r);
     assert_eq!(r["end"], "Hook", "every AGV arrived (one-shot): {r}");
     assert_eq!(u(r, "arrived"), AGENTS as u64, "{r}");
-    assert_eq!(r["lost_at_end"], serde_json::json!([]), "{r}");
 }
 
 /// The fault-free run the lost-sample runs are compared with (once per
@@ -119,11 +124,7 @@ fn halting_and_delayed_vehicles_at_the_drivers_stay_collision_free() {
 fn late_vehicles_at_the_drivers_stay_collision_free_with_command_latency() {
     let f: &[&str] = &["--faults", "30%", "--late", "2"];
     let (r, drivers) = run("late", &["--command-latency", "2"], [f, f]);
-    assert_eq!(u(&r, "collisions"), 0, "{r}");
-    assert_eq!(u(&r, "obstacle_hits") + u(&r, "off_map"), 0, "{r}");
-    assert_eq!(u(&r, "kinematic_violations"), 0, "{r}");
-    assert_eq!(u(&r, "monitored_steps") + 1, u(&r, "steps"), "{r}");
-    assert_eq!(r["lost_at_end"], serde_json::json!([]), "{r}");
+    assert_safe(&r);
     assert!(
         u(&r, "arrived") >= AGENTS as u64 / 2,
         "the fleet kept moving: {r}"
@@ -134,13 +135,23 @@ fn late_vehicles_at_the_drivers_stay_collision_free_with_command_latency() {
     }
 }
 
+/// A run with the lost-sample fault `f` at both drivers, checked to be safe
+/// and done, to have had the fault (`counter`, summed over the drivers, is
+/// above 0), to have lost no driver and to be the baseline's run. Returns
+/// the controller report, the driver summaries and that sum.
+fn lost_sample_run(tag: &str, f: &[&str], counter: &str) -> (Value, Vec<Value>, u64) {
+    let (r, drivers) = run(tag, &[], [f, f]);
+    assert_safe_and_done(&r);
+    let n = sum(&drivers, counter);
+    assert!(n > 0, "the fault happened ({counter}): {drivers:?}");
+    assert_eq!(u(&r, "drivers_lost"), 0, "a lost sample costs latency: {r}");
+    assert_same_run_as_baseline(&r, &drivers);
+    (r, drivers, n)
+}
+
 #[test]
 fn dropped_state_frames_are_recovered_by_the_heartbeat() {
-    let f: &[&str] = &["--drop-states", "0.03"];
-    let (r, drivers) = run("dropst", &[], [f, f]);
-    assert_safe_and_done(&r);
-    let dropped = sum(&drivers, "dropped_states");
-    assert!(dropped > 0, "state frames were dropped: {drivers:?}");
+    let (r, drivers, _) = lost_sample_run("dropst", &["--drop-states", "0.03"], "dropped_states");
     for d in &drivers {
         assert!(
             u(d, "heartbeats") >= u(d, "dropped_states"),
@@ -148,33 +159,22 @@ fn dropped_state_frames_are_recovered_by_the_heartbeat() {
         );
     }
     assert_eq!(u(&r, "frame_faults"), 0, "{r}");
-    assert_eq!(u(&r, "drivers_lost"), 0, "a lost sample costs latency: {r}");
-    assert_same_run_as_baseline(&r, &drivers);
 }
 
 #[test]
 fn duplicated_state_frames_are_ignored() {
-    let f: &[&str] = &["--dup-states", "0.3"];
-    let (r, drivers) = run("dupst", &[], [f, f]);
-    assert_safe_and_done(&r);
-    let dups = sum(&drivers, "duplicated_states");
-    assert!(dups > 0, "state frames were duplicated: {drivers:?}");
+    let (r, _, dups) = lost_sample_run("dupst", &["--dup-states", "0.3"], "duplicated_states");
     assert!(
         u(&r, "repeated_frames") >= dups,
         "the controller saw and ignored every duplicate: {r}"
     );
     assert_eq!(u(&r, "frame_faults") + u(&r, "state_faults"), 0, "{r}");
-    assert_eq!(u(&r, "drivers_lost"), 0, "{r}");
-    assert_same_run_as_baseline(&r, &drivers);
 }
 
 #[test]
 fn dropped_command_frames_are_retransmitted() {
-    let f: &[&str] = &["--drop-commands", "0.03"];
-    let (r, drivers) = run("dropcmd", &[], [f, f]);
-    assert_safe_and_done(&r);
-    let dropped = sum(&drivers, "dropped_commands");
-    assert!(dropped > 0, "command frames were dropped: {drivers:?}");
+    let f = ["--drop-commands", "0.03"];
+    let (r, drivers, dropped) = lost_sample_run("dropcmd", &f, "dropped_commands");
     // A drop leaves the driver a step behind until the controller sends the
     // frame again (a retransmit can itself be dropped: more retransmits).
     let stale = sum(&drivers, "stale_commands");
@@ -184,8 +184,6 @@ fn dropped_command_frames_are_retransmitted() {
     );
     assert_eq!(u(&r, "retransmit_failures"), 0, "{r}");
     assert_eq!(u(&r, "frame_faults"), 0, "{r}");
-    assert_eq!(u(&r, "drivers_lost"), 0, "a lost sample costs latency: {r}");
-    assert_same_run_as_baseline(&r, &drivers);
 }
 
 #[test]

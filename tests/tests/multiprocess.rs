@@ -5,7 +5,7 @@
 //! /tmp/iceoryx2 afterwards. Needs the binaries built first:
 //! `cargo build --release --workspace --bins && cargo test --release -p hirad-tests`.
 
-use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
+use hirad_tests::{Lines, Proc, Run, assert_clean, finish, u, unique_prefix};
 use std::time::Duration;
 
 const MAP: &str = "random:20:0.1";
@@ -25,29 +25,7 @@ fn driver(prefix: &str, agents: usize, drivers: u32, d: u32, extra: &[&str]) -> 
 #[test]
 fn demo_lockstep_one_shot_two_drivers_no_collisions() {
     let prefix = unique_prefix("demo");
-    let mut demo = Proc::start(
-        "demo",
-        &bin("agv-sim"),
-        &[
-            "demo",
-            "--map",
-            MAP,
-            "--agents",
-            "12",
-            "--drivers",
-            "2",
-            "--steps",
-            "3000",
-            "--seed",
-            "3",
-            "--json",
-            "--prefix",
-            &prefix,
-        ]
-        .map(String::from),
-        true,
-    );
-    let lines = Lines::new(demo.child.stdout.take().unwrap());
+    let (mut demo, lines) = run(&prefix, 12, 2).demo(&["--steps", "3000", "--json"]);
     let r = finish(&mut demo, &lines, Duration::from_secs(120));
     assert_eq!(u(&r, "agents"), 12);
     assert_eq!(u(&r, "arrived"), 12, "one-shot instance completed: {r}");
@@ -56,14 +34,12 @@ fn demo_lockstep_one_shot_two_drivers_no_collisions() {
     assert_eq!(u(&r, "kinematic_violations"), 0, "{r}");
     assert_eq!(u(&r, "frame_faults") + u(&r, "state_faults"), 0, "{r}");
     assert_eq!(u(&r, "monitored_steps") + 1, u(&r, "steps"), "{r}");
-    for k in [
-        "step_p50_us",
-        "step_p99_us",
-        "step_max_us",
-        "deadline_misses",
-    ] {
-        assert!(r.get(k).is_some(), "report lacks {k}");
-    }
+    let [p50, p99, max] = ["step_p50_us", "step_p99_us", "step_max_us"].map(|k| u(&r, k));
+    assert!(
+        p50 <= p99 && p99 <= max,
+        "latency percentiles in order: {r}"
+    );
+    assert!(u(&r, "deadline_misses") <= u(&r, "steps"), "{r}");
     assert_clean(&prefix);
 }
 

@@ -7,7 +7,7 @@
 
 use agv_sim::checkpoint::Checkpoint;
 use agv_sim::journal::{self, JournalEvent, Reached};
-use hirad_tests::{Lines, Proc, Run, assert_clean, bin, finish, u, unique_prefix};
+use hirad_tests::{Lines, Proc, Run, assert_clean, finish, u, unique_prefix};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -244,35 +244,18 @@ fn demo_with_controller_kills_keeps_every_task_and_stays_safe() {
     let dir = temp_dir("chaos");
     let ledger = dir.join("tasks.journal");
     let steps = 3_000u64;
-    let mut demo = Proc::start(
-        "demo",
-        &bin("agv-sim"),
-        &[
-            "demo",
-            "--map",
-            MAP,
-            "--agents",
-            &AGENTS.to_string(),
-            "--drivers",
-            "2",
-            "--steps",
-            &steps.to_string(),
-            "--seed",
-            "3",
-            "--policy",
-            "greedy",
-            "--kill-controller-every",
-            "800",
-            "--ledger",
-            &ledger.display().to_string(),
-            "--json",
-            "--prefix",
-            &prefix,
-        ]
-        .map(String::from),
-        true,
-    );
-    let lines = Lines::new(demo.child.stdout.take().unwrap());
+    let (steps_arg, ledger_arg) = (steps.to_string(), ledger.display().to_string());
+    let (mut demo, lines) = run(&prefix).demo(&[
+        "--steps",
+        &steps_arg,
+        "--policy",
+        "greedy",
+        "--kill-controller-every",
+        "800",
+        "--ledger",
+        &ledger_arg,
+        "--json",
+    ]);
     let r = finish(&mut demo, &lines, Duration::from_secs(240));
     assert!(u(&r, "controller_restarts") >= 2, "{r}");
     assert_eq!(

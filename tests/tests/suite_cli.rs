@@ -19,12 +19,12 @@ fn suite_writes_results_and_plot_draws_them() {
     let results = dir.join("results");
     let random = results.join("random");
     let r = random.to_str().unwrap();
-    run(&[
-        "eval",
-        "--suite",
-        "random",
-        "--worlds",
-        "40",
+    let suite = |cells: &[&str]| {
+        let mut args = vec!["eval", "--suite", "random", "--worlds", "40", "--out", r];
+        args.extend_from_slice(cells);
+        run(&args)
+    };
+    suite(&[
         "--fleets",
         "16,32",
         "--maps",
@@ -33,15 +33,8 @@ fn suite_writes_results_and_plot_draws_them() {
         "asy,alt,pibt",
         "--policies",
         "greedy",
-        "--out",
-        r,
     ]);
-    run(&[
-        "eval",
-        "--suite",
-        "random",
-        "--worlds",
-        "40",
+    suite(&[
         "--fleets",
         "16",
         "--maps",
@@ -50,8 +43,6 @@ fn suite_writes_results_and_plot_draws_them() {
         "asy",
         "--faults",
         "25%",
-        "--out",
-        r,
     ]);
     for f in [
         "random.csv",
