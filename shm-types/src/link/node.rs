@@ -57,10 +57,14 @@ pub fn open_node(cfg: &LinkConfig, name: &str) -> Result<Node<ipc::Service>, Ope
 }
 
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, OpenError> {
-    name.try_into().map_err(|e| OpenError::Service {
-        service: name.into(),
+    name.try_into().map_err(|e| service_err(name, e))
+}
+
+pub(crate) fn service_err(service: &str, e: impl Debug) -> OpenError {
+    OpenError::Service {
+        service: service.into(),
         reason: format!("{e:?}"),
-    })
+    }
 }
 
 pub(crate) fn port_err(port: &'static str, service: &str, e: impl Debug) -> OpenError {

@@ -18,11 +18,12 @@
 //! ```
 
 use super::LinkConfig;
-use super::node::{OpenError, open_node, port_err};
+use super::node::{OpenError, open_node, port_err, service_err, service_name};
 use crate::{OperatorCommand, OperatorReply, operator_status, service_names};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use std::fmt::Debug;
 use std::time::{Duration, Instant};
 
 /// Requests buffered between two HR-steps.
@@ -33,43 +34,40 @@ const MAX_CLIENTS: usize = 4;
 type Factory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
+/// One operator service with room for `publishers` and `subscribers`:
+/// opened, or with `create` opened or created.
+fn service<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    publishers: usize,
+    subscribers: usize,
+    create: bool,
+) -> Result<Factory<T>, OpenError> {
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(publishers)
+        .max_subscribers(subscribers)
+        .max_nodes(MAX_CLIENTS + 2)
+        .subscriber_max_buffer_size(REQUEST_BUFFER);
+    if create {
+        builder.open_or_create().map_err(|e| service_err(name, e))
+    } else {
+        builder.open().map_err(|e| service_err(name, e))
+    }
+}
+
+/// The request and the reply service: operator tools send requests and
+/// read replies, the controller (and a restarted one) the other way round.
 fn open_services(
     node: &Node<ipc::Service>,
     prefix: &str,
     create: bool,
 ) -> Result<(Factory<OperatorCommand>, Factory<OperatorReply>), OpenError> {
-    let svc_err = |name: &str, e: &dyn std::fmt::Debug| OpenError::Service {
-        service: name.into(),
-        reason: format!("{e:?}"),
-    };
     let req = service_names::operator(prefix);
     let rep = service_names::operator_replies(prefix);
-    let req_name: ServiceName = req.as_str().try_into().map_err(|e| svc_err(&req, &e))?;
-    let rep_name: ServiceName = rep.as_str().try_into().map_err(|e| svc_err(&rep, &e))?;
-    let rb = node
-        .service_builder(&req_name)
-        .publish_subscribe::<OperatorCommand>()
-        .max_publishers(MAX_CLIENTS)
-        .max_subscribers(2)
-        .max_nodes(MAX_CLIENTS + 2)
-        .subscriber_max_buffer_size(REQUEST_BUFFER);
-    let requests = if create {
-        rb.open_or_create().map_err(|e| svc_err(&req, &e))?
-    } else {
-        rb.open().map_err(|e| svc_err(&req, &e))?
-    };
-    let pb = node
-        .service_builder(&rep_name)
-        .publish_subscribe::<OperatorReply>()
-        .max_publishers(2)
-        .max_subscribers(MAX_CLIENTS)
-        .max_nodes(MAX_CLIENTS + 2)
-        .subscriber_max_buffer_size(REQUEST_BUFFER);
-    let replies = if create {
-        pb.open_or_create().map_err(|e| svc_err(&rep, &e))?
-    } else {
-        pb.open().map_err(|e| svc_err(&rep, &e))?
-    };
+    let requests = service(node, &req, MAX_CLIENTS, 2, create)?;
+    let replies = service(node, &rep, 2, MAX_CLIENTS, create)?;
     Ok((requests, replies))
 }
 

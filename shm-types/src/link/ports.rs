@@ -7,7 +7,7 @@
 //! its own node and ports.
 
 use super::config::{LinkConfig, ServiceLimits};
-use super::node::{OpenError, open_node, port_err, service_name};
+use super::node::{OpenError, open_node, port_err, service_err, service_name};
 
 use super::{CONTROLLER_NODE, END_OF_RUN, driver_node_name};
 use crate::{AgvCommand, AgvState, FrameHeader, PROTOCOL_VERSION, service_names};
@@ -62,10 +62,7 @@ fn pubsub<T: Debug + ZeroCopySend + 'static>(
         .subscriber_max_buffer_size(limits.subscriber_buffer)
         .history_size(limits.history)
         .open_or_create()
-        .map_err(|e| OpenError::Service {
-            service: name.into(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| service_err(name, e))
 }
 
 fn event(
@@ -80,10 +77,7 @@ fn event(
         .max_nodes(limits.max_nodes)
         .notifier_dead_event(EventId::new(DEAD_NOTIFIER_EVENT))
         .open_or_create()
-        .map_err(|e| OpenError::Service {
-            service: name.into(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| service_err(name, e))
 }
 
 /// The sending end of one direction of a driver's link: slice frames and
