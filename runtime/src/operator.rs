@@ -56,58 +56,42 @@ mod tests {
         }
     }
 
+    /// What must hold in the decision core after a request.
+    type Holds = fn(&Controller) -> bool;
+
     #[test]
     fn requests_reach_the_decision_core_or_name_what_is_wrong() {
+        use operator_op::*;
         let mut blocked = vec![false; 16];
         blocked[5] = true;
         let map = CoarseMap::from_blocked("t", 4, 4, blocked).unwrap();
         let mut ctl = Controller::builder(map, 3).build().unwrap();
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::PAUSE, 2)),
-            operator_status::OK
-        );
-        assert!(ctl.is_operator_held(2));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::RESUME, 2)),
-            operator_status::OK
-        );
-        assert!(!ctl.is_operator_held(2));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::PAUSE_ALL, 0)),
-            operator_status::OK
-        );
-        assert!(ctl.is_operator_held(0) && ctl.is_operator_held(1));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::RESUME_ALL, 0)),
-            operator_status::OK
-        );
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::BLOCK_GRID, 6)),
-            operator_status::OK
-        );
-        assert!(ctl.map().is_blocked(6));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::UNBLOCK_GRID, 6)),
-            operator_status::OK
-        );
-        assert!(!ctl.map().is_blocked(6));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::OUT_OF_SERVICE, 1)),
-            operator_status::OK
-        );
-        assert!(ctl.is_operator_held(1));
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::PAUSE, 3)),
-            operator_status::UNKNOWN_AGV
-        );
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::BLOCK_GRID, 16)),
-            operator_status::UNKNOWN_GRID
-        );
-        assert_eq!(
-            apply(&mut ctl, &req(operator_op::UNBLOCK_GRID, 5)),
-            operator_status::STATIC_OBSTACLE
-        );
-        assert_eq!(apply(&mut ctl, &req(99, 0)), operator_status::UNKNOWN_OP);
+        // In order: each request is applied and leaves the core as checked.
+        let applied: [(u8, u32, Holds); 7] = [
+            (PAUSE, 2, |c| c.is_operator_held(2)),
+            (RESUME, 2, |c| !c.is_operator_held(2)),
+            (PAUSE_ALL, 0, |c| {
+                c.is_operator_held(0) && c.is_operator_held(1)
+            }),
+            (RESUME_ALL, 0, |c| {
+                !c.is_operator_held(0) && !c.is_operator_held(1)
+            }),
+            (BLOCK_GRID, 6, |c| c.map().is_blocked(6)),
+            (UNBLOCK_GRID, 6, |c| !c.map().is_blocked(6)),
+            (OUT_OF_SERVICE, 1, |c| c.is_operator_held(1)),
+        ];
+        for (op, target, holds) in applied {
+            assert_eq!(apply(&mut ctl, &req(op, target)), operator_status::OK);
+            assert!(holds(&ctl), "after op {op} on {target}");
+        }
+        let refused = [
+            (PAUSE, 3, operator_status::UNKNOWN_AGV),
+            (BLOCK_GRID, 16, operator_status::UNKNOWN_GRID),
+            (UNBLOCK_GRID, 5, operator_status::STATIC_OBSTACLE),
+            (99, 0, operator_status::UNKNOWN_OP),
+        ];
+        for (op, target, status) in refused {
+            assert_eq!(apply(&mut ctl, &req(op, target)), status, "op {op}");
+        }
     }
 }
