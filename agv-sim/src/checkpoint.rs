@@ -61,12 +61,17 @@ impl fmt::Display for Progress {
     }
 }
 
+/// What follows `word` and a space at the start of `line`.
+fn after<'a>(line: &'a str, word: &str) -> Result<&'a str, String> {
+    line.strip_prefix(word)
+        .and_then(|rest| rest.strip_prefix(' '))
+        .ok_or_else(|| format!("not a {word} line"))
+}
+
 impl FromStr for Progress {
     type Err = String;
     fn from_str(line: &str) -> Result<Progress, String> {
-        let n = line
-            .strip_prefix("progress ")
-            .ok_or("not a progress line")?;
+        let n = after(line, "progress")?;
         n.trim()
             .parse()
             .map(Progress)
@@ -106,9 +111,7 @@ impl fmt::Display for Checkpoint {
 impl FromStr for Checkpoint {
     type Err = String;
     fn from_str(line: &str) -> Result<Checkpoint, String> {
-        let rest = line
-            .strip_prefix("checkpoint ")
-            .ok_or("not a checkpoint line")?;
+        let rest = after(line, "checkpoint")?;
         let mut c = Checkpoint::default();
         let mut seen = 0;
         for kv in rest.split(' ') {

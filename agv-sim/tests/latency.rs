@@ -14,16 +14,14 @@ mod common;
 use agv_driver::faults::LateLink;
 use agv_driver::vehicle::integrate;
 use agv_sim::monitor::SafetyMonitor;
-use common::{coin_scheduler, random_fleet, rest_at_starts};
-use controller::dvc::{ControllerConfig, Scheduler};
+use common::{World, coin_scheduler, random_fleet, rest_at_starts};
+use controller::dvc::ControllerConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, state_flags};
 
 struct Case {
-    size: u32,
-    density: f64,
-    agents: usize,
+    world: World,
     steps: u64,
     /// Tolerance configured in the controller.
     tolerance: u32,
@@ -32,25 +30,19 @@ struct Case {
     /// Probability per AGV-step of a stale report / of a dropout starting.
     p_stale: f64,
     p_dropout: f64,
-    scheduler: Scheduler,
-    random_policy: bool,
-    seed: u64,
 }
 
 /// Runs one case; returns the collisions and other violations counted.
 fn run_case(c: &Case) -> u64 {
     let config = ControllerConfig {
-        scheduler: c.scheduler,
         command_latency_steps: c.tolerance,
         ..ControllerConfig::default()
     };
-    let Some((map, mut ctl, pairs)) =
-        random_fleet(c.size, c.density, c.agents, c.seed, c.random_policy, config)
-    else {
+    let Some((map, mut ctl, pairs)) = random_fleet(&c.world, config) else {
         return 0;
     };
     let agents = pairs.len();
-    let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x1a7e);
+    let mut rng = ChaCha8Rng::seed_from_u64(c.world.seed ^ 0x1a7e);
     let lateness: Vec<u32> = (0..agents)
         .map(|_| rng.random_range(0..=c.max_late))
         .collect();
@@ -100,17 +92,19 @@ fn run_case(c: &Case) -> u64 {
 fn case(seed: u64, tolerance: u32, max_late: u32) -> Case {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     Case {
-        size: r.random_range(6..24),
-        density: r.random_range(0.0..0.25),
-        agents: r.random_range(4..120),
+        world: World {
+            size: r.random_range(6..24),
+            density: r.random_range(0.0..0.25),
+            agents: r.random_range(4..120),
+            scheduler: coin_scheduler(&mut r),
+            random_policy: r.random_bool(0.5),
+            seed,
+        },
         steps: r.random_range(100..300),
         tolerance,
         max_late,
         p_stale: r.random_range(0.0..0.3),
         p_dropout: r.random_range(0.0..0.01),
-        scheduler: coin_scheduler(&mut r),
-        random_policy: r.random_bool(0.5),
-        seed,
     }
 }
 
@@ -133,8 +127,8 @@ fn late_and_stale_fleets_never_collide_within_the_tolerance() {
         let bad = run_case(&c);
         assert_eq!(
             bad, 0,
-            "seed {} tolerance {} size {} agents {} {:?} random {}: {bad} violations",
-            c.seed, c.tolerance, c.size, c.agents, c.scheduler, c.random_policy
+            "tolerance {} {:?}: {bad} violations",
+            c.tolerance, c.world
         );
     }
 }

@@ -7,7 +7,7 @@
 mod common;
 
 use agv_driver::vehicle::rest_state;
-use agv_sim::monitor::{SafetyMonitor, ViolationKind};
+use agv_sim::monitor::{SafetyMonitor, StepReport, ViolationKind};
 use common::{Scripted, run_fleet};
 use hr_model::map::{CoarseMap, Dir};
 use hr_model::velocity_modes::ModeChoice;
@@ -17,6 +17,11 @@ use shm_types::{AgvState, heading};
 
 fn free_map() -> CoarseMap {
     CoarseMap::new_free("t", 10, 10).unwrap()
+}
+
+/// The HR-step `prev -> next` as a fresh monitor on the free map sees it.
+fn check(prev: &[AgvState], next: &[AgvState]) -> StepReport {
+    SafetyMonitor::new(&free_map(), prev.len()).check(prev, next)
 }
 
 fn agv(id: u32, x: i32, y: i32, h: u8, v: u8, step: u64) -> AgvState {
@@ -44,9 +49,8 @@ fn moved(s: &AgvState, dx: i32, dy: i32, v: u8) -> AgvState {
 
 #[test]
 fn planted_collision_nine_cells_apart() {
-    let mut m = SafetyMonitor::new(&free_map(), 2);
     let prev = [agv(1, 25, 25, 1, 0, 0), agv(2, 34, 25, 1, 0, 0)];
-    let r = m.check(&prev, &prev);
+    let r = check(&prev, &prev);
     assert_eq!(r.counts.collisions, 1);
     let c = r.violations()[0];
     assert_eq!((c.kind, c.agv, c.other), (ViolationKind::Collision, 1, 2));
@@ -54,7 +58,6 @@ fn planted_collision_nine_cells_apart() {
 
 #[test]
 fn exactly_one_grid_apart_is_a_near_miss_not_a_collision() {
-    let mut m = SafetyMonitor::new(&free_map(), 4);
     let prev = [
         agv(1, 25, 25, 1, 2, 0),
         agv(2, 35, 25, 1, 2, 0),
@@ -62,17 +65,16 @@ fn exactly_one_grid_apart_is_a_near_miss_not_a_collision() {
         agv(4, 35, 35, 1, 2, 0),
     ];
     let next: Vec<_> = prev.iter().map(|s| moved(s, 2, 0, 2)).collect();
-    let r = m.check(&prev, &next);
+    let r = check(&prev, &next);
     assert!(r.is_clean(), "{:?}", r.violations());
 }
 
 #[test]
 fn swap_through_each_other_within_one_step_is_caught() {
-    let mut m = SafetyMonitor::new(&free_map(), 2);
     let prev = [agv(1, 25, 25, 1, 5, 0), agv(2, 35, 25, 3, 5, 0)];
     // Each jumps a whole grid: the end points are as far apart as the start.
     let next = [moved(&prev[0], 10, 0, 5), moved(&prev[1], -10, 0, 5)];
-    let r = m.check(&prev, &next);
+    let r = check(&prev, &next);
     assert_eq!(r.counts.collisions, 1);
     assert_eq!(r.recorded(ViolationKind::Collision), 1);
     assert!(r.counts.kinematic_violations >= 2, "10 cells at v = 5");
@@ -82,7 +84,6 @@ fn swap_through_each_other_within_one_step_is_caught() {
 fn corner_clip_at_legal_speed_is_caught_between_the_end_points() {
     // A cruises right on row 2, B cruises down column 1; both end points
     // are more than a grid apart, but at t = 0.6 the centers are sqrt(98).
-    let mut m = SafetyMonitor::new(&free_map(), 2);
     let prev = [
         agv(1, 19, 25, heading::RIGHT, 5, 0),
         agv(2, 15, 15, heading::DOWN, 5, 0),
@@ -93,20 +94,16 @@ fn corner_clip_at_legal_speed_is_caught_between_the_end_points() {
         dx * dx + dy * dy
     };
     assert!(d2(&prev[0], &prev[1]) >= 100 && d2(&next[0], &next[1]) >= 100);
-    let r = m.check(&prev, &next);
+    let r = check(&prev, &next);
     assert_eq!(r.counts.collisions, 1);
     assert_eq!(r.counts.kinematic_violations, 0);
 }
 
 #[test]
 fn each_colliding_pair_counts_once() {
-    let mut m = SafetyMonitor::new(&free_map(), 3);
-    let s = [
-        agv(7, 55, 55, 0, 0, 0),
-        agv(8, 60, 55, 0, 0, 0),
-        agv(9, 55, 60, 0, 0, 0),
-    ];
-    let r = m.check(&s, &s);
+    // At rest, each less than a grid from the other two.
+    let s = [(7, 55, 55), (8, 60, 55), (9, 55, 60)].map(|(id, x, y)| agv(id, x, y, 0, 0, 0));
+    let r = check(&s, &s);
     assert_eq!(r.counts.collisions, 3);
     let mut pairs: Vec<_> = r.violations().iter().map(|v| (v.agv, v.other)).collect();
     pairs.sort();
@@ -115,8 +112,7 @@ fn each_colliding_pair_counts_once() {
 
 /// Checks one planted single-AGV transition for exactly one `kind`.
 fn expect_only(prev: AgvState, next: AgvState, kind: ViolationKind) {
-    let mut m = SafetyMonitor::new(&free_map(), 1);
-    let r = m.check(&[prev], &[next]);
+    let r = check(&[prev], &[next]);
     let kinds: Vec<_> = r.violations().iter().map(|v| v.kind).collect();
     assert_eq!(kinds, vec![kind], "{prev:?} -> {next:?}");
     assert_eq!(r.counts.kinematic_violations, 1);

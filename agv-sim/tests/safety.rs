@@ -7,7 +7,7 @@ mod common;
 
 use agv_driver::vehicle::integrate;
 use agv_sim::monitor::SafetyMonitor;
-use common::{coin_scheduler, random_fleet, rest_at_starts};
+use common::{World, coin_scheduler, random_fleet, rest_at_starts};
 use controller::dvc::{ControllerConfig, Scheduler};
 use controller::policy::MacroAction;
 use rand::{Rng, SeedableRng};
@@ -15,29 +15,21 @@ use rand_chacha::ChaCha8Rng;
 use shm_types::{AgvCommand, heading};
 
 struct Case {
-    size: u32,
-    density: f64,
-    agents: usize,
+    world: World,
     steps: u64,
-    scheduler: Scheduler,
-    random_policy: bool,
     passive_zones: bool,
-    seed: u64,
 }
 
 fn run_case(c: &Case) {
     let config = ControllerConfig {
-        scheduler: c.scheduler,
         passive_zones: c.passive_zones,
         ..ControllerConfig::default()
     };
-    let Some((map, mut ctl, pairs)) =
-        random_fleet(c.size, c.density, c.agents, c.seed, c.random_policy, config)
-    else {
+    let Some((map, mut ctl, pairs)) = random_fleet(&c.world, config) else {
         return;
     };
     let agents = pairs.len();
-    let mut rng = ChaCha8Rng::seed_from_u64(c.seed ^ 0x5eed);
+    let mut rng = ChaCha8Rng::seed_from_u64(c.world.seed ^ 0x5eed);
     let mut states = rest_at_starts(&map, &pairs, &mut rng);
     let mut next = states.clone();
     let mut cmds = vec![AgvCommand::default(); agents];
@@ -55,12 +47,8 @@ fn run_case(c: &Case) {
         let report = monitor.check(&states, &next);
         assert!(
             report.is_clean(),
-            "size {} density {} agents {agents} seed {} {:?} random {}: step {t}: {:?}",
-            c.size,
-            c.density,
-            c.seed,
-            c.scheduler,
-            c.random_policy,
+            "{:?} ({agents} placed): step {t}: {:?}",
+            c.world,
             report.violations()
         );
         // A vehicle that had to override its command would hide a controller bug.
@@ -78,18 +66,20 @@ fn cases(n: u64, base_seed: u64, dense: bool) -> impl Iterator<Item = Case> {
     (0..n).map(move |k| {
         let mut r = ChaCha8Rng::seed_from_u64(base_seed + k);
         Case {
-            size: r.random_range(6..28),
-            density: r.random_range(0.0..0.3),
-            agents: if dense {
-                r.random_range(20..400)
-            } else {
-                r.random_range(1..40)
+            world: World {
+                size: r.random_range(6..28),
+                density: r.random_range(0.0..0.3),
+                agents: if dense {
+                    r.random_range(20..400)
+                } else {
+                    r.random_range(1..40)
+                },
+                scheduler: coin_scheduler(&mut r),
+                random_policy: r.random_bool(0.5),
+                seed: base_seed + k,
             },
             steps: r.random_range(60..260),
-            scheduler: coin_scheduler(&mut r),
-            random_policy: r.random_bool(0.5),
             passive_zones: r.random_bool(0.7),
-            seed: base_seed + k,
         }
     })
 }
@@ -114,14 +104,16 @@ fn large_fleet_on_the_papers_80_map_never_collides() {
     for scheduler in [Scheduler::Alt, Scheduler::Asy] {
         for random_policy in [false, true] {
             run_case(&Case {
-                size: 80,
-                density: 0.1,
-                agents: 512,
+                world: World {
+                    size: 80,
+                    density: 0.1,
+                    agents: 512,
+                    scheduler,
+                    random_policy,
+                    seed: 7,
+                },
                 steps: 1200,
-                scheduler,
-                random_policy,
                 passive_zones: true,
-                seed: 7,
             });
         }
     }

@@ -62,6 +62,13 @@ fn lane(m: &CoarseMap, col: i32) -> GridId {
     m.id(5, col).unwrap()
 }
 
+/// The state after the next HR-step under the command to head right at
+/// velocity `v` with the claim up to `limit`.
+fn right(m: &CoarseMap, s: &AgvState, v: u8, limit: GridId) -> AgvState {
+    let step = s.step + 1;
+    integrate(m, s, Some(&cmd(s, step, Dir::Right, v, limit)), step)
+}
+
 /// Runs the watchdog (no commands) until rest; returns the velocities.
 fn coast(map: &CoarseMap, mut s: AgvState) -> (AgvState, Vec<u8>) {
     let mut vs = vec![];
@@ -79,8 +86,10 @@ fn coast(map: &CoarseMap, mut s: AgvState) -> (AgvState, Vec<u8>) {
     (s, vs)
 }
 
-/// Drives an AGV from rest along `dir` with Mvv until it cruises at v = 5.
-fn cruise(map: &CoarseMap, start: AgvState, steps: u64) -> AgvState {
+/// AGV `agv` after `steps` HR-steps of Mvv (cruising at v = 5 from step 5)
+/// from rest on the lane's first grid, heading right.
+fn cruise(map: &CoarseMap, agv: u32, steps: u64) -> AgvState {
+    let start = rest_state(map, agv, lane(map, 0), heading::RIGHT, 0);
     let mut a = [Scripted::new(
         Dir::Right,
         &[(Dir::Right, ModeChoice::Mvv), (Dir::Right, ModeChoice::Mvv)],
@@ -144,8 +153,7 @@ fn mxx_moves_exactly_two_grids_then_turns() {
 #[test]
 fn watchdog_brakes_from_cruise_to_a_center_and_holds() {
     let m = map();
-    let start = rest_state(&m, 0, m.id(5, 0).unwrap(), heading::RIGHT, 0);
-    let s = cruise(&m, start, 7);
+    let s = cruise(&m, 0, 7);
     assert_eq!(s.velocity, 5);
     let (end, vs) = coast(&m, s);
     assert!(
@@ -169,8 +177,7 @@ fn watchdog_brakes_from_cruise_to_a_center_and_holds() {
 #[test]
 fn stale_or_foreign_commands_trip_the_watchdog() {
     let m = map();
-    let start = rest_state(&m, 4, lane(&m, 0), heading::RIGHT, 0);
-    let s = cruise(&m, start, 5);
+    let s = cruise(&m, 4, 5);
     assert_eq!((s.x_cells, s.velocity), (20, 5), "on a grid boundary");
     let mut stale = cmd(&s, s.step, Dir::Right, 5, lane(&m, 9));
     let n = integrate(&m, &s, Some(&stale), s.step + 1);
@@ -206,33 +213,17 @@ fn turning_is_refused_while_moving_and_accepted_at_rest() {
 fn physics_is_enforced_whatever_is_commanded() {
     let m = map();
     let start = rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0);
-    let n = integrate(
-        &m,
-        &start,
-        Some(&cmd(&start, 1, Dir::Right, 5, lane(&m, 9))),
-        1,
-    );
+    let n = right(&m, &start, 5, lane(&m, 9));
     assert_eq!(n.velocity, 1, "|dv| <= 1");
     assert_eq!(
         n.velocity_mode,
         velocity_mode::BRAKE,
         "override is reported"
     );
-    let s = cruise(&m, start, 6);
-    let step = s.step + 1;
-    let n = integrate(
-        &m,
-        &s,
-        Some(&cmd(&s, step, Dir::Right, 200, lane(&m, 9))),
-        step,
-    );
+    let s = cruise(&m, 0, 6);
+    let n = right(&m, &s, 200, lane(&m, 9));
     assert_eq!(n.velocity, 5, "v <= 5");
-    let n = integrate(
-        &m,
-        &s,
-        Some(&cmd(&s, step, Dir::Right, 0, lane(&m, 9))),
-        step,
-    );
+    let n = right(&m, &s, 0, lane(&m, 9));
     assert_eq!(n.velocity, 4, "no braking harder than 1 per step");
 }
 
@@ -241,12 +232,7 @@ fn the_limit_is_never_passed() {
     let m = map();
     let mut s = rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0);
     for step in 1..40 {
-        s = integrate(
-            &m,
-            &s,
-            Some(&cmd(&s, step, Dir::Right, 5, lane(&m, 2))),
-            step,
-        );
+        s = right(&m, &s, 5, lane(&m, 2));
         assert!(s.x_cells <= 25, "passed the limit at step {step}");
     }
     assert_eq!(
@@ -257,25 +243,25 @@ fn the_limit_is_never_passed() {
     assert_eq!(s.last_node_id, lane(&m, 2));
 }
 
-/// Commands v = 5 towards `limit` from `s` until rest; returns (end, velocities).
-fn push_to(m: &CoarseMap, s: AgvState, limit: GridId) -> (AgvState, Vec<u8>) {
+/// Cruises `steps` HR-steps, then commands v = 5 towards `limit` until
+/// rest; returns (state at the first such command, end, velocities).
+fn push_to(m: &CoarseMap, steps: u64, limit: GridId) -> (AgvState, AgvState, Vec<u8>) {
+    let s = cruise(m, 0, steps);
     let mut cur = s;
     let mut vs = vec![];
     while vs.is_empty() || cur.velocity > 0 {
-        let step = cur.step + 1;
-        cur = integrate(m, &cur, Some(&cmd(&cur, step, Dir::Right, 5, limit)), step);
+        cur = right(m, &cur, 5, limit);
         vs.push(cur.velocity);
         assert!(vs.len() < 20);
     }
-    (cur, vs)
+    (s, cur, vs)
 }
 
 #[test]
 fn a_tight_limit_is_met_exactly() {
     let m = map();
-    let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 6);
+    let (s, end, vs) = push_to(&m, 6, lane(&m, 3));
     assert_eq!((s.velocity, s.x_cells), (5, 25));
-    let (end, vs) = push_to(&m, s, lane(&m, 3));
     assert_eq!(vs, [4, 3, 2, 1, 0]);
     assert_eq!(end.x_cells, 35, "4+3+2+1 cells: exactly the limit");
     assert_eq!(end.velocity_mode, velocity_mode::IDLE);
@@ -284,9 +270,8 @@ fn a_tight_limit_is_met_exactly() {
 #[test]
 fn an_infeasible_limit_brakes_as_hard_as_allowed() {
     let m = map();
-    let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 7);
+    let (s, end, vs) = push_to(&m, 7, lane(&m, 3));
     assert_eq!((s.velocity, s.x_cells), (5, 30));
-    let (end, vs) = push_to(&m, s, lane(&m, 3));
     assert_eq!(
         vs[..4],
         [4, 3, 2, 1],
@@ -298,13 +283,7 @@ fn an_infeasible_limit_brakes_as_hard_as_allowed() {
         "it never rests between two centers: on to the next one, inside its stopping span"
     );
     // A limit already behind: hard brake too.
-    let step = s.step + 1;
-    let n = integrate(
-        &m,
-        &s,
-        Some(&cmd(&s, step, Dir::Right, 5, lane(&m, 1))),
-        step,
-    );
+    let n = right(&m, &s, 5, lane(&m, 1));
     assert_eq!(n.velocity, 4);
     assert!(!n.has_flag(state_flags::WATCHDOG));
 }
@@ -312,7 +291,7 @@ fn an_infeasible_limit_brakes_as_hard_as_allowed() {
 #[test]
 fn unusable_commands_brake_without_panicking() {
     let m = map();
-    let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 6);
+    let s = cruise(&m, 0, 6);
     let good = cmd(&s, s.step + 1, Dir::Right, 5, lane(&m, 9));
     for bad in [
         AgvCommand {
@@ -345,7 +324,7 @@ fn unusable_commands_brake_without_panicking() {
 #[test]
 fn stop_and_pause_flags_brake_to_the_nearest_center() {
     let m = map();
-    let s = cruise(&m, rest_state(&m, 0, lane(&m, 0), heading::RIGHT, 0), 6);
+    let s = cruise(&m, 0, 6);
     for (flag, state_bit) in [
         (command_flags::STOP, 0),
         (command_flags::PAUSE, state_flags::PAUSED),

@@ -291,26 +291,26 @@ mod tests {
         assert!(run(&map, &starts, &goals, 500).is_some());
     }
 
+    /// One plan of agent 0 on grid 0 bound for grid 2 past agent 1, which
+    /// rests on its goal, grid 1.
+    fn plan_past_a_resting_agent(map: &CoarseMap, fixed: [bool; 2]) -> Vec<GridId> {
+        let mut p = Pibt::new(map.clone(), 2, 1);
+        p.plan(&[0, 1], &[Some(2), Some(1)], &fixed).to_vec()
+    }
+
     #[test]
     fn pushed_agent_steps_aside_and_pusher_waits() {
-        // 2 x 3, agent 1 rests at its goal (0,1) on agent 0's way to (0,2):
-        // pushed, it steps down (or on), never letting 0 follow a turn.
+        // 2 x 3: pushed, agent 1 steps down (or on), never letting 0 follow
+        // a turn.
         let map = free(3, 2);
-        let mut p = Pibt::new(map.clone(), 2, 1);
-        let next = p
-            .plan(&[0, 1], &[Some(2), Some(1)], &[false, false])
-            .to_vec();
+        let next = plan_past_a_resting_agent(&map, [false, false]);
         check_step(&map, &[0, 1], &next);
         assert_ne!(next[1], 1, "the occupant was pushed");
     }
 
     #[test]
     fn fixed_agents_never_move() {
-        let map = free(3, 1);
-        let mut p = Pibt::new(map.clone(), 2, 1);
-        let next = p
-            .plan(&[0, 1], &[Some(2), Some(1)], &[false, true])
-            .to_vec();
+        let next = plan_past_a_resting_agent(&free(3, 1), [false, true]);
         assert_eq!(next, vec![0, 1]);
     }
 }

@@ -68,6 +68,16 @@ fn write_journal(path: &Path, steps: u64) -> LifelongTasks {
     live
 }
 
+/// A journal of `steps` driven steps at `temp(name)`: its path and its
+/// lines, each with its newline.
+fn journal_lines(name: &str, steps: u64) -> (PathBuf, Vec<String>) {
+    let path = temp(name);
+    write_journal(&path, steps);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let lines = text.split_inclusive('\n').map(String::from).collect();
+    (path, lines)
+}
+
 #[test]
 fn replay_rebuilds_the_source_exactly() {
     let path = temp("exact");
@@ -99,10 +109,7 @@ fn replay_rebuilds_the_source_exactly() {
 
 #[test]
 fn every_line_prefix_replays_consistently() {
-    let path = temp("prefix");
-    write_journal(&path, 40);
-    let text = std::fs::read_to_string(&path).unwrap();
-    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let (_, lines) = journal_lines("prefix", 40);
     let cut = temp("prefix-cut");
     for n in 1..=lines.len() {
         std::fs::write(&cut, lines[..n].concat()).unwrap();
@@ -137,13 +144,10 @@ fn torn_last_line_is_cut_and_the_prefix_recovered() {
 
 #[test]
 fn garbled_line_is_an_error_naming_file_and_line() {
-    let path = temp("garbled");
-    write_journal(&path, 30);
-    let text = std::fs::read_to_string(&path).unwrap();
-    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let (path, mut lines) = journal_lines("garbled", 30);
     // Flip a digit of line 3's step: the checksum no longer matches.
     lines[2] = lines[2].replacen(' ', " 9", 1);
-    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    std::fs::write(&path, lines.concat()).unwrap();
     let err = open(&path, &header(), &mut source()).err().unwrap();
     let msg = err.to_string();
     assert!(msg.contains(&format!("{}:3:", path.display())), "{msg}");
@@ -152,17 +156,14 @@ fn garbled_line_is_an_error_naming_file_and_line() {
 
 #[test]
 fn a_missing_event_contradicts_the_replay() {
-    let path = temp("missing");
-    write_journal(&path, 30);
-    let text = std::fs::read_to_string(&path).unwrap();
-    let lines: Vec<&str> = text.split_inclusive('\n').collect();
+    let (path, lines) = journal_lines("missing", 30);
     // Drop the first pick-up line: its completion no longer fits.
     let p = lines.iter().position(|l| l.starts_with("P ")).unwrap();
     let kept: String = lines
         .iter()
         .enumerate()
         .filter(|(i, _)| *i != p)
-        .map(|(_, l)| *l)
+        .map(|(_, l)| l.as_str())
         .collect();
     std::fs::write(&path, kept).unwrap();
     let msg = open(&path, &header(), &mut source())

@@ -109,16 +109,28 @@ impl controller::policy::MacroPolicy for RandomPolicy {
     }
 }
 
-/// A seeded random world of `size` x `size` at `density`, up to `agents`
-/// AGVs (at most half the free grids) with distinct start/goal pairs, and a
-/// controller with every goal set, routed by the heuristic or by
-/// [`RandomPolicy`]. None when the world has no room for the pairs.
+/// A seeded random world and fleet, as [`random_fleet`] builds them.
+#[derive(Debug, Clone, Copy)]
+pub struct World {
+    /// Side of the square map, grids.
+    pub size: u32,
+    /// Obstacle density.
+    pub density: f64,
+    /// AGVs asked for (at most half the free grids get one).
+    pub agents: usize,
+    /// The controller's scheduler.
+    pub scheduler: controller::dvc::Scheduler,
+    /// Routed by [`RandomPolicy`] rather than the heuristic.
+    pub random_policy: bool,
+    /// Seed of map, pairs and policy.
+    pub seed: u64,
+}
+
+/// The world `w`: its map, a controller (`config` with the world's
+/// scheduler) with every goal set, and distinct start/goal pairs. None when
+/// the world has no room for the pairs.
 pub fn random_fleet(
-    size: u32,
-    density: f64,
-    agents: usize,
-    seed: u64,
-    random_policy: bool,
+    w: &World,
     config: controller::dvc::ControllerConfig,
 ) -> Option<(
     CoarseMap,
@@ -126,13 +138,17 @@ pub fn random_fleet(
     Vec<hr_model::map::StartGoal>,
 )> {
     use rand::SeedableRng;
-    let map = hr_model::map::random::random_map(size, density, seed).unwrap();
-    let agents = agents.min(map.free_count() / 2).max(1);
-    let pairs = hr_model::map::random::random_start_goals(&map, agents, seed).ok()?;
-    let policy: Box<dyn controller::policy::MacroPolicy> = if random_policy {
-        Box::new(RandomPolicy(rand_chacha::ChaCha8Rng::seed_from_u64(seed)))
+    let map = hr_model::map::random::random_map(w.size, w.density, w.seed).unwrap();
+    let agents = w.agents.min(map.free_count() / 2).max(1);
+    let pairs = hr_model::map::random::random_start_goals(&map, agents, w.seed).ok()?;
+    let policy: Box<dyn controller::policy::MacroPolicy> = if w.random_policy {
+        Box::new(RandomPolicy(rand_chacha::ChaCha8Rng::seed_from_u64(w.seed)))
     } else {
         Box::new(controller::policy::GreedyGuidancePolicy::new())
+    };
+    let config = controller::dvc::ControllerConfig {
+        scheduler: w.scheduler,
+        ..config
     };
     let mut ctl = controller::dvc::Controller::builder(map.clone(), agents)
         .config(config)
