@@ -39,13 +39,23 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+/// The defaults `agv-sim control` and `agv-sim demo` (which starts it)
+/// share over the generic ones of the fleet and link options: the
+/// warehouse demo run.
+pub(crate) fn demo_defaults(a: clap::Arg) -> clap::Arg {
+    let value = match a.get_id().as_str() {
+        "map" => "warehouse-a:g1",
+        "agents" => "200",
+        "drivers" => "4",
+        _ => return a,
+    };
+    // A default makes the option optional (the demo's own --drivers).
+    a.default_value(value).required(false)
+}
+
 /// Options of `agv-sim control`.
 #[derive(Args, Debug, Clone, PartialEq)]
-#[command(
-    mut_arg("map", |a| a.default_value("warehouse-a:g1")),
-    mut_arg("agents", |a| a.default_value("200")),
-    mut_arg("drivers", |a| a.default_value("4"))
-)]
+#[command(mut_args(demo_defaults))]
 pub struct ControlArgs {
     /// Prefix and drivers of the run (the drivers use the same).
     #[command(flatten)]

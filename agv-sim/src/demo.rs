@@ -37,16 +37,13 @@ use std::time::{Duration, Instant};
 
 /// Options of `agv-sim demo`.
 #[derive(Args, Debug, Clone)]
-#[command(
-    mut_arg("map", |a| a.default_value("warehouse-a:g1")),
-    mut_arg("agents", |a| a.default_value("200"))
-)]
+#[command(mut_args(crate::control::demo_defaults))]
 pub struct DemoArgs {
     /// Map, scenario, fleet size and seed.
     #[command(flatten)]
     pub fleet: FleetArgs,
     /// Driver processes.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long)]
     pub drivers: u32,
     /// HR-steps (in total, across controller restarts).
     #[arg(long, default_value_t = 3_000)]
