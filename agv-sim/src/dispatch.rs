@@ -13,7 +13,7 @@ use shm_types::AgvState;
 #[derive(Debug, thiserror::Error)]
 pub enum DispatchError {
     /// The task source failed.
-    #[error(transparent)]
+    #[error("task source: {0}")]
     Task(#[from] TaskError),
     /// The controller refused a target as goal.
     #[error(transparent)]

@@ -17,10 +17,10 @@ use crate::fleet::FleetControl;
 use crate::journal::{JournalEvent, Reached};
 use crate::monitor::{Counts, SafetyMonitor};
 use crate::replay::{ReplayEvent, ReplaySink, event_kind};
-use crate::tasks::{TaskError, TaskSource};
+use crate::tasks::TaskSource;
 use agv_driver::faults::{FaultConfig, FaultLayer};
 use agv_driver::vehicle::{integrate, rest_state};
-use controller::dvc::{Controller, GoalError, StepError, StepStats};
+use controller::dvc::{Controller, StepError, StepStats};
 use hdrhistogram::Histogram;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, heading};
@@ -48,15 +48,17 @@ impl Default for EpisodeLimits {
 /// Errors that end an episode early.
 #[derive(Debug, thiserror::Error)]
 pub enum EpisodeError {
-    /// The controller rejected the step.
-    #[error("controller step failed: {0}")]
-    Step(#[from] StepError),
-    /// The task source failed.
-    #[error("task source: {0}")]
-    Task(#[from] TaskError),
-    /// A start or goal the controller refused.
-    #[error("{0}")]
-    Goal(#[from] GoalError),
+    /// The controller rejected HR-step `step`.
+    #[error("controller step {step} failed: {source}")]
+    Step {
+        /// The HR-step.
+        step: u64,
+        /// Why.
+        source: StepError,
+    },
+    /// Task dispatch failed.
+    #[error(transparent)]
+    Dispatch(#[from] DispatchError),
     /// Starts and fleet size disagree.
     #[error("{starts} start grids for a fleet of {agents}")]
     Starts {
@@ -65,15 +67,6 @@ pub enum EpisodeError {
         /// Fleet size.
         agents: usize,
     },
-}
-
-impl From<DispatchError> for EpisodeError {
-    fn from(e: DispatchError) -> EpisodeError {
-        match e {
-            DispatchError::Task(e) => EpisodeError::Task(e),
-            DispatchError::Goal(e) => EpisodeError::Goal(e),
-        }
-    }
 }
 
 /// Everything measured in one episode.
@@ -239,7 +232,11 @@ impl<'a, C: FleetControl> Episode<'a, C> {
     /// One HR-step: controller, vehicles, monitor, then task dispatch.
     pub fn step(&mut self) -> Result<StepStats, EpisodeError> {
         let t0 = Instant::now();
-        let stats = self.ctl.step(self.t, &self.states, &mut self.cmds)?;
+        let step = self.t;
+        let stats = self
+            .ctl
+            .step(step, &self.states, &mut self.cmds)
+            .map_err(|source| EpisodeError::Step { step, source })?;
         let us = t0.elapsed().as_micros() as u64;
         self.last_step_us = us;
         self.latency.saturating_record(us.max(1));
