@@ -78,6 +78,15 @@ pub struct ReplayEvent {
     pub value: u32,
 }
 
+/// What a recording lost, as its end record counts it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Dropped {
+    /// Frames dropped because the ring was full.
+    pub frames: u64,
+    /// Events dropped because a frame's event buffer was full.
+    pub events: u64,
+}
+
 /// The static part of a replay: map and fleet.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ReplayHeader {

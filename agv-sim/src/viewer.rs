@@ -162,7 +162,7 @@ fn meta_json(r: &Replay) -> serde_json::Value {
         "kept": r.kept_frames(),
         "stride": r.stride,
         "deadline_us": r.header.deadline_us,
-        "dropped_frames": r.dropped_frames,
+        "dropped_frames": r.dropped.frames,
         "events": events,
     })
 }

@@ -3,8 +3,8 @@
 //! name the file and the byte offset; nothing here panics on bad input.
 
 use super::{
-    HEADER_BYTES, MAGIC, MAX_AGENTS, MAX_GRIDS, ReplayError, ReplayEvent, ReplayHeader, TAG_END,
-    TAG_EVENT, TAG_FRAME, VERSION, event_kind,
+    Dropped, HEADER_BYTES, MAGIC, MAX_AGENTS, MAX_GRIDS, ReplayError, ReplayEvent, ReplayHeader,
+    TAG_END, TAG_EVENT, TAG_FRAME, VERSION, event_kind,
 };
 use shm_types::{MAX_VELOCITY, velocity_mode};
 use std::fs::File;
@@ -48,10 +48,8 @@ pub struct Replay {
     pub events: Vec<ReplayEvent>,
     /// Samples are kept for frames `0, stride, 2 stride, ...`.
     pub stride: usize,
-    /// Frames the recorder dropped (ring full).
-    pub dropped_frames: u64,
-    /// Events the recorder dropped.
-    pub dropped_events: u64,
+    /// What the recorder lost.
+    pub dropped: Dropped,
     samples: Vec<AgvSample>,
 }
 
@@ -71,8 +69,7 @@ impl Replay {
             frames: Vec::new(),
             events: Vec::new(),
             stride: stride.max(1),
-            dropped_frames: 0,
-            dropped_events: 0,
+            dropped: Dropped::default(),
             samples: Vec::new(),
         };
         replay.read_records(&mut input)?;
@@ -183,8 +180,10 @@ impl Replay {
 
     fn read_end(&mut self, input: &mut Input, at: u64) -> Result<(), ReplayError> {
         let frames = input.u64("end record")?;
-        self.dropped_frames = input.u64("end record")?;
-        self.dropped_events = input.u64("end record")?;
+        self.dropped = Dropped {
+            frames: input.u64("end record")?,
+            events: input.u64("end record")?,
+        };
         if frames != self.frames.len() as u64 {
             let msg = format!(
                 "end record counts {frames} frames, file holds {}",

@@ -55,7 +55,7 @@ fn round_trip_keeps_states_latency_and_events() {
     let path = tmp("rt.replay");
     let summary = record(&path, 6);
     assert_eq!(summary.frames, 6);
-    assert_eq!(summary.dropped_frames, 0);
+    assert_eq!(summary.dropped, Dropped::default());
     let r = Replay::read(&path).unwrap();
     assert_eq!(
         (r.header.width, r.header.height, r.header.agents),

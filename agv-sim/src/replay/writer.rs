@@ -3,7 +3,9 @@
 //! encodes them into a `BufWriter`; emptied frames come back through a second
 //! ring, so recording allocates nothing after [`ReplaySink::create`].
 
-use super::{ReplayError, ReplayEvent, ReplayHeader, TAG_END, TAG_EVENT, TAG_FRAME, event_kind};
+use super::{
+    Dropped, ReplayError, ReplayEvent, ReplayHeader, TAG_END, TAG_EVENT, TAG_FRAME, event_kind,
+};
 use hr_model::map::CoarseMap;
 use rtrb::{Consumer, Producer, RingBuffer};
 use shm_types::{AgvState, NONE_ID, state_flags};
@@ -64,10 +66,8 @@ pub enum PushError {
 pub struct ReplaySummary {
     /// Frames written.
     pub frames: u64,
-    /// Frames dropped because the ring was full.
-    pub dropped_frames: u64,
-    /// Events dropped because a frame's event buffer was full.
-    pub dropped_events: u64,
+    /// What was lost.
+    pub dropped: Dropped,
     /// Bytes of the file.
     pub bytes: u64,
 }
@@ -353,14 +353,12 @@ impl WriterThread {
     }
 
     fn write_end(mut self, frames: u64) -> Result<ReplaySummary, ReplayError> {
-        let summary = ReplaySummary {
-            frames,
-            dropped_frames: self.shared.dropped_frames.load(Ordering::Relaxed),
-            dropped_events: self.shared.dropped_events.load(Ordering::Relaxed),
-            bytes: 0,
+        let dropped = Dropped {
+            frames: self.shared.dropped_frames.load(Ordering::Relaxed),
+            events: self.shared.dropped_events.load(Ordering::Relaxed),
         };
         let mut end = vec![TAG_END];
-        for v in [frames, summary.dropped_frames, summary.dropped_events] {
+        for v in [frames, dropped.frames, dropped.events] {
             end.extend_from_slice(&v.to_le_bytes());
         }
         self.write(&end)?;
@@ -371,7 +369,11 @@ impl WriterThread {
         let file = self.out.into_inner().map_err(|e| io(e.into_error()))?;
         file.sync_data().map_err(io)?;
         let bytes = file.metadata().map_err(io)?.len();
-        Ok(ReplaySummary { bytes, ..summary })
+        Ok(ReplaySummary {
+            frames,
+            dropped,
+            bytes,
+        })
     }
 }
 
