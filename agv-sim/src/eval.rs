@@ -156,6 +156,22 @@ pub fn eval_main(
         r.tasks_completed,
         r.finished
     );
+    let (b, q) = (&r.bounds, r.ratios());
+    let ratio = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    if let (Some(ms), Some(ft)) = (b.makespan_lb_steps, b.flowtime_lb_steps) {
+        println!(
+            "LB MS {ms} HR-steps  LB FT {ft} HR-steps  MS/LB {}  FT/LB {}",
+            ratio(q.makespan_over_lb),
+            ratio(q.flowtime_over_lb)
+        );
+    }
+    if let (Some(mean), Some(ub)) = (b.task_lb_steps_mean, b.throughput_ub_per_1000) {
+        println!(
+            "throughput {:.2} tasks/1k HR-steps  UB {ub:.2} (task LB mean {mean:.1} HR-steps)  throughput/UB {}",
+            r.throughput_per_1000(),
+            ratio(q.throughput_over_ub)
+        );
+    }
     println!(
         "CA {}  kinematic {}  obstacle {}  off-map {}  RT {:.2} s  step p50/p99/max {}/{}/{} us",
         r.safety.collisions,
@@ -190,6 +206,10 @@ pub fn eval_main(
             "step_p99_us": r.step_p99_us,
             "step_max_us": r.step_max_us,
             "inferences": r.inferences,
+            "makespan_lb_steps": b.makespan_lb_steps,
+            "flowtime_lb_steps": b.flowtime_lb_steps,
+            "task_lb_steps_mean": b.task_lb_steps_mean,
+            "throughput_ub_per_1000": b.throughput_ub_per_1000,
         });
         println!("{j}");
     }

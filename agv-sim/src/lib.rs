@@ -10,8 +10,9 @@
 //!   lifelong pick-up -> drop-off stream with an auditable ledger;
 //!   [`scenario`] builds one from a map spec, [`dispatch`] hands its tasks
 //!   to a [`fleet`] controller, [`journal`] makes it survive a restart.
-//! - [`runner`]: the in-process lockstep episode with the paper's metrics;
-//!   [`baselines`]: PIBT under the same vehicles and monitor.
+//! - [`runner`]: the in-process lockstep episode with the paper's metrics
+//!   and the [`bounds`] they are measured against; [`baselines`]: PIBT
+//!   under the same vehicles and monitor.
 //! - [`replay`], [`results`]: what runs leave behind.
 //!
 //! The work of each `agv-sim` subcommand (the binary only parses and
@@ -23,6 +24,7 @@
 #![warn(missing_docs)]
 
 pub mod baselines;
+pub mod bounds;
 pub mod checkpoint;
 pub mod control;
 pub mod demo;

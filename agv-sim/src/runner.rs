@@ -12,12 +12,13 @@
 //! optional fault layer ([`agv_driver::faults`], the paper's OHSMD-10% setting)
 //! sits between command and vehicle integration.
 
+use crate::bounds::{Bounds, Ratios};
 use crate::dispatch::{DispatchError, Dispatcher};
 use crate::fleet::FleetControl;
 use crate::journal::{JournalEvent, Reached};
 use crate::monitor::{Counts, SafetyMonitor};
 use crate::replay::{ReplayEvent, ReplaySink, event_kind};
-use crate::tasks::TaskSource;
+use crate::tasks::{Task, TaskSource};
 use agv_driver::faults::{FaultConfig, FaultLayer};
 use agv_driver::vehicle::{integrate, rest_state};
 use controller::dvc::{Controller, StepError, StepStats};
@@ -109,6 +110,24 @@ pub struct EpisodeReport {
     pub finished: bool,
     /// What the fault layer did (all zero without one).
     pub faults: agv_driver::faults::FaultStats,
+    /// The kinematic bounds MS, FT and the throughput are measured against.
+    pub bounds: Bounds,
+}
+
+impl EpisodeReport {
+    /// Tasks finished per 1,000 HR-steps.
+    pub fn throughput_per_1000(&self) -> f64 {
+        if self.steps == 0 {
+            0.0
+        } else {
+            self.tasks_completed as f64 * 1000.0 / self.steps as f64
+        }
+    }
+    /// MS, FT and the throughput over their bounds.
+    pub fn ratios(&self) -> Ratios {
+        let (ms, ft) = (self.makespan_steps, self.flowtime_steps);
+        self.bounds.ratios(ms, ft, self.throughput_per_1000())
+    }
 }
 
 /// One lockstep simulation of a fleet.
@@ -130,6 +149,8 @@ pub struct Episode<'a, C: FleetControl = Controller> {
     last_progress: u64,
     one_shot: bool,
     recorder: Option<&'a mut ReplaySink>,
+    /// Every issued task with its AGV's grid at issue, by task id.
+    issues: Vec<(GridId, Task)>,
 }
 
 impl<'a, C: FleetControl> Episode<'a, C> {
@@ -175,6 +196,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
             last_progress: 0,
             one_shot,
             recorder: None,
+            issues: Vec::new(),
         };
         ep.dispatch()?;
         Ok(ep)
@@ -218,6 +240,12 @@ impl<'a, C: FleetControl> Episode<'a, C> {
 
     /// Runs until every AGV arrived / every task finished, or a limit.
     pub fn run(mut self, limits: EpisodeLimits) -> Result<EpisodeReport, EpisodeError> {
+        if self.one_shot {
+            // Every AGV got its one task at rest on its start in `new`.
+            let pairs = self.issues.iter().map(|&(start, task)| (start, task.goal));
+            self.report.bounds = Bounds::one_shot(&self.map, pairs);
+        }
+        // Started after the bounds: RT is the episode's own time.
         let start = Instant::now();
         while !self.done() {
             if self.t >= limits.max_steps || self.t - self.last_progress >= limits.endurance_steps {
@@ -270,6 +298,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
     fn dispatch(&mut self) -> Result<(), EpisodeError> {
         let (t, last_progress) = (self.t, &mut self.last_progress);
         let mut recorder = self.recorder.as_deref_mut();
+        let (states, issues) = (&self.states, &mut self.issues);
         let changed = |ev: JournalEvent| match ev {
             JournalEvent::Completed(Reached { agv, task, .. }) => {
                 *last_progress = t;
@@ -283,9 +312,12 @@ impl<'a, C: FleetControl> Episode<'a, C> {
                 }
             }
             JournalEvent::PickedUp(_) => *last_progress = t,
-            JournalEvent::Issued { .. } => {}
+            // Task ids count the issues from 0; the AGV is at rest on a center.
+            JournalEvent::Issued { agv, task, .. } => {
+                issues.push((states[agv as usize].last_node_id, task));
+            }
         };
-        let (states, tasks) = (&self.states, &mut *self.tasks);
+        let tasks = &mut *self.tasks;
         Ok(self
             .dispatcher
             .dispatch(t, states, &[], tasks, &mut self.ctl, changed)?)
@@ -325,6 +357,17 @@ impl<'a, C: FleetControl> Episode<'a, C> {
             let done = self.tasks.completed();
             r.makespan_steps = done.iter().map(|c| c.completed_at).max().unwrap_or(0);
             r.flowtime_steps = done.iter().map(|c| c.completed_at - c.issued_at).sum();
+            let issues = &self.issues;
+            let tasks: Option<Vec<_>> = done
+                .iter()
+                .map(|c| match issues.get(c.task.id as usize) {
+                    Some(&(from, t)) if t == c.task => Some((from, t.pickup, t.goal)),
+                    _ => None,
+                })
+                .collect();
+            if let Some(tasks) = tasks {
+                r.bounds = Bounds::lifelong(&self.map, r.agents, tasks);
+            }
         }
         self.report
     }
