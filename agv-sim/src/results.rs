@@ -3,6 +3,7 @@
 //! "Warehouse Lifelong Task Testing": throughput in tasks per 1,000
 //! HR-steps).
 
+use crate::bounds::{Bounds, Ratios};
 use crate::runner::EpisodeReport;
 use hr_model::map::spec::MapSpec;
 use serde::{Deserialize, Serialize};
@@ -61,6 +62,12 @@ pub struct Row {
     pub max_us: u64,
     /// Fault spells started.
     pub fault_spells: u64,
+    /// The kinematic bounds of the run.
+    #[serde(flatten)]
+    pub bounds: Bounds,
+    /// MS, FT and the throughput over them.
+    #[serde(flatten)]
+    pub ratios: Ratios,
 }
 
 impl Row {
@@ -74,11 +81,6 @@ impl Row {
         faults: Option<f64>,
         r: &EpisodeReport,
     ) -> Row {
-        let throughput = if r.steps == 0 {
-            0.0
-        } else {
-            r.tasks_completed as f64 * 1000.0 / r.steps as f64
-        };
         Row {
             suite: suite.to_string(),
             map: map_label(map),
@@ -93,7 +95,7 @@ impl Row {
             flowtime: r.flowtime_steps,
             success: r.success,
             tasks: r.tasks_completed,
-            throughput,
+            throughput: r.throughput_per_1000(),
             finished: r.finished,
             collisions: r.safety.collisions,
             kinematic: r.safety.kinematic_violations,
@@ -104,18 +106,26 @@ impl Row {
             p99_us: r.step_p99_us,
             max_us: r.step_max_us,
             fault_spells: r.faults.spells,
+            bounds: r.bounds,
+            ratios: r.ratios(),
         }
     }
 
     fn csv_header() -> &'static str {
         "suite,map,agents,method,policy,seed,faults_pct,steps,makespan,flowpath,flowtime,\
          success,tasks,throughput,finished,collisions,kinematic,obstacle,off_map,runtime_s,\
-         p50_us,p99_us,max_us,fault_spells"
+         p50_us,p99_us,max_us,fault_spells,makespan_lb_steps,makespan_over_lb,\
+         flowtime_lb_steps,flowtime_over_lb,task_lb_steps_mean,throughput_ub_per_1000,\
+         throughput_over_ub"
     }
 
     fn csv_line(&self) -> String {
+        // An empty field where a bound does not apply.
+        let int = |x: Option<u64>| x.map_or(String::new(), |x| x.to_string());
+        let real = |x: Option<f64>| x.map_or(String::new(), |x| format!("{x:.3}"));
+        let (b, q) = (&self.bounds, &self.ratios);
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{:.3},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{}",
             self.suite,
             self.map,
             self.agents,
@@ -139,7 +149,14 @@ impl Row {
             self.p50_us,
             self.p99_us,
             self.max_us,
-            self.fault_spells
+            self.fault_spells,
+            int(b.makespan_lb_steps),
+            real(q.makespan_over_lb),
+            int(b.flowtime_lb_steps),
+            real(q.flowtime_over_lb),
+            real(b.task_lb_steps_mean),
+            real(b.throughput_ub_per_1000),
+            real(q.throughput_over_ub)
         )
     }
 }
@@ -233,6 +250,29 @@ impl SuiteOutput {
     }
 }
 
+/// Mean of a column some rows have (a bound that does not apply is left
+/// out).
+#[derive(Debug, Default, Clone, Copy)]
+struct Mean {
+    sum: f64,
+    n: u32,
+}
+
+impl Mean {
+    fn add(&mut self, x: Option<f64>) {
+        if let Some(x) = x {
+            self.sum += x;
+            self.n += 1;
+        }
+    }
+    fn show(self, decimals: usize) -> String {
+        match self.n {
+            0 => "-".into(),
+            n => format!("{:.*}", decimals, self.sum / n as f64),
+        }
+    }
+}
+
 /// Aggregated over seeds: one line per (map, agents, method, policy).
 #[derive(Debug, Default, Clone)]
 struct Agg {
@@ -246,6 +286,10 @@ struct Agg {
     ca: u64,
     rt: f64,
     p99: f64,
+    ms_lb: Mean,
+    ft_lb: Mean,
+    tput_ub: Mean,
+    tput_ratio: Mean,
 }
 
 impl Agg {
@@ -260,6 +304,10 @@ impl Agg {
         self.ca += r.collisions + r.kinematic;
         self.rt += r.runtime_s;
         self.p99 += r.p99_us as f64;
+        self.ms_lb.add(r.ratios.makespan_over_lb);
+        self.ft_lb.add(r.ratios.flowtime_over_lb);
+        self.tput_ub.add(r.bounds.throughput_ub_per_1000);
+        self.tput_ratio.add(r.ratios.throughput_over_ub);
     }
 }
 
@@ -299,19 +347,20 @@ pub fn markdown(f: &SuiteFile) -> String {
         s,
         "Suite `{}`, faults {}%, {} runs, {:.0} s wall time. Means over seeds; \
          MS/FT in HR-steps, FP in grids, CA = collisions + kinematic violations (sum), \
-         RT = episode wall time (s), p99 = controller step latency (us).\n",
+         RT = episode wall time (s), p99 = controller step latency (us); LB and UB are the \
+         kinematic bounds of one AGV alone on the empty map (MS/LB, FT/LB; UB = throughput \
+         upper bound, tasks/UB the throughput over it).\n",
         f.suite,
         f.faults_pct,
         f.rows.len(),
         f.elapsed_s
     );
     if lifelong {
-        s.push_str("| map | AGVs | method | policy | runs | done | MS | tasks/1k steps | FT/task | FP | CA | RT | p99 |\n");
-        s.push_str("|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        s.push_str("| map | AGVs | method | policy | runs | done | MS | tasks/1k steps | UB | tasks/UB | FT/task | FP | CA | RT | p99 |\n");
     } else {
-        s.push_str("| map | AGVs | method | policy | runs | done | MS | FP | FT | SN % | CA | RT | p99 |\n");
-        s.push_str("|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        s.push_str("| map | AGVs | method | policy | runs | done | MS | MS/LB | FP | FT | FT/LB | SN % | CA | RT | p99 |\n");
     }
+    s.push_str("|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for ((_, _, map, n, method, policy), a) in aggregate(&f.rows) {
         let k = a.runs.max(1) as f64;
         let mid = if lifelong {
@@ -324,18 +373,22 @@ pub fn markdown(f: &SuiteFile) -> String {
                 .map(|r| r.tasks as f64)
                 .sum();
             format!(
-                "{:.0} | {:.2} | {:.0} | {:.0}",
+                "{:.0} | {:.2} | {} | {} | {:.0} | {:.0}",
                 a.ms / k,
                 a.tput / k,
+                a.tput_ub.show(2),
+                a.tput_ratio.show(3),
                 a.ft / tasks.max(1.0),
                 a.fp / k
             )
         } else {
             format!(
-                "{:.0} | {:.0} | {:.0} | {:.1}",
+                "{:.0} | {} | {:.0} | {:.0} | {} | {:.1}",
                 a.ms / k,
+                a.ms_lb.show(3),
                 a.fp / k,
                 a.ft / k,
+                a.ft_lb.show(3),
                 a.sn_pct / k
             )
         };
@@ -368,6 +421,21 @@ mod tests {
             finished: true,
             ..Default::default()
         };
+        row_of(method, &r)
+    }
+
+    /// A suite file of `rows`.
+    fn file(suite: &str, rows: Vec<Row>) -> SuiteFile {
+        SuiteFile {
+            suite: suite.into(),
+            faults_pct: 0.0,
+            elapsed_s: 1.0,
+            rows,
+            failures: vec![],
+        }
+    }
+
+    fn row_of(method: &str, r: &EpisodeReport) -> Row {
         Row::new(
             "random",
             &MapSpec::Random {
@@ -378,20 +446,14 @@ mod tests {
             "greedy",
             1,
             None,
-            &r,
+            r,
         )
     }
 
     #[test]
     fn markdown_averages_over_seeds() {
-        let f = SuiteFile {
-            suite: "random".into(),
-            faults_pct: 0.0,
-            elapsed_s: 1.0,
-            rows: vec![row("asy", 100), row("asy", 200), row("pibt", 50)],
-            failures: vec![],
-        };
-        let md = markdown(&f);
+        let rows = vec![row("asy", 100), row("asy", 200), row("pibt", 50)];
+        let md = markdown(&file("random", rows));
         assert!(
             md.contains("| random:40:0.1 | 4 | asy | greedy | 2 | 2 | 150 |"),
             "{md}"
@@ -404,5 +466,68 @@ mod tests {
         let r = row("asy", 10);
         let cols = Row::csv_header().split(',').count();
         assert_eq!(r.csv_line().split(',').count(), cols);
+    }
+
+    #[test]
+    fn bounds_and_ratios_reach_csv_json_and_markdown() {
+        let r = EpisodeReport {
+            makespan_steps: 150,
+            flowtime_steps: 400,
+            bounds: Bounds {
+                makespan_lb_steps: Some(100),
+                flowtime_lb_steps: Some(320),
+                ..Bounds::default()
+            },
+            ..Default::default()
+        };
+        let row = row_of("asy", &r);
+        assert_eq!(row.ratios.makespan_over_lb, Some(1.5));
+        assert_eq!(row.ratios.flowtime_over_lb, Some(1.25));
+        assert!(
+            row.csv_line().ends_with(",100,1.500,320,1.250,,,"),
+            "{}",
+            row.csv_line()
+        );
+        let json = serde_json::to_value(&row).unwrap();
+        assert_eq!(json["makespan_lb_steps"], 100, "flat in the row: {json}");
+        assert_eq!(serde_json::from_value::<Row>(json).unwrap(), row);
+        let md = markdown(&file("random", vec![row]));
+        assert!(md.contains("| MS | MS/LB | FP | FT | FT/LB |"), "{md}");
+        assert!(md.contains("| 150 | 1.500 | 0 | 400 | 1.250 |"), "{md}");
+    }
+
+    #[test]
+    fn lifelong_rows_carry_the_throughput_bound() {
+        // One task on a 10 x 1 corridor: 3 grids to the pick-up, 6 on.
+        let map = hr_model::map::CoarseMap::new_free("t", 10, 1).unwrap();
+        let bounds = Bounds::lifelong(&map, 2, [(0, Some(3), 9)]);
+        let r = EpisodeReport {
+            agents: 2,
+            steps: 1000,
+            tasks_completed: 5,
+            bounds,
+            ..Default::default()
+        };
+        let row = Row::new(
+            "warehouse",
+            &MapSpec::WarehouseA(hr_model::map::warehouse::WarehouseSize::G1),
+            "asy",
+            "greedy",
+            1,
+            None,
+            &r,
+        );
+        // 11 + 17 HR-steps: a run of k grids takes 2k + 5.
+        assert_eq!(bounds.task_lb_steps_mean, Some(28.0));
+        assert_eq!(bounds.throughput_ub_per_1000, Some(2000.0 / 28.0));
+        assert_eq!(row.ratios.throughput_over_ub, Some(5.0 / (2000.0 / 28.0)));
+        assert!(
+            row.csv_line().ends_with(",28.000,71.429,0.070"),
+            "{}",
+            row.csv_line()
+        );
+        let md = markdown(&file("warehouse", vec![row]));
+        assert!(md.contains("| tasks/1k steps | UB | tasks/UB |"), "{md}");
+        assert!(md.contains("| 5.00 | 71.43 | 0.070 |"), "{md}");
     }
 }

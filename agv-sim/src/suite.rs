@@ -351,6 +351,47 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::results::SuiteFile;
+    use clap::FromArgMatches;
+
+    fn parse<A: Args + FromArgMatches>(args: &[&str]) -> A {
+        let cmd = A::augment_args(clap::Command::new("t").no_binary_name(true));
+        A::from_arg_matches(&cmd.try_get_matches_from(args).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn every_row_is_at_or_above_its_lower_bounds() {
+        let out = std::env::temp_dir().join(format!("hirad-suite-bounds-{}", std::process::id()));
+        let dir = out.to_str().unwrap();
+        let eval: EvalArgs = parse(&["--seed", "4"]);
+        let suite: SuiteArgs = parse(&[
+            "--suite",
+            "random",
+            "--worlds",
+            "20,30",
+            "--fleets",
+            "8,32",
+            "--maps",
+            "2",
+            "--methods",
+            "asy,stop-and-go,pibt",
+            "--out",
+            dir,
+        ]);
+        assert_eq!(run_suite(&eval, &suite).unwrap(), ExitCode::SUCCESS);
+        let text = std::fs::read_to_string(out.join("random.json")).unwrap();
+        let file: SuiteFile = serde_json::from_str(&text).unwrap();
+        assert_eq!((file.rows.len(), file.failures.len()), (2 * 2 * 2 * 3, 0));
+        for r in &file.rows {
+            // MS and FT count arrived AGVs only: every AGV must have arrived.
+            assert!(r.finished && r.success == r.agents, "{r:?}");
+            let (ms, ft) = (r.bounds.makespan_lb_steps, r.bounds.flowtime_lb_steps);
+            assert!(ms.is_some_and(|lb| lb > 0 && r.makespan >= lb), "{r:?}");
+            assert!(ft.is_some_and(|lb| r.flowtime >= lb), "{r:?}");
+            assert!(r.ratios.makespan_over_lb.is_some_and(|x| x >= 1.0), "{r:?}");
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
 
     #[test]
     fn skips_the_papers_infeasible_cells() {

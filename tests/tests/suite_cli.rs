@@ -60,6 +60,11 @@ fn suite_writes_results_and_plot_draws_them() {
     for row in rows {
         assert_eq!(row["collisions"].as_u64(), Some(0), "{row}");
         assert_eq!(row["kinematic"].as_u64(), Some(0), "{row}");
+        // The field movingai-vs-pibt reads; MS counts arrived AGVs only.
+        let lb = row["makespan_lb_steps"].as_u64().expect("MS bound");
+        if row["finished"] == true {
+            assert!(row["makespan"].as_u64() >= Some(lb), "{row}");
+        }
     }
     let faulty: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(random.join("random-faults25.json")).unwrap(),
@@ -72,6 +77,12 @@ fn suite_writes_results_and_plot_draws_them() {
     );
     let md = std::fs::read_to_string(random.join("random.md")).unwrap();
     assert!(md.contains("| random:40:0.1 | 16 | asy |"), "{md}");
+    assert!(md.contains("| MS | MS/LB | FP | FT | FT/LB |"), "{md}");
+    let csv = std::fs::read_to_string(random.join("random.csv")).unwrap();
+    assert!(
+        csv.lines().next().unwrap().contains("makespan_lb_steps"),
+        "{csv}"
+    );
 
     let docs = dir.join("docs");
     let fonts = [
