@@ -1,0 +1,194 @@
+//! Completeness in tight spaces: small dense instances that only a
+//! coordinated fleet solves (corridor swaps through a side pocket, rings
+//! that must rotate through their one gap, a dead-end bay full of AGVs that
+//! must empty while others want in). Every instance is solvable; each must
+//! end with every AGV home within a stated bound, with the safety monitor
+//! clean over every HR-step, for the greedy and the learned policy ranking.
+//! Two families are not solved yet and are ignored with the reason; they
+//! are the reproducers of that gap.
+
+use agv_sim::runner::{Episode, EpisodeLimits};
+use agv_sim::tasks::OneShotTasks;
+use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
+use hr_model::map::{CoarseMap, GridId};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// HR-steps every instance must finish within: generous against the
+/// kinematic bound of these maps (a few hundred), far below "never".
+const BOUND: u64 = 6_000;
+
+fn policy(learned: bool, agents: usize) -> Box<dyn MacroPolicy> {
+    if learned {
+        let net = LearnedPolicy::load_default(agents).expect("shipped weights");
+        Box::new(LearnedWithFallback::new(net, FALLBACK_AFTER))
+    } else {
+        Box::new(GreedyGuidancePolicy::new())
+    }
+}
+
+/// Runs one instance to the end; panics naming it unless every AGV arrived
+/// within [`BOUND`] with nothing seen by the monitor.
+fn solve(name: &str, map: &CoarseMap, pairs: &[(GridId, GridId)], learned: bool, s: Scheduler) {
+    let n = pairs.len();
+    let config = ControllerConfig {
+        scheduler: s,
+        ..ControllerConfig::default()
+    };
+    let ctl = Controller::builder(map.clone(), n)
+        .config(config)
+        .policy(policy(learned, n))
+        .build()
+        .unwrap();
+    let mut tasks = OneShotTasks::new(map, pairs.iter().copied()).unwrap();
+    let starts: Vec<GridId> = pairs.iter().map(|p| p.0).collect();
+    let ep = Episode::new(ctl, &starts, &mut tasks, true).unwrap();
+    let limits = EpisodeLimits {
+        max_steps: BOUND,
+        endurance_steps: BOUND,
+    };
+    let r = ep.run(limits).unwrap();
+    let what = format!("{name} ({} AGVs, learned {learned}, {s})", n);
+    assert!(r.safety.is_clean(), "{what}: {:?}", r.safety);
+    assert_eq!(
+        r.success, n,
+        "{what}: {} of {n} home after {} HR-steps",
+        r.success, r.steps
+    );
+}
+
+fn map_from(rows: &[&str]) -> CoarseMap {
+    let h = rows.len() as u32;
+    let w = rows[0].len() as u32;
+    let blocked = rows
+        .iter()
+        .flat_map(|r| r.bytes().map(|b| b == b'#'))
+        .collect();
+    CoarseMap::from_blocked("t", w, h, blocked).unwrap()
+}
+
+/// A corridor of `len` grids with a one-grid pocket above grid `pocket`;
+/// AGVs start at its ends (and inside) and must pass each other.
+fn corridor_swap(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+    let len = rng.random_range(5..=11u32);
+    let pocket = rng.random_range(1..len - 1);
+    let mut top = vec![b'#'; len as usize];
+    top[pocket as usize] = b'.';
+    let top = String::from_utf8(top).unwrap();
+    let bottom = ".".repeat(len as usize);
+    let map = map_from(&[&top, &bottom]);
+    let g = |c: u32| map.id(1, c as i32).unwrap();
+    // Two or three AGVs from the left, one from the right, all crossing.
+    let left = rng.random_range(1..=2u32);
+    let mut pairs: Vec<(GridId, GridId)> = (0..left).map(|k| (g(k), g(len - 1 - k))).collect();
+    pairs.push((g(len - 1), g(0)));
+    if left == 1 && len >= 7 {
+        pairs.push((g(len - 2), g(1)));
+    }
+    (map, pairs)
+}
+
+/// The ring of an `w` x `h` room's border, full but for one gap; every AGV
+/// must move `shift` grids along it.
+fn ring_rotation(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+    let (w, h) = (rng.random_range(3..=5u32), rng.random_range(3..=4u32));
+    let rows: Vec<String> = (0..h)
+        .map(|r| {
+            (0..w)
+                .map(|c| {
+                    let border = r == 0 || c == 0 || r == h - 1 || c == w - 1;
+                    if border { '.' } else { '#' }
+                })
+                .collect()
+        })
+        .collect();
+    let rows: Vec<&str> = rows.iter().map(|s| s.as_str()).collect();
+    let map = map_from(&rows);
+    // The ring in order, clockwise from the top-left corner.
+    let mut ring = Vec::new();
+    ring.extend((0..w).map(|c| (0, c)));
+    ring.extend((1..h).map(|r| (r, w - 1)));
+    ring.extend((0..w - 1).rev().map(|c| (h - 1, c)));
+    ring.extend((1..h - 1).rev().map(|r| (r, 0)));
+    let ids: Vec<GridId> = ring
+        .iter()
+        .map(|&(r, c)| map.id(r as i32, c as i32).unwrap())
+        .collect();
+    let gap = rng.random_range(0..ids.len());
+    let shift = rng.random_range(1..ids.len());
+    let pairs = (0..ids.len())
+        .filter(|&k| k != gap)
+        .map(|k| (ids[k], ids[(k + shift) % ids.len()]))
+        .filter(|&(s, g)| s != g)
+        .collect::<Vec<_>>();
+    // Goals must be distinct grids: rotating the occupied set by `shift`
+    // moves the gap too, so every goal is another AGV's start or the gap.
+    (map, pairs)
+}
+
+/// A dead-end bay of `depth` grids off a small open room, full of AGVs that
+/// must leave, and AGVs in the room that must go into the bay.
+fn dead_end_bay(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+    let depth = rng.random_range(3..=6usize);
+    let room = 5usize;
+    // Room on the left (room x room), the bay leaves from its middle row.
+    let width = room + depth;
+    let rows: Vec<String> = (0..room)
+        .map(|r| {
+            (0..width)
+                .map(|c| if c < room || r == room / 2 { '.' } else { '#' })
+                .collect()
+        })
+        .collect();
+    let rows: Vec<&str> = rows.iter().map(|s| s.as_str()).collect();
+    let map = map_from(&rows);
+    let bay: Vec<GridId> = (room..width)
+        .map(|c| map.id((room / 2) as i32, c as i32).unwrap())
+        .collect();
+    let mut free: Vec<GridId> = (0..room * room)
+        .map(|k| map.id((k / room) as i32, (k % room) as i32).unwrap())
+        .collect();
+    free.shuffle(rng);
+    let inbound = rng.random_range(1..=depth.min(3));
+    let mut pairs: Vec<(GridId, GridId)> = bay.iter().map(|&b| (b, free.pop().unwrap())).collect();
+    // The deepest grids of the bay are the inbound AGVs' goals.
+    for k in 0..inbound {
+        pairs.push((free.pop().unwrap(), bay[depth - 1 - k]));
+    }
+    (map, pairs)
+}
+
+fn family(name: &str, make: fn(&mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>), cases: u64) {
+    for seed in 0..cases {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (map, pairs) = make(&mut rng);
+        for learned in [false, true] {
+            let s = if seed % 2 == 0 {
+                Scheduler::Asy
+            } else {
+                Scheduler::Alt
+            };
+            solve(&format!("{name} seed {seed}"), &map, &pairs, learned, s);
+        }
+    }
+}
+
+#[test]
+#[ignore = "known gap (issue 13): PIBT without a working swap cannot pass two AGVs in a corridor; run with --ignored"]
+fn corridor_swaps_through_a_side_pocket_finish() {
+    family("corridor swap", corridor_swap, 12);
+}
+
+#[test]
+fn rings_with_one_gap_rotate() {
+    family("ring rotation", ring_rotation, 12);
+}
+
+#[test]
+#[ignore = "known gap (issue 13): an AGV wanting into a full dead-end bay can block its exit; run with --ignored"]
+fn a_full_dead_end_bay_empties_and_refills() {
+    family("dead-end bay", dead_end_bay, 12);
+}
