@@ -220,6 +220,7 @@ impl ControllerBuilder {
             row_of: vec![NONE_ID; n],
             goal_since: vec![0; n],
             order: Vec::with_capacity(n),
+            order_scratch: Vec::with_capacity(n),
             now: 0,
             config: self.config,
             policy,

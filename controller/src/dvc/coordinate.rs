@@ -21,8 +21,9 @@
 //! moves decided here become requests ([`super::requests`]) that the claims
 //! check, so a plan can delay an AGV but never make it collide.
 //!
-//! Cost: O(participants) candidate checks, each O(1) on flat arrays, plus
-//! sorting the participants by priority.
+//! Cost: O(participants) candidate checks, each O(1) on flat arrays, and
+//! a radix sort of the participants by their 64-bit priority (eight passes
+//! of 256 buckets): O(n) per HR-step, as the rest of Asy-DVC.
 
 use super::{AgvStatus, Controller};
 use crate::claims::ClaimTable;
@@ -55,13 +56,13 @@ impl Controller {
             if goal == NONE_ID || v.rear == goal {
                 self.goal_since[i] = t;
             }
-            let elapsed = t - self.goal_since[i].min(t);
+            let elapsed = (t - self.goal_since[i].min(t)).min(u32::MAX as u64);
             // A fixed order among equals (PIBT's random tie-break): a
             // position-dependent one would let the top AGV change every step.
-            let tie = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            self.order.push((elapsed, tie, i as u32));
+            let tie = (i as u32).wrapping_mul(0x9E37_79B9) as u64;
+            self.order.push((elapsed << 32 | tie, i as u32));
         }
-        self.order.sort_unstable_by(|a, b| b.cmp(a));
+        radix_sort(&mut self.order, &mut self.order_scratch);
         let mut ground = Terrain {
             map: &self.map,
             claims: &self.claims,
@@ -73,8 +74,9 @@ impl Controller {
             row_of: &self.row_of,
             step: t,
         };
-        for k in 0..self.order.len() {
-            let agv = self.order[k].2;
+        // Highest priority first.
+        for k in (0..self.order.len()).rev() {
+            let agv = self.order[k].1;
             self.inheritance.solve(agv, &mut ground);
         }
     }
@@ -86,6 +88,32 @@ impl Controller {
         Dir::ALL
             .into_iter()
             .find(|&d| self.map.neighbor(v.rear, d) == Some(next))
+    }
+}
+
+/// Sorts `v` by key, ascending, in O(len): least significant byte first,
+/// with `tmp` (capacity at least `v.len()`) as scratch; allocates nothing.
+fn radix_sort(v: &mut Vec<(u64, u32)>, tmp: &mut Vec<(u64, u32)>) {
+    tmp.clear();
+    tmp.resize(v.len(), (0, 0));
+    for shift in (0..64).step_by(8) {
+        let digit = |k: u64| ((k >> shift) & 0xff) as usize;
+        let mut start = [0usize; 257];
+        for &(k, _) in v.iter() {
+            start[digit(k) + 1] += 1;
+        }
+        if start.contains(&v.len()) {
+            continue; // every key has the same digit here
+        }
+        for b in 0..256 {
+            start[b + 1] += start[b];
+        }
+        for &e in v.iter() {
+            let b = digit(e.0);
+            tmp[start[b]] = e;
+            start[b] += 1;
+        }
+        std::mem::swap(v, tmp);
     }
 }
 
@@ -170,6 +198,30 @@ impl Ground for Terrain<'_> {
         match self.views[owner as usize] {
             Some(o) if o.motion.velocity > 0 && o.rear == g && o.span() > 0 => Access::Leaving,
             _ => Access::Closed,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::radix_sort;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn radix_sort_orders_like_a_comparison_sort() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for len in [0usize, 1, 2, 17, 500] {
+            let mut v: Vec<(u64, u32)> = (0..len)
+                .map(|i| (rng.random::<u64>() >> rng.random_range(0..64), i as u32))
+                .collect();
+            v.push((7, 9_999)); // repeated keys keep some order
+            v.push((7, 9_998));
+            let mut want = v.clone();
+            want.sort_by_key(|e| e.0);
+            let mut tmp = Vec::with_capacity(v.len());
+            radix_sort(&mut v, &mut tmp);
+            let keys = |x: &[(u64, u32)]| x.iter().map(|e| e.0).collect::<Vec<_>>();
+            assert_eq!(keys(&v), keys(&want));
         }
     }
 }

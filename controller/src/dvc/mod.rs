@@ -165,8 +165,10 @@ pub struct Controller {
     row_of: Vec<u32>,
     /// HR-step from which each AGV has had its goal.
     goal_since: Vec<u64>,
-    /// Participants in priority order: (elapsed, tie-break, id).
-    order: Vec<(u64, u64, u32)>,
+    /// Participants by priority: (elapsed << 32 | tie-break, id), and
+    /// scratch for sorting them.
+    order: Vec<(u64, u32)>,
+    order_scratch: Vec<(u64, u32)>,
     /// HR-step being decided (or last decided).
     now: u64,
 }
