@@ -10,7 +10,7 @@ pub enum PolicyName {
     /// Greedy descent of the shortest-path field (heuristic baseline).
     Greedy,
     /// The shipped burn-trained policy; an AGV stalled for 150 HR-steps is
-    /// routed by the greedy heuristic until it makes progress (default).
+    /// routed by the greedy heuristic for the rest of its task (default).
     Learned,
     /// The shipped burn-trained policy alone, no fallback.
     LearnedOnly,

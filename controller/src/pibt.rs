@@ -52,8 +52,9 @@ pub enum Access {
 /// What the planner asks about the world and the participants.
 pub trait Ground {
     /// The grids `agv` would go to, best first (its own grid among them),
-    /// [`NONE_ID`] in unused slots.
-    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES];
+    /// [`NONE_ID`] in unused slots; `pusher` is the grid of the AGV pushing
+    /// it ([`NONE_ID`] for one deciding on its own turn).
+    fn candidates(&mut self, agv: u32, pusher: GridId) -> [GridId; CANDIDATES];
     /// Whether `g`, not `agv`'s own grid, is open to `agv`.
     fn access(&self, agv: u32, g: GridId) -> Access;
 }
@@ -249,11 +250,15 @@ impl Inheritance {
 
     /// A new frame for `agv`, pushed by `parent`, with its candidates.
     fn frame(&self, agv: u32, parent: u32, ground: &mut impl Ground) -> Frame {
+        let pusher = match parent {
+            NONE_ID => NONE_ID,
+            p => self.pos[p as usize],
+        };
         Frame {
             agv,
             parent,
             k: 0,
-            cands: ground.candidates(agv),
+            cands: ground.candidates(agv, pusher),
         }
     }
 

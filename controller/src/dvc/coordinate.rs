@@ -147,10 +147,31 @@ impl Terrain<'_> {
     }
 }
 
+impl Terrain<'_> {
+    /// Score of grid `g` for AGV `agv` pushed from grid `pusher`: its own
+    /// goal distance first (PIBT's rule), then among equals a free grid,
+    /// then one off the pusher's line. The policy's ranking is for moving
+    /// on its own; pushed straight ahead, an AGV is pushed again next step
+    /// and a whole corridor follows it (measured on the MovingAI warehouse:
+    /// AGVs herded 70 grids away from their goals), while a step aside into
+    /// a side aisle or pocket lets the pusher pass.
+    fn evasion(&self, agv: u32, pusher: GridId, g: GridId) -> f32 {
+        let dist = match self.goal[agv as usize] {
+            NONE_ID => 0.0,
+            goal => self.guidance.distance(goal, g) as f32,
+        };
+        let free = self.claims.owner(g) == NONE_ID;
+        let (rp, cp) = self.map.row_col(pusher);
+        let (r, c) = self.map.row_col(g);
+        let inline = rp == r || cp == c;
+        -4.0 * dist + 2.0 * f32::from(u8::from(free)) + f32::from(u8::from(!inline))
+    }
+}
+
 impl Ground for Terrain<'_> {
     /// The policy's ranking for AGVs it was asked about; the others (no
     /// goal, at it) rest unless pushed, then go by their goal distance.
-    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES] {
+    fn candidates(&mut self, agv: u32, pusher: GridId) -> [GridId; CANDIDATES] {
         let i = agv as usize;
         let mut out = [NONE_ID; CANDIDATES];
         let Some(v) = self.views[i] else { return out };
@@ -167,6 +188,7 @@ impl Ground for Terrain<'_> {
                 None => here,
             };
             let score = match (row, a) {
+                _ if pusher != NONE_ID => self.evasion(agv, pusher, g),
                 (NONE_ID, MacroAction::Stay) => f32::INFINITY,
                 (NONE_ID, _) => match self.goal[i] {
                     NONE_ID => 0.0,

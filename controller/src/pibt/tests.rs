@@ -47,7 +47,7 @@ impl World {
 }
 
 impl Ground for World {
-    fn candidates(&mut self, agv: u32) -> [GridId; CANDIDATES] {
+    fn candidates(&mut self, agv: u32, _pusher: GridId) -> [GridId; CANDIDATES] {
         let at = self.pos[agv as usize];
         let mut c: Vec<GridId> = Dir::ALL
             .into_iter()

@@ -1,10 +1,13 @@
 //! The learned macro policy with a deadlock fallback: every AGV is routed by
 //! the learned policy (paper, "Macro-RL-Routing Layer"), except one that has
 //! not got closer to its goal for `after` HR-steps; that one follows the
-//! greedy guidance heuristic (which waits, then detours) until it makes
-//! progress again. The learned policy was trained single-agent with static
-//! obstacles and never learned to break multi-AGV standoffs; this bounds
-//! such standoffs without changing its decisions anywhere else.
+//! greedy guidance heuristic until its task ends. The learned policy was
+//! trained single-agent with static obstacles: it reads an AGV ahead in an
+//! aisle as a wall and turns back, so it never learned to break multi-AGV
+//! standoffs. Handing back control at the first progress let an AGV gain
+//! one grid per stall (measured on the MovingAI warehouse: one AGV shuttled
+//! along a 1-wide aisle for 3,500 HR-steps, makespan 4,689 against 1,516
+//! with the hand-over kept for the task).
 
 use super::{
     GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
@@ -17,6 +20,8 @@ pub struct LearnedWithFallback {
     greedy_out: Vec<MacroAction>,
     greedy_prefs: Vec<Preference>,
     after: u32,
+    /// Per AGV: handed over to the greedy heuristic for the rest of its task.
+    stuck: Vec<bool>,
 }
 
 /// Default stall (HR-steps without a new best distance) before falling back.
@@ -32,7 +37,27 @@ impl LearnedWithFallback {
             greedy_out: vec![MacroAction::Stay; n],
             greedy_prefs: vec![[0.0; super::ACTIONS]; n],
             after,
+            stuck: vec![false; n],
         }
+    }
+}
+
+impl LearnedWithFallback {
+    /// Hands the stalled AGVs among the first `n` rows over to the greedy
+    /// heuristic; whether any row is handed over.
+    fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) -> bool {
+        let mut any = false;
+        for r in &batch.rows[..n] {
+            if let Some(s) = self.stuck.get_mut(r.agv as usize) {
+                *s |= r.stall >= self.after;
+                any |= *s;
+            }
+        }
+        any
+    }
+
+    fn handed_over(&self, agv: u32) -> bool {
+        self.stuck.get(agv as usize) == Some(&true)
     }
 }
 
@@ -46,12 +71,12 @@ impl MacroPolicy for LearnedWithFallback {
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         self.learned.decide(batch, out);
         let n = batch.rows.len().min(self.greedy_out.len());
-        if !batch.rows[..n].iter().any(|r| r.stall >= self.after) {
+        if !self.mark_stalled(batch, n) {
             return;
         }
         self.greedy.decide(batch, &mut self.greedy_out[..n]);
         for (i, row) in batch.rows[..n].iter().enumerate() {
-            if row.stall >= self.after {
+            if self.handed_over(row.agv) {
                 out[i] = self.greedy_out[i];
             }
         }
@@ -59,7 +84,7 @@ impl MacroPolicy for LearnedWithFallback {
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
         self.learned.rank(batch, out, prefs);
         let n = batch.rows.len().min(self.greedy_out.len());
-        if !batch.rows[..n].iter().any(|r| r.stall >= self.after) {
+        if !self.mark_stalled(batch, n) {
             return;
         }
         self.greedy.rank(
@@ -68,7 +93,7 @@ impl MacroPolicy for LearnedWithFallback {
             &mut self.greedy_prefs[..n],
         );
         for (i, row) in batch.rows[..n].iter().enumerate() {
-            if row.stall >= self.after {
+            if self.handed_over(row.agv) {
                 out[i] = self.greedy_out[i];
                 prefs[i] = self.greedy_prefs[i];
             }
@@ -76,5 +101,8 @@ impl MacroPolicy for LearnedWithFallback {
     }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);
+        if let Some(s) = self.stuck.get_mut(agv as usize) {
+            *s = false;
+        }
     }
 }
