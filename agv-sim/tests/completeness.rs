@@ -17,6 +17,9 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// A map and one (start, goal) pair per AGV.
+type Instance = (CoarseMap, Vec<(GridId, GridId)>);
+
 /// HR-steps every instance must finish within: generous against the
 /// kinematic bound of these maps (a few hundred), far below "never".
 const BOUND: u64 = 6_000;
@@ -72,7 +75,7 @@ fn map_from(rows: &[&str]) -> CoarseMap {
 
 /// A corridor of `len` grids with a one-grid pocket above grid `pocket`;
 /// AGVs start at its ends (and inside) and must pass each other.
-fn corridor_swap(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+fn corridor_swap(rng: &mut ChaCha8Rng) -> Instance {
     let len = rng.random_range(5..=11u32);
     let pocket = rng.random_range(1..len - 1);
     let mut top = vec![b'#'; len as usize];
@@ -93,7 +96,7 @@ fn corridor_swap(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
 
 /// The ring of an `w` x `h` room's border, full but for one gap; every AGV
 /// must move `shift` grids along it.
-fn ring_rotation(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+fn ring_rotation(rng: &mut ChaCha8Rng) -> Instance {
     let (w, h) = (rng.random_range(3..=5u32), rng.random_range(3..=4u32));
     let rows: Vec<String> = (0..h)
         .map(|r| {
@@ -131,7 +134,7 @@ fn ring_rotation(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
 
 /// A dead-end bay of `depth` grids off a small open room, full of AGVs that
 /// must leave, and AGVs in the room that must go into the bay.
-fn dead_end_bay(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
+fn dead_end_bay(rng: &mut ChaCha8Rng) -> Instance {
     let depth = rng.random_range(3..=6usize);
     let room = 5usize;
     // Room on the left (room x room), the bay leaves from its middle row.
@@ -161,7 +164,7 @@ fn dead_end_bay(rng: &mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>) {
     (map, pairs)
 }
 
-fn family(name: &str, make: fn(&mut ChaCha8Rng) -> (CoarseMap, Vec<(GridId, GridId)>), cases: u64) {
+fn family(name: &str, make: fn(&mut ChaCha8Rng) -> Instance, cases: u64) {
     for seed in 0..cases {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (map, pairs) = make(&mut rng);

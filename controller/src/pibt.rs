@@ -22,6 +22,10 @@
 //!   leave: nobody moves into a grid before it is empty. Discrete PIBT may
 //!   rotate a cycle of agents at once; here a cycle of waits would never
 //!   move, so an AGV only follows one whose own move does not wait.
+//! - A push fails *cornered* when the pushed AGV has no way out but its
+//!   pusher's grid (a dead-end pocket, or a chain of such). Its pusher then
+//!   does not stay: it gives way if it can, so the cornered AGV can come
+//!   out (PIBT would have the pusher wait for ever there).
 //! - A decided move is only an intention: the micro layer still asks for
 //!   the grid, and the exclusive claims ([`crate::claims`]) grant it only
 //!   when nobody holds it, so safety never rests on this plan.
@@ -52,9 +56,9 @@ pub enum Access {
 /// What the planner asks about the world and the participants.
 pub trait Ground {
     /// The grids `agv` would go to, best first (its own grid among them),
-    /// [`NONE_ID`] in unused slots; `pusher` is the grid of the AGV pushing
-    /// it ([`NONE_ID`] for one deciding on its own turn).
-    fn candidates(&mut self, agv: u32, pusher: GridId) -> [GridId; CANDIDATES];
+    /// [`NONE_ID`] in unused slots; `pusher` is the AGV pushing it
+    /// ([`NONE_ID`] for one deciding on its own turn).
+    fn candidates(&mut self, agv: u32, pusher: u32) -> [GridId; CANDIDATES];
     /// Whether `g`, not `agv`'s own grid, is open to `agv`.
     fn access(&self, agv: u32, g: GridId) -> Access;
 }
@@ -66,6 +70,23 @@ struct Frame {
     /// Next candidate to try.
     k: u8,
     cands: [GridId; CANDIDATES],
+    /// Some candidate failed for a passing reason (reserved, closed, a
+    /// wait rule, a push that failed elsewhere): not cornered.
+    escape: bool,
+    /// A pushed AGV could only leave through this one's grid: staying
+    /// would keep both where they are.
+    no_stay: bool,
+}
+
+/// How the frame just popped ended, for the frame below it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    Moved,
+    /// Could not move; `cornered`: none of its grids but its pusher's
+    /// could ever take it (a dead end behind its pusher).
+    Failed {
+        cornered: bool,
+    },
 }
 
 /// Reservations of one HR-step, every buffer sized at construction.
@@ -87,6 +108,8 @@ pub struct Inheritance {
     touched: Vec<GridId>,
     members: Vec<u32>,
     stack: Vec<Frame>,
+    /// (cornered AGV, its pusher) of this step's cornered pushes.
+    cornered: Vec<(u32, u32)>,
 }
 
 impl Inheritance {
@@ -102,6 +125,7 @@ impl Inheritance {
             touched: Vec::with_capacity(2 * agents),
             members: Vec::with_capacity(agents),
             stack: Vec::with_capacity(agents),
+            cornered: Vec::with_capacity(agents),
         }
     }
 
@@ -120,6 +144,7 @@ impl Inheritance {
             self.waits[i] = false;
         }
         self.members.clear();
+        self.cornered.clear();
     }
 
     /// Adds AGV `agv`, at rest on `at`, as a participant.
@@ -149,6 +174,15 @@ impl Inheritance {
         (p != NONE_ID).then_some(p)
     }
 
+    /// This step's pushes that failed cornered: (the cornered AGV, its
+    /// pusher), so that the caller can lift the cornered one above its
+    /// pusher until it is out (it inherits the pusher's priority for more
+    /// than the one step of PIBT: otherwise the pusher, given way to, comes
+    /// straight back and the two shuttle for ever).
+    pub fn cornered(&self) -> &[(u32, u32)] {
+        &self.cornered
+    }
+
     /// The participant that reserved `g` this step, if any.
     pub fn reserved_by(&self, g: GridId) -> Option<u32> {
         let r = self.reserved[g as usize];
@@ -164,17 +198,22 @@ impl Inheritance {
         self.stack.clear();
         let first = self.frame(root, NONE_ID, ground);
         self.stack.push(first);
-        // Result of the frame just popped, for the frame below it.
-        let mut child_ok: Option<bool> = None;
+        let mut child: Option<Outcome> = None;
         while let Some(&top) = self.stack.last() {
             let i = top.agv as usize;
-            match child_ok.take() {
-                Some(true) => {
+            let mut top = top;
+            match child.take() {
+                Some(Outcome::Moved) => {
                     self.stack.pop();
-                    child_ok = Some(true);
+                    child = Some(Outcome::Moved);
                     continue;
                 }
-                Some(false) => {
+                Some(Outcome::Failed { cornered }) => {
+                    if cornered {
+                        top.no_stay = true;
+                    } else {
+                        top.escape = true;
+                    }
                     // Backtrack: the pushed AGV could not leave.
                     let v = self.next[i];
                     if self.reserved[v as usize] == top.agv {
@@ -183,6 +222,18 @@ impl Inheritance {
                     let o = self.occupant[v as usize];
                     if o != NONE_ID && self.pushed_by[o as usize] == top.agv {
                         self.pushed_by[o as usize] = NONE_ID;
+                    }
+                    if cornered && o != NONE_ID {
+                        // Capacity is the fleet: a repeat beyond it adds nothing.
+                        if self.cornered.len() < self.cornered.capacity() {
+                            self.cornered.push((o, top.agv));
+                        }
+                        // Undecided again: it may follow its pusher out
+                        // on its own turn.
+                        self.next[o as usize] = NONE_ID;
+                        if self.reserved[v as usize] == o {
+                            self.reserved[v as usize] = NONE_ID;
+                        }
                     }
                     self.next[i] = NONE_ID;
                     self.waits[i] = false;
@@ -199,18 +250,24 @@ impl Inheritance {
             while k < CANDIDATES {
                 let v = top.cands[k];
                 k += 1;
-                if v == NONE_ID || v == parent_pos || self.reserved[v as usize] != NONE_ID {
+                let own = v == self.pos[i];
+                if v == NONE_ID || v == parent_pos || (own && top.no_stay) {
                     continue;
                 }
-                let own = v == self.pos[i];
+                if self.reserved[v as usize] != NONE_ID {
+                    top.escape |= !own;
+                    continue;
+                }
                 let o = self.occupant[v as usize];
                 let decided = !own && o != NONE_ID && self.next[o as usize] != NONE_ID;
                 // Following is only behind an AGV whose own move does not
                 // wait: no swap, rotation or other cycle of waits.
                 if decided && (self.next[o as usize] == self.pos[i] || self.waits[o as usize]) {
+                    top.escape = true;
                     continue;
                 }
                 if !own && ground.access(top.agv, v) == Access::Closed {
+                    top.escape = true;
                     continue;
                 }
                 self.reserve(v, top.agv);
@@ -223,8 +280,9 @@ impl Inheritance {
                 chosen = true;
                 break;
             }
+            top.k = k as u8;
             if let Some(f) = self.stack.last_mut() {
-                f.k = k as u8;
+                *f = top;
             }
             match (chosen, pushed) {
                 (true, Some(o)) => {
@@ -233,7 +291,7 @@ impl Inheritance {
                 }
                 (true, None) => {
                     self.stack.pop();
-                    child_ok = Some(true);
+                    child = Some(Outcome::Moved);
                 }
                 (false, _) => {
                     // Nothing works: stay (over a pusher's reservation).
@@ -242,7 +300,9 @@ impl Inheritance {
                     self.next[i] = here;
                     self.waits[i] = false;
                     self.stack.pop();
-                    child_ok = Some(false);
+                    child = Some(Outcome::Failed {
+                        cornered: !top.escape,
+                    });
                 }
             }
         }
@@ -250,15 +310,13 @@ impl Inheritance {
 
     /// A new frame for `agv`, pushed by `parent`, with its candidates.
     fn frame(&self, agv: u32, parent: u32, ground: &mut impl Ground) -> Frame {
-        let pusher = match parent {
-            NONE_ID => NONE_ID,
-            p => self.pos[p as usize],
-        };
         Frame {
             agv,
             parent,
             k: 0,
-            cands: ground.candidates(agv, pusher),
+            cands: ground.candidates(agv, parent),
+            escape: false,
+            no_stay: false,
         }
     }
 

@@ -47,7 +47,7 @@ impl World {
 }
 
 impl Ground for World {
-    fn candidates(&mut self, agv: u32, _pusher: GridId) -> [GridId; CANDIDATES] {
+    fn candidates(&mut self, agv: u32, _pusher: u32) -> [GridId; CANDIDATES] {
         let at = self.pos[agv as usize];
         let mut c: Vec<GridId> = Dir::ALL
             .into_iter()
@@ -89,15 +89,31 @@ fn the_higher_priority_agv_pushes_a_blocker_down_the_corridor() {
 
 #[test]
 fn a_failed_push_backtracks() {
-    // Corridor 0-1-2, AGV 1 on the dead end 2 wants 0, AGV 0 on 1 wants 2.
+    // A T: corridor 0-1-2 with a side grid 4 below 1. AGV 0 on 1 wants 2,
+    // AGV 1 on 2 wants 0, AGV 2 rests on the side grid 4 and wants it.
+    let mut map = CoarseMap::new_free("t", 3, 2).unwrap();
+    map.set_blocked(3, true);
+    map.set_blocked(5, true);
+    let mut w = World::new(map, vec![1, 2, 4], vec![2, 0, 4]);
+    w.closed.push(0); // 0 is held by an AGV that does not take part
+    let inh = w.plan(&[0, 1, 2]);
+    // AGV 1 cannot leave 2 but onto its pusher (cornered); AGV 0 cannot
+    // give way (0 closed, 4 held by one that cannot move): AGV 0 stays.
+    assert_eq!(inh.next(0), Some(1));
+    assert_eq!(inh.next(1), Some(2));
+}
+
+#[test]
+fn a_pusher_gives_way_to_an_agv_cornered_behind_it() {
+    // Corridor 0-1-2, AGV 1 on the dead end 2 wants 0, AGV 0 on 1 wants 2:
+    // staying would keep both where they are for ever. AGV 0 gives way to
+    // 0, and AGV 1 follows it out on its own turn.
     let map = CoarseMap::new_free("t", 3, 1).unwrap();
     let mut w = World::new(map, vec![1, 2], vec![2, 0]);
     let inh = w.plan(&[0, 1]);
-    // AGV 1 cannot leave 2 but onto its pusher: AGV 0 backtracks to
-    // staying, and AGV 1 is decided (stays) by the failed push.
-    assert_eq!(inh.next(0), Some(1));
-    assert_eq!(inh.next(1), Some(2));
-    assert_eq!(inh.reserved_by(2), Some(1));
+    assert_eq!(inh.next(0), Some(0));
+    assert_eq!(inh.next(1), Some(1));
+    assert_eq!(inh.pushed_by(1), None);
 }
 
 #[test]
