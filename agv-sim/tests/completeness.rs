@@ -8,7 +8,7 @@
 //! are the reproducers of that gap.
 
 use agv_sim::runner::{Episode, EpisodeLimits};
-use agv_sim::tasks::OneShotTasks;
+use agv_sim::tasks::{Arrival, Completion, Ledger, OneShotTasks, Task, TaskError, TaskSource};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::policy::fallback::FALLBACK_AFTER;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
@@ -194,4 +194,69 @@ fn rings_with_one_gap_rotate() {
 #[ignore = "known gap (issue 13): an AGV wanting into a full dead-end bay can block its exit; run with --ignored"]
 fn a_full_dead_end_bay_empties_and_refills() {
     family("dead-end bay", dead_end_bay, 12);
+}
+
+/// One-shot tasks for every AGV but those in `idle`, which never get one:
+/// they rest without a goal where they start (as AGVs do at the end of a
+/// lifelong run).
+struct WithIdle {
+    tasks: OneShotTasks,
+    idle: Vec<u32>,
+}
+
+impl TaskSource for WithIdle {
+    fn assign(&mut self, agv: u32, step: u64) -> Result<Option<Task>, TaskError> {
+        if self.idle.contains(&agv) {
+            return Ok(None);
+        }
+        self.tasks.assign(agv, step)
+    }
+    fn target(&self, agv: u32) -> Option<GridId> {
+        self.tasks.target(agv)
+    }
+    fn arrive(&mut self, agv: u32, grid: GridId, step: u64) -> Arrival {
+        self.tasks.arrive(agv, grid, step)
+    }
+    fn ledger(&self) -> Ledger {
+        self.tasks.ledger()
+    }
+    fn completed(&self) -> &[Completion] {
+        self.tasks.completed()
+    }
+}
+
+#[test]
+fn an_agv_without_a_task_steps_aside_from_another_ones_goal() {
+    // Corridor 0..4: AGV 1 from 0 to 2, where AGV 0 rests without a task
+    // (found at the station rows of a lifelong warehouse once the tasks ran
+    // out: a pushed AGV without a goal never moved, and the fleet stood).
+    let map = CoarseMap::new_free("t", 5, 1).unwrap();
+    for learned in [false, true] {
+        for s in [Scheduler::Asy, Scheduler::Alt] {
+            let config = ControllerConfig {
+                scheduler: s,
+                ..ControllerConfig::default()
+            };
+            let ctl = Controller::builder(map.clone(), 2)
+                .config(config)
+                .policy(policy(learned, 2))
+                .build()
+                .unwrap();
+            let mut tasks = WithIdle {
+                tasks: OneShotTasks::new(&map, [(2, 4), (0, 2)]).unwrap(),
+                idle: vec![0],
+            };
+            let ep = Episode::new(ctl, &[2, 0], &mut tasks, true).unwrap();
+            let limits = EpisodeLimits {
+                max_steps: 500,
+                endurance_steps: 500,
+            };
+            let r = ep.run(limits).unwrap();
+            assert!(r.safety.is_clean(), "{s}: {:?}", r.safety);
+            assert_eq!(
+                r.success, 1,
+                "{s}, learned {learned}: AGV 1 never reached grid 2"
+            );
+        }
+    }
 }

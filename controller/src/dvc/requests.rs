@@ -114,9 +114,11 @@ impl Controller {
     /// claims count as free) and goal distances of the grids there.
     fn look_ahead(&self, i: usize, from: GridId, d: Dir) -> (u32, DistancesAhead) {
         let goal = self.goal[i];
+        // Without a goal every open grid is as good (and finite: a pushed
+        // AGV without a task must still be able to step aside).
         let dist_of = |g: GridId| {
             if goal == NONE_ID {
-                u32::MAX
+                1
             } else {
                 self.guidance.distance(goal, g)
             }
