@@ -31,7 +31,8 @@
 //!   when nobody holds it, so safety never rests on this plan.
 //!
 //! Each participant is decided once per step (a failed AGV is assigned its
-//! own grid at once), so one step costs O(participants x 5) candidate
+//! own grid at once; a cornered one is undecided again, to be tried by its
+//! other neighbours, at most four), so one step costs O(participants x 5) candidate
 //! checks, each O(1) on flat arrays indexed by grid id. The recursion of
 //! the paper runs on an explicit stack sized at start-up: chains of pushes
 //! as long as the fleet need no thread stack and allocate nothing.

@@ -6,6 +6,14 @@
 //! granted up to its first grid whose top entry is another AGV. O(n) per
 //! HR-step instead of Alt-DVC's O(n^2) pairwise checks, same outcome.
 //!
+//! Why the whole step stays O(n): the batch holds only the AGVs at rest
+//! (each row a fixed-cost forward pass); coordination of the resting AGVs
+//! ([`super::coordinate`]) radix-sorts them by priority in eight linear
+//! passes and then tries at most five grids per AGV, each push or
+//! backtrack an O(1) look-up in arrays indexed by grid or AGV id, every
+//! AGV decided once (a cornered one retried by at most its four neighbours); each request checks at most three grids of the claim
+//! table and of the zone index. Nothing scans another AGV's state.
+//!
 //! [`ZoneIndex`]: crate::exclusion::ZoneIndex
 
 use super::scheme::{Candidate, Contest, Scheme};
