@@ -32,8 +32,8 @@
 //!
 //! Each participant is decided once per step (a failed AGV is assigned its
 //! own grid at once; a cornered one is undecided again, to be tried by its
-//! other neighbours, at most four), so one step costs O(participants x 5) candidate
-//! checks, each O(1) on flat arrays indexed by grid id. The recursion of
+//! other neighbours, at most four), so one step costs O(participants x 5)
+//! candidate checks, each O(1) on flat arrays indexed by grid id. The recursion of
 //! the paper runs on an explicit stack sized at start-up: chains of pushes
 //! as long as the fleet need no thread stack and allocate nothing.
 
@@ -200,9 +200,8 @@ impl Inheritance {
         let first = self.frame(root, NONE_ID, ground);
         self.stack.push(first);
         let mut child: Option<Outcome> = None;
-        while let Some(&top) = self.stack.last() {
+        while let Some(mut top) = self.stack.last().copied() {
             let i = top.agv as usize;
-            let mut top = top;
             match child.take() {
                 Some(Outcome::Moved) => {
                     self.stack.pop();

@@ -11,8 +11,9 @@
 //! ([`super::coordinate`]) radix-sorts them by priority in eight linear
 //! passes and then tries at most five grids per AGV, each push or
 //! backtrack an O(1) look-up in arrays indexed by grid or AGV id, every
-//! AGV decided once (a cornered one retried by at most its four neighbours); each request checks at most three grids of the claim
-//! table and of the zone index. Nothing scans another AGV's state.
+//! AGV decided once (a cornered one retried by at most its four
+//! neighbours); each request checks at most three grids of the claim table
+//! and of the zone index. Nothing scans another AGV's state.
 //!
 //! [`ZoneIndex`]: crate::exclusion::ZoneIndex
 

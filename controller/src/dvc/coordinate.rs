@@ -165,9 +165,7 @@ impl Terrain<'_> {
         z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
         z ^ (z >> 31)
     }
-}
 
-impl Terrain<'_> {
     /// Score of grid `g` for AGV `agv` pushed by `pusher`: its own goal
     /// distance first (PIBT's rule), then among equals the grid farthest
     /// from the pusher's goal, then one off the pusher's line, then a free

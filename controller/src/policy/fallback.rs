@@ -40,9 +40,7 @@ impl LearnedWithFallback {
             stuck: vec![false; n],
         }
     }
-}
 
-impl LearnedWithFallback {
     /// Hands the stalled AGVs among the first `n` rows over to the greedy
     /// heuristic; whether any row is handed over.
     fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) -> bool {
