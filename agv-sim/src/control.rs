@@ -269,6 +269,11 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "monitor_rejoins": hook.rejoins,
         "dropped_events": tel.dropped_events,
         "first_faults": tel.first_faults,
+        "rejections": tel
+            .rejections
+            .iter()
+            .map(|r| serde_json::json!({"driver": r.driver, "field": r.field, "count": r.count}))
+            .collect::<Vec<_>>(),
         "runtime_s": runtime_s,
     });
     let totals = MonitorTotals::from(hook.monitor().totals());

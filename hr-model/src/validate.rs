@@ -61,6 +61,38 @@ pub enum StateFault {
     },
 }
 
+impl StateFault {
+    /// Number of fault kinds (see [`StateFault::kind`]).
+    pub const KINDS: usize = 9;
+    /// Names of the kinds, by [`StateFault::kind`]: the field at fault.
+    pub const KIND_NAMES: [&'static str; StateFault::KINDS] = [
+        "agv_id",
+        "step",
+        "heading",
+        "velocity_mode",
+        "mode_phase",
+        "velocity",
+        "position",
+        "obstacle",
+        "phase_offset",
+    ];
+
+    /// Dense index of the fault's kind, for counters.
+    pub fn kind(&self) -> usize {
+        match self {
+            StateFault::WrongId(_) => 0,
+            StateFault::WrongStep { .. } => 1,
+            StateFault::Heading(_) => 2,
+            StateFault::Mode(_) => 3,
+            StateFault::Phase(_) => 4,
+            StateFault::Velocity(_) => 5,
+            StateFault::Position { .. } => 6,
+            StateFault::Obstacle { .. } => 7,
+            StateFault::Inconsistent { .. } => 8,
+        }
+    }
+}
+
 /// A rejected state: which AGV and why.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("AGV {agv}: {fault}")]

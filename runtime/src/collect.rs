@@ -99,6 +99,8 @@ pub(crate) struct Collector {
     /// (just after its commands were published).
     collecting: Option<u64>,
     collecting_since: Instant,
+    /// Start-up is over: joining frames may no longer be ahead.
+    running: bool,
 }
 
 impl Collector {
@@ -129,7 +131,57 @@ impl Collector {
             complete_at: now,
             collecting: None,
             collecting_since: now,
+            running: false,
         }
+    }
+
+    /// Ends start-up: adopts the fleet's step (see the module docs) and
+    /// refuses drivers outside `window` of it. Returns the step.
+    pub(crate) fn adopt_fleet_step(&mut self, window: u64, tel: &mut TelemetryTx) -> u64 {
+        let reported: Vec<(u64, usize)> = self
+            .slots
+            .iter()
+            .filter_map(|s| s.last_step.map(|t| (t, s.range.len())))
+            .collect();
+        // The window [lo, lo + window] holding the most AGVs; ties keep
+        // the earliest lo, which also keeps the smaller step.
+        let mut best: Option<(usize, u64)> = None;
+        for &(lo, _) in &reported {
+            let agvs: usize = reported
+                .iter()
+                .filter(|&&(t, _)| t >= lo && t - lo <= window)
+                .map(|&(_, n)| n)
+                .sum();
+            if best.is_none_or(|(n, l)| agvs > n || (agvs == n && lo < l)) {
+                best = Some((agvs, lo));
+            }
+        }
+        let Some((_, lo)) = best else {
+            self.running = true;
+            return 0;
+        };
+        let within = |t: u64| t >= lo && t - lo <= window;
+        let fleet = reported
+            .iter()
+            .map(|&(t, _)| t)
+            .filter(|&t| within(t))
+            .max()
+            .unwrap_or(lo);
+        for d in 0..self.slots.len() {
+            let Some(got) = self.slots[d].last_step.filter(|&t| !within(t)) else {
+                continue;
+            };
+            tel.send(Event::Frame {
+                step: fleet,
+                driver: d as u32,
+                agv: NONE_ID,
+                fault: FrameFault::StepOutOfWindow { got, fleet, window },
+            });
+            self.lose(d as u32, fleet, LossReason::StepWindow, tel);
+            self.slots[d].last_step = None;
+        }
+        self.running = true;
+        fleet
     }
 
     pub(crate) fn live(&self) -> usize {
@@ -246,6 +298,12 @@ impl Collector {
         let slot = &self.slots[d as usize];
         check_header(header, payload.len(), d, &slot.range)?;
         let joining = slot.status != DriverStatus::Live;
+        if joining && self.running && header.step > t {
+            return Err(FrameFault::StepAhead {
+                got: header.step,
+                want: t,
+            });
+        }
         if !joining {
             if slot.last_step == Some(header.step) {
                 return Ok(self.repeat(d, t));
@@ -318,6 +376,16 @@ impl Collector {
         self.held[i] = true;
     }
 
+    /// Driver `d`'s commands could not be published or its wake-up not
+    /// raised: it is lost (its AGVs held from the next step), the rest of
+    /// the fleet is served. Called inside the window: the latency clock
+    /// is left alone.
+    pub(crate) fn lose_publisher(&mut self, d: u32, t: u64, tel: &mut TelemetryTx) {
+        let at = self.complete_at;
+        self.lose(d, t, LossReason::Publish, tel);
+        self.complete_at = at;
+    }
+
     fn lose(&mut self, d: u32, t: u64, reason: LossReason, tel: &mut TelemetryTx) {
         let slot = &mut self.slots[d as usize];
         if slot.status == DriverStatus::Live {
@@ -372,14 +440,18 @@ impl Collector {
         }
     }
 
-    /// Driver timeouts of live drivers that have not delivered.
+    /// Driver timeouts of live drivers that have not delivered. Silence
+    /// counts from the later of the driver's last frame and the moment
+    /// this step's commands went out: a loop that waited for another
+    /// driver must not blame this one for the wait.
     pub(crate) fn check_timeouts(&mut self, t: u64, timeout: Duration, tel: &mut TelemetryTx) {
         let now = Instant::now();
+        let asked = self.collecting_since;
         for d in 0..self.drivers {
             let s = &self.slots[d as usize];
             if s.status == DriverStatus::Live
                 && !s.fresh
-                && now.duration_since(s.last_seen) > timeout
+                && now.duration_since(s.last_seen.max(asked)) > timeout
             {
                 self.lose(d, t, LossReason::Timeout, tel);
             }
@@ -464,7 +536,7 @@ mod tests {
 
     #[test]
     fn lockstep_repeat_long_after_the_commands_went_out_is_a_retransmit() {
-        let (mut tel, h) = telemetry::start(64, false);
+        let (mut tel, h) = telemetry::start(64, 2, false);
         let mut f = fleet(Clock::Lockstep);
         assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Used));
         assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Repeat), "fresh");
@@ -489,7 +561,7 @@ mod tests {
 
     #[test]
     fn wall_clock_ignores_repeats_without_retransmitting() {
-        let (mut tel, h) = telemetry::start(64, false);
+        let (mut tel, h) = telemetry::start(64, 2, false);
         let mut f = fleet(Clock::WallClock {
             period: Duration::from_millis(100),
         });
@@ -503,7 +575,7 @@ mod tests {
 
     #[test]
     fn rejoined_driver_catching_up_is_ignored_not_a_fault() {
-        let (mut tel, h) = telemetry::start(64, false);
+        let (mut tel, h) = telemetry::start(64, 2, false);
         let mut f = fleet(Clock::Lockstep);
         // Rejoins at step 10 with its frame of step 7.
         assert_eq!(offer(&mut f, 10, 7, &mut tel), Ok(Accepted::Used));
@@ -524,6 +596,95 @@ mod tests {
             Err(FrameFault::StepUnexpected { got: 9, want: 12 }),
             "going back is still a fault"
         );
+        tel.finish();
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn a_step_beyond_the_largest_is_refused_before_it_can_overflow() {
+        let (mut tel, h) = telemetry::start(64, 2, false);
+        let mut f = fleet(Clock::Lockstep);
+        assert_eq!(
+            offer(&mut f, 0, u64::MAX - 1, &mut tel),
+            Err(FrameFault::StepOutOfRange { got: u64::MAX - 1 })
+        );
+        assert_eq!(f.slots[0].last_step, None, "nothing adopted");
+        tel.finish();
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn start_up_adopts_the_step_most_agvs_agree_on() {
+        let (mut tel, h) = telemetry::start(64, 3, false);
+        let cfg = RuntimeConfig::builder(9, 3).build().unwrap();
+        let mut f = Collector::new(&cfg);
+        // Drivers 0 and 1 at steps 500 and 501 (a predecessor killed
+        // mid-publish), driver 2 far ahead.
+        for (d, step) in [(0usize, 500u64), (1, 501), (2, 1u64 << 40)] {
+            f.slots[d].status = DriverStatus::Live;
+            f.slots[d].last_step = Some(step);
+        }
+        assert_eq!(f.adopt_fleet_step(1_000, &mut tel), 501);
+        assert_eq!(f.slots[2].status, DriverStatus::Lost);
+        assert_eq!(f.slots[2].last_step, None);
+        assert_eq!(f.lost_drivers(), vec![2]);
+        let live = tel.counters();
+        tel.finish();
+        let r = h.join().unwrap();
+        assert_eq!(live.rejected(2, "step_out_of_window"), 1);
+        assert!(
+            r.first_faults[0].contains("1099511627776"),
+            "{:?}",
+            r.first_faults
+        );
+    }
+
+    #[test]
+    fn once_running_a_joining_driver_may_be_behind_never_ahead() {
+        let (mut tel, h) = telemetry::start(64, 2, false);
+        let mut f = fleet(Clock::Lockstep);
+        f.running = true;
+        assert_eq!(
+            offer(&mut f, 10, 11, &mut tel),
+            Err(FrameFault::StepAhead { got: 11, want: 10 })
+        );
+        assert_eq!(offer(&mut f, 10, 3, &mut tel), Ok(Accepted::Used));
+        assert_eq!(f.states[0].step, 10, "restamped");
+        tel.finish();
+        h.join().unwrap();
+    }
+
+    #[test]
+    fn a_driver_whose_port_fails_is_lost_and_the_latency_clock_kept() {
+        let (mut tel, h) = telemetry::start(64, 2, false);
+        let mut f = fleet(Clock::Lockstep);
+        for s in &mut f.slots {
+            s.status = DriverStatus::Live;
+        }
+        let at = f.complete_at - Duration::from_millis(5);
+        f.complete_at = at;
+        f.lose_publisher(0, 7, &mut tel);
+        assert_eq!(f.complete_at, at);
+        assert_eq!(f.lost_drivers(), vec![0]);
+        assert_eq!(f.live(), 1, "the other driver is still served");
+        tel.finish();
+        assert_eq!(h.join().unwrap().drivers_lost, 1);
+    }
+
+    #[test]
+    fn a_wait_for_one_driver_does_not_time_the_others_out() {
+        let (mut tel, h) = telemetry::start(64, 2, false);
+        let mut f = fleet(Clock::Lockstep);
+        assert_eq!(offer(&mut f, 4, 4, &mut tel), Ok(Accepted::Used));
+        // The loop waited 3 s on the other driver for step 4, then asked
+        // for step 5 just now: driver 0 is not silent yet.
+        f.slots[0].last_seen -= Duration::from_secs(3);
+        next_step(&mut f, 5);
+        f.check_timeouts(5, Duration::from_secs(2), &mut tel);
+        assert_eq!(f.slots[0].status, DriverStatus::Live);
+        f.collecting_since -= Duration::from_secs(3);
+        f.check_timeouts(5, Duration::from_secs(2), &mut tel);
+        assert_eq!(f.slots[0].status, DriverStatus::Lost, "silent since asked");
         tel.finish();
         h.join().unwrap();
     }

@@ -37,6 +37,10 @@ pub struct RuntimeConfig {
     pub all_lost_timeout: Duration,
     /// Latency above which a step counts as a deadline miss.
     pub deadline: Duration,
+    /// At start-up, drivers whose step is more than this many HR-steps
+    /// from the step most of the fleet reports are refused (held as lost,
+    /// free to rejoin with a valid step).
+    pub step_window: u64,
     /// Capacity of the telemetry ring, in events.
     pub telemetry_capacity: usize,
     /// Print faults and driver events as they happen (telemetry thread).
@@ -63,6 +67,7 @@ impl RuntimeConfig {
                 liveness_period: Duration::from_secs(1),
                 all_lost_timeout: Duration::from_secs(5),
                 deadline: Clock::DEFAULT_PERIOD,
+                step_window: 1_000,
                 telemetry_capacity: 1 << 14,
                 log_events: true,
             },
@@ -116,6 +121,8 @@ impl RuntimeConfigBuilder {
         all_lost_timeout: Duration,
         /// Latency deadline (default: the clock's period).
         deadline: Duration,
+        /// Start-up: largest step distance from the fleet's step.
+        step_window: u64,
         /// Print events as they happen.
         log_events: bool,
     }

@@ -16,7 +16,7 @@ use controller::dvc::{Controller, StepError};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shm_types::link::ports::DEAD_NOTIFIER_EVENT;
-use shm_types::link::{ControllerPorts, OpenError, SendFrameError, driver_of_agv};
+use shm_types::link::{ControllerPorts, OpenError, driver_of_agv};
 use shm_types::{AgvState, NONE_ID};
 use std::time::{Duration, Instant};
 
@@ -111,9 +111,6 @@ pub enum RunError {
     /// The hook failed.
     #[error("step hook: {0}")]
     Hook(HookError),
-    /// Commands could not be published.
-    #[error("publishing commands: {0}")]
-    Send(#[from] SendFrameError),
 }
 
 /// Outcome of one wait.
@@ -136,7 +133,8 @@ pub fn run(
         });
     }
     let ports = ControllerPorts::open(&cfg.link)?;
-    let (mut tel, telemetry_thread) = telemetry::start(cfg.telemetry_capacity, cfg.log_events);
+    let (mut tel, telemetry_thread) =
+        telemetry::start(cfg.telemetry_capacity, cfg.link.drivers, cfg.log_events);
     let result = run_with(cfg, &ports, ctl, hook, &mut tel);
     for link in &ports.links {
         let _ = link.send_end();
@@ -246,16 +244,13 @@ fn run_with(
             return Ok((0, EndReason::Signal, fleet.lost_drivers()));
         }
     }
-    // The newest step any driver reports. A driver behind it (predecessor
-    // killed mid-publish, driver restarted from older vehicle states) runs
-    // the missing steps under its vehicles' watchdog: its AGVs are held as
-    // obstacles until it reports the step they are really at.
-    let t0 = fleet
-        .slots
-        .iter()
-        .filter_map(|s| s.last_step)
-        .max()
-        .unwrap_or(0);
+    // The fleet's step: what the largest group of drivers agrees on (a
+    // driver far from it is refused, see `collect.rs`). A driver behind
+    // it (predecessor killed mid-publish, driver restarted from older
+    // vehicle states) runs the missing steps under its vehicles' watchdog:
+    // its AGVs are held as obstacles until it reports the step they are
+    // really at.
+    let t0 = fleet.adopt_fleet_step(cfg.step_window, tel);
     for s in &mut fleet.states {
         s.step = t0;
     }
@@ -298,12 +293,17 @@ fn run_with(
         let c0 = Instant::now();
         let stats = ctl.step(t, &fleet.states, &mut fleet.cmds)?;
         let control_ns = c0.elapsed().as_nanos() as u64;
-        for (link, slot) in ports.links.iter().zip(&fleet.slots) {
-            link.commands
-                .publish(t + 1, &fleet.cmds[slot.range.clone()])?;
+        // A driver whose port fails is lost; the others are served.
+        for (d, link) in ports.links.iter().enumerate() {
+            let range = fleet.slots[d].range.clone();
+            if link.commands.publish(t + 1, &fleet.cmds[range]).is_err() {
+                fleet.lose_publisher(d as u32, t, tel);
+            }
         }
-        for link in &ports.links {
-            link.commands.wake()?;
+        for (d, link) in ports.links.iter().enumerate() {
+            if link.commands.wake().is_err() {
+                fleet.lose_publisher(d as u32, t, tel);
+            }
         }
         let done = Instant::now();
         let latency_ns = done.duration_since(received).as_nanos() as u64;
@@ -324,7 +324,13 @@ fn run_with(
             });
         }
         if stats.invalid_states > 0 {
-            for e in ctl.last_faults() {
+            // A held AGV's state is the last one received, restamped: its
+            // fault was reported when it arrived.
+            for e in ctl
+                .last_faults()
+                .iter()
+                .filter(|e| !fleet.held.get(e.agv as usize).copied().unwrap_or(false))
+            {
                 tel.send(Event::State {
                     step: t,
                     driver: driver_of_agv(cfg.link.agents, cfg.link.drivers, e.agv)

@@ -46,6 +46,7 @@ pub mod clock;
 pub(crate) mod collect;
 pub mod config;
 pub mod control_loop;
+pub mod counters;
 pub mod operator;
 pub mod telemetry;
 
@@ -53,4 +54,5 @@ pub use clock::Clock;
 pub use collect::RESEND_AFTER;
 pub use config::{RuntimeConfig, RuntimeConfigBuilder, RuntimeConfigError};
 pub use control_loop::{Flow, HookError, RunError, RunReport, StepHook, StepView, run};
+pub use counters::{Counters, Rejections};
 pub use telemetry::TelemetryReport;

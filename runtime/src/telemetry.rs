@@ -5,12 +5,17 @@
 //! published), control-step time and lockstep round trip in HDR
 //! histograms, counts deadline misses, faults, driver events, repeated
 //! frames and command retransmits, and prints faults naming driver, AGV
-//! and field.
+//! and field. Totals are exact even when the ring overflows: every event is
+//! first counted in [`Counters`] (`counters.rs`), and the report takes its
+//! totals from there; the ring carries details (latencies, messages).
 
+use super::counters::{Counters, Rejections};
 use hdrhistogram::Histogram;
 use hr_model::validate::StateError;
 use shm_types::NONE_ID;
 use shm_types::link::FrameFault;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -21,6 +26,10 @@ pub enum LossReason {
     DeadNode,
     /// It did not report within the driver timeout.
     Timeout,
+    /// Its commands could not be published or its wake-up not raised.
+    Publish,
+    /// At start-up its step was too far from the fleet's.
+    StepWindow,
 }
 
 /// One telemetry event.
@@ -119,15 +128,24 @@ pub enum Event {
 pub struct TelemetryTx {
     tx: rtrb::Producer<Event>,
     dropped: u64,
+    counters: Arc<Counters>,
 }
 
 impl TelemetryTx {
-    /// Pushes an event; drops (and counts) it when the ring is full.
+    /// Counts an event, then pushes it; a full ring drops the event (its
+    /// count stays) and counts the drop.
     #[inline]
     pub fn send(&mut self, e: Event) {
+        self.counters.count(&e);
         if self.tx.push(e).is_err() {
             self.dropped += 1;
+            self.counters.dropped_events.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// The exact totals, readable from any thread while the run goes on.
+    pub fn counters(&self) -> Arc<Counters> {
+        self.counters.clone()
     }
 
     /// Sends the end event (waiting for room: not for the real-time path).
@@ -186,8 +204,10 @@ pub struct TelemetryReport {
     pub retransmits: u64,
     /// Retransmits that could not be published.
     pub retransmit_failures: u64,
-    /// Events dropped on a full ring.
+    /// Events dropped on a full ring (their counts are in the totals).
     pub dropped_events: u64,
+    /// Rejections by driver and field, exact.
+    pub rejections: Vec<Rejections>,
     /// The first faults, formatted (at most [`MAX_KEPT`]).
     pub first_faults: Vec<String>,
 }
@@ -195,16 +215,52 @@ pub struct TelemetryReport {
 /// Fault messages kept in the report (and printed).
 pub const MAX_KEPT: usize = 32;
 
-/// Creates the ring and starts the telemetry thread. `log` prints faults
-/// and driver events to stderr as they arrive (at most [`MAX_KEPT`]
-/// faults, then only counts).
-pub fn start(capacity: usize, log: bool) -> (TelemetryTx, JoinHandle<TelemetryReport>) {
+/// Creates the ring and the counters of `drivers` drivers and starts the
+/// telemetry thread. `log` prints faults and driver events to stderr as
+/// they arrive (at most [`MAX_KEPT`] faults, then only counts).
+pub fn start(
+    capacity: usize,
+    drivers: u32,
+    log: bool,
+) -> (TelemetryTx, JoinHandle<TelemetryReport>) {
     let (tx, rx) = rtrb::RingBuffer::new(capacity.max(16));
+    let counters = Arc::new(Counters::new(drivers));
+    let totals = counters.clone();
     let handle = std::thread::Builder::new()
         .name("hirad-telemetry".into())
-        .spawn(move || consume(rx, log))
+        .spawn(move || {
+            let mut r = consume(rx, log);
+            r.take_totals(&totals);
+            r
+        })
         .expect("spawning the telemetry thread");
-    (TelemetryTx { tx, dropped: 0 }, handle)
+    (
+        TelemetryTx {
+            tx,
+            dropped: 0,
+            counters,
+        },
+        handle,
+    )
+}
+
+impl TelemetryReport {
+    /// Replaces the ring's counts by the exact totals (the loop has
+    /// finished sending when the thread ends).
+    fn take_totals(&mut self, c: &Counters) {
+        let get = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        self.steps = get(&c.steps);
+        self.deadline_misses = get(&c.deadline_misses);
+        (self.frame_faults, self.state_faults) = c.rejected_total();
+        self.drivers_lost = get(&c.drivers_lost);
+        self.drivers_joined = get(&c.drivers_joined);
+        self.stale_frames = get(&c.stale_frames);
+        self.repeated_frames = get(&c.repeated_frames);
+        self.retransmits = get(&c.retransmits);
+        self.retransmit_failures = get(&c.retransmit_failures);
+        self.dropped_events = get(&c.dropped_events);
+        self.rejections = c.rejections();
+    }
 }
 
 fn histogram() -> Histogram<u64> {
@@ -283,6 +339,8 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 let why = match reason {
                     LossReason::DeadNode => "node dead",
                     LossReason::Timeout => "timed out",
+                    LossReason::Publish => "its commands could not be published",
+                    LossReason::StepWindow => "its step is far from the fleet's",
                 };
                 if log {
                     eprintln!(
@@ -332,7 +390,7 @@ mod tests {
 
     #[test]
     fn thread_aggregates_events() {
-        let (mut tx, h) = start(64, false);
+        let (mut tx, h) = start(64, 2, false);
         for (i, us) in [10u64, 20, 30, 4_000].iter().enumerate() {
             tx.send(Event::Step {
                 step: i as u64,
@@ -387,15 +445,42 @@ mod tests {
     }
 
     #[test]
-    fn full_ring_drops_and_counts() {
-        let (mut tx, h) = start(16, false);
-        // The consumer may drain concurrently, so only a lower bound holds
-        // for what arrives; every event is either recorded or counted.
+    fn a_full_ring_loses_details_never_counts() {
+        let (mut tx, h) = start(16, 3, false);
+        // The consumer drains concurrently; whatever it misses, the totals
+        // are exact.
         for i in 0..10_000u64 {
             tx.send(Event::Stale { step: i, driver: 0 });
+            tx.send(Event::DeadlineMiss {
+                step: i,
+                latency_ns: 1,
+            });
+            tx.send(Event::Frame {
+                step: i,
+                driver: 2,
+                agv: 5,
+                fault: FrameFault::StepAhead {
+                    got: i + 9,
+                    want: i,
+                },
+            });
         }
+        tx.send(Event::State {
+            step: 1,
+            driver: 1,
+            error: StateError {
+                agv: 4,
+                fault: StateFault::Heading(7),
+            },
+        });
+        let live = tx.counters();
         tx.finish();
         let r = h.join().unwrap();
-        assert_eq!(r.stale_frames + r.dropped_events, 10_000);
+        assert!(r.dropped_events > 0, "the ring of 16 overflowed");
+        assert_eq!((r.stale_frames, r.deadline_misses), (10_000, 10_000));
+        assert_eq!((r.frame_faults, r.state_faults), (10_000, 1));
+        assert_eq!(live.rejected(2, "step_ahead"), 10_000);
+        assert_eq!(live.rejected(1, "state.heading"), 1);
+        assert_eq!(r.rejections.len(), 2, "{:?}", r.rejections);
     }
 }

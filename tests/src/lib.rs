@@ -4,6 +4,8 @@
 //! children that are killed on drop, reading the controller's stdout, and
 //! checking that a run left no iceoryx2 files behind.
 
+pub mod hostile;
+
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdout, Command, Stdio};

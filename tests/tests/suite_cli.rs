@@ -114,3 +114,49 @@ fn suite_writes_results_and_plot_draws_them() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A 401 x 401 serpentine: one aisle of about 80,000 grids, longer than a
+/// distance field holds. Two AGVs at its ends are refused with a message
+/// naming the map, the grids and the limit; nothing panics.
+#[test]
+fn a_serpentine_longer_than_a_distance_field_is_refused_clearly() {
+    let side = 401;
+    let dir = std::env::temp_dir().join(format!("hirad-snake-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut map = format!("type octile\nheight {side}\nwidth {side}\nmap\n");
+    for r in 0..side {
+        let gap = if (r / 2) % 2 == 0 { side - 1 } else { 0 };
+        let row: String = (0..side)
+            .map(|c| if r % 2 == 1 && c != gap { '@' } else { '.' })
+            .collect();
+        map.push_str(&row);
+        map.push('\n');
+    }
+    let (m, s) = (dir.join("snake.map"), dir.join("snake.scen"));
+    std::fs::write(&m, map).unwrap();
+    let last = side - 1;
+    std::fs::write(
+        &s,
+        format!(
+            "version 1\n0\tsnake.map\t{side}\t{side}\t0\t0\t0\t{last}\t1\n\
+             0\tsnake.map\t{side}\t{side}\t0\t{last}\t0\t0\t1\n"
+        ),
+    )
+    .unwrap();
+    let (ok, text) = output_text(Command::new(bin("agv-sim")).args([
+        "eval",
+        "--map",
+        m.to_str().unwrap(),
+        "--scen",
+        s.to_str().unwrap(),
+        "--agents",
+        "2",
+    ]));
+    assert!(!ok, "refused:\n{text}");
+    assert!(!text.contains("panicked"), "{text}");
+    assert!(
+        text.contains("map snake") && text.contains("65534") && text.contains("apart"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

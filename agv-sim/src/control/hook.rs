@@ -25,6 +25,8 @@ pub struct SimHook {
     prev_held: Vec<bool>,
     /// Per AGV: its motion this step was observed (kinematics checkable).
     observed: Vec<bool>,
+    /// Per AGV: the decision core rejected its state this step.
+    invalid: Vec<bool>,
     /// AGVs that came back from a hold (lost driver, rejected element,
     /// driver behind at start): their unobserved transition is checked
     /// for collisions at the new place only, not for kinematics.
@@ -49,6 +51,7 @@ impl SimHook {
             moved_while_held: 0,
             prev_held: vec![false; agents],
             observed: vec![true; agents],
+            invalid: vec![false; agents],
             rejoins: 0,
             workload,
             progress_every,
@@ -179,16 +182,32 @@ impl StepHook for SimHook {
         if view.step > self.start_step {
             self.cur.clear();
             self.cur.extend_from_slice(view.states);
+            // A state the decision core rejected is no position: the AGV
+            // is where its last valid state put it (it was told to stop),
+            // held like a lost driver's.
+            self.invalid.fill(false);
+            for e in ctl.last_faults() {
+                if let Some(x) = self.invalid.get_mut(e.agv as usize) {
+                    *x = true;
+                }
+            }
             let mut any_held = false;
             for i in 0..self.cur.len() {
                 self.observed[i] = true;
-                if self.prev_held[i] && !view.held[i] {
+                let held = view.held[i] || self.invalid[i];
+                if self.invalid[i] {
+                    self.cur[i] = AgvState {
+                        step: self.cur[i].step,
+                        ..self.prev[i]
+                    };
+                }
+                if self.prev_held[i] && !held {
                     // Steps passed unseen since the last known state.
                     self.rejoins += 1;
                     self.prev[i] = self.cur[i];
                     self.observed[i] = false;
                 }
-                if view.held[i] {
+                if held {
                     // Held at its last known place: a parked disc, still
                     // checked for collisions with everybody else, but its
                     // motion is not observed (no kinematic rules).
@@ -209,7 +228,9 @@ impl StepHook for SimHook {
                     .sum::<u64>();
             }
             std::mem::swap(&mut self.prev, &mut self.cur);
-            self.prev_held.copy_from_slice(view.held);
+            for ((p, &h), &bad) in self.prev_held.iter_mut().zip(view.held).zip(&self.invalid) {
+                *p = h || bad;
+            }
         }
         self.dispatch(view, ctl)?;
         let done = view.step + 1;

@@ -75,6 +75,10 @@ use requests::Request;
 use scheme::Contest;
 use shm_types::{AgvCommand, AgvState, NONE_ID, operating_mode, state_flags};
 
+/// BFS grids spent per step on distance fields made stale by operator
+/// blocks (about 0.5 ms on this machine's class).
+const GUIDANCE_REFRESH_GRIDS: usize = 100_000;
+
 /// Why an AGV is or is not under control this step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum AgvStatus {
@@ -83,7 +87,8 @@ enum AgvStatus {
     /// Valid state but paused, faulted, e-stopped or not in automatic mode:
     /// it brakes and holds, and others treat it as an obstacle.
     Held,
-    /// The state failed validation: obstacle where it seems to be, STOP.
+    /// The state failed validation: STOP, and an obstacle over the span of
+    /// its last valid state (where it seems to be if it never had one).
     Invalid,
     /// Its claims overlap another AGV's (should never happen): STOP.
     Conflict,
@@ -157,7 +162,10 @@ pub struct Controller {
     row_agent: Vec<u32>,
     obs: Vec<f32>,
     actions: Vec<MacroAction>,
-    faults: heapless::Vec<StateError, 32>,
+    /// This step's validation failures (capacity: one per AGV).
+    faults: Vec<StateError>,
+    /// Each AGV's last state that passed validation.
+    last_valid: Vec<Option<AgvView>>,
     /// Coordination of the AGVs at rest ([`crate::pibt`]).
     inheritance: Inheritance,
     /// Action preferences of the inferred rows, and each AGV's row.
@@ -207,7 +215,7 @@ impl Controller {
             .copied()
             .filter(|&g| g != NONE_ID)
     }
-    /// Validation failures of the last step (at most 32 kept).
+    /// Validation failures of the last step (every one).
     pub fn last_faults(&self) -> &[StateError] {
         &self.faults
     }
@@ -269,6 +277,9 @@ impl Controller {
         }
         let mut stats = StepStats::default();
         self.now = t;
+        // Fields an operator's map change made stale: a bounded share per
+        // step (at most one field on maps above the budget).
+        self.guidance.refresh(&self.map, GUIDANCE_REFRESH_GRIDS);
         self.ingest(t, states, &mut stats);
         self.track_progress();
         self.claim_all(states, &mut stats);
@@ -288,6 +299,7 @@ impl Controller {
             match validate::decode(&self.base_map, s, i as u32, t) {
                 Ok(v) => {
                     self.views[i] = Some(v);
+                    self.last_valid[i] = Some(v);
                     let held = is_held(s) || self.is_operator_held(i as u32) || t < self.hold_until;
                     self.status[i] = if held {
                         AgvStatus::Held
@@ -299,7 +311,10 @@ impl Controller {
                     self.views[i] = None;
                     self.status[i] = AgvStatus::Invalid;
                     stats.invalid_states += 1;
-                    let _ = self.faults.push(e);
+                    // Within the capacity reserved at start-up: no allocation.
+                    if self.faults.len() < self.faults.capacity() {
+                        self.faults.push(e);
+                    }
                 }
             }
         }
@@ -327,7 +342,11 @@ impl Controller {
     fn claim_all(&mut self, states: &[AgvState], stats: &mut StepStats) {
         self.claims.clear();
         for (i, state) in states.iter().enumerate() {
-            let ok = match self.views[i] {
+            // A vehicle whose state turned invalid was told to STOP when it
+            // did; it cannot be beyond the stopping span of its last valid
+            // state, whatever it reports now (an untrusted position is used
+            // only when there never was a valid one).
+            let ok = match self.views[i].or(self.last_valid[i]) {
                 Some(v) => self.claims.claim_span(&self.map, i as u32, &v),
                 None => self.claims.claim_around(&self.map, i as u32, state),
             };

@@ -22,7 +22,8 @@ impl Controller {
         }
         if self.map.is_blocked(g) != blocked {
             self.map.set_blocked(g, blocked);
-            self.guidance.rebuild(&self.map);
+            // O(fields); affected fields are recomputed over the next steps.
+            self.guidance.map_changed(&self.map, g, blocked);
         }
         Ok(())
     }

@@ -130,6 +130,7 @@ impl CoarseMap {
             )));
         }
         m.blocked = blocked;
+        m.check_distances()?;
         Ok(m)
     }
 
@@ -208,7 +209,11 @@ impl CoarseMap {
 
     /// BFS distances (in grids) from `goal` over free grids into `out`
     /// (`u16::MAX` = unreachable). `queue` is scratch of at least `len()`.
-    /// Allocation free, so it may run on the real-time thread.
+    /// Allocation free, so it may run on the real-time thread. Maps are
+    /// checked at load to keep distances within
+    /// [`MAX_DISTANCE`](super::MAX_DISTANCE); should an operator's blocks
+    /// lengthen them beyond it, they saturate there (every grid is still
+    /// visited once, so the queue cannot overrun).
     pub fn bfs_distances(&self, goal: GridId, out: &mut [u16], queue: &mut [GridId]) {
         out.fill(u16::MAX);
         if self.is_blocked(goal) {
@@ -221,7 +226,7 @@ impl CoarseMap {
         while head < tail {
             let g = queue[head];
             head += 1;
-            let next = out[g as usize].saturating_add(1);
+            let next = out[g as usize].saturating_add(1).min(u16::MAX - 1);
             for d in Dir::ALL {
                 if let Some(n) = self.free_neighbor(g, d)
                     && out[n as usize] == u16::MAX
@@ -232,6 +237,12 @@ impl CoarseMap {
                 }
             }
         }
+    }
+
+    /// Err when two connected grids are farther apart than a distance
+    /// field holds (see [`MAX_DISTANCE`](super::MAX_DISTANCE)).
+    pub fn check_distances(&self) -> Result<(), MapError> {
+        super::diameter::check_distances(self)
     }
 
     /// Connected-component label of every grid (`u32::MAX` for obstacles).

@@ -4,12 +4,14 @@
 //! Sources: MovingAI `.map`/`.scen` files ([`movingai`]), the paper's random
 //! worlds ([`random`]) and Warehouse Layout-A ([`warehouse`]).
 
+mod diameter;
 mod grid;
 pub mod movingai;
 pub mod random;
 pub mod spec;
 pub mod warehouse;
 
+pub use diameter::MAX_DISTANCE;
 pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
 pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
 pub use random::{random_map, random_start_goals};

@@ -8,6 +8,11 @@
 use crate::{AgvState, FrameHeader, PROTOCOL_VERSION};
 use std::ops::Range;
 
+/// Largest HR-step a frame may carry: 2^48 steps are 89,000 years at
+/// 10 ms, so an honest fleet never gets near it, and step arithmetic
+/// (`step + latency + 1`) on an accepted step cannot overflow.
+pub const MAX_STEP: u64 = 1 << 48;
+
 /// What is wrong with a frame or one of its elements.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum FrameFault {
@@ -75,9 +80,64 @@ pub enum FrameFault {
         /// Expected.
         want: u64,
     },
+    /// Header `step` is beyond [`MAX_STEP`].
+    #[error("header field step: {got} is beyond the largest HR-step {MAX_STEP}")]
+    StepOutOfRange {
+        /// In the header.
+        got: u64,
+    },
+    /// At start-up, header `step` is too far from the steps the other
+    /// drivers report to be the fleet's.
+    #[error(
+        "header field step: {got} is more than {window} HR-steps from the fleet's step {fleet}"
+    )]
+    StepOutOfWindow {
+        /// In the header.
+        got: u64,
+        /// The step the other drivers agree on.
+        fleet: u64,
+        /// The allowed distance.
+        window: u64,
+    },
     /// The subscriber failed to receive.
     #[error("receive failed")]
     Receive,
+}
+
+impl FrameFault {
+    /// Number of fault kinds (see [`FrameFault::kind`]).
+    pub const KINDS: usize = 11;
+    /// Names of the kinds, by [`FrameFault::kind`]: the field at fault.
+    pub const KIND_NAMES: [&'static str; FrameFault::KINDS] = [
+        "protocol_version",
+        "driver_id",
+        "count",
+        "agv_id",
+        "element_step",
+        "step_not_increasing",
+        "step_ahead",
+        "step_unexpected",
+        "step_out_of_range",
+        "step_out_of_window",
+        "receive",
+    ];
+
+    /// Dense index of the fault's kind, for counters.
+    pub fn kind(&self) -> usize {
+        match self {
+            FrameFault::Version { .. } => 0,
+            FrameFault::DriverId { .. } => 1,
+            FrameFault::Count { .. } => 2,
+            FrameFault::AgvId { .. } => 3,
+            FrameFault::ElementStep { .. } => 4,
+            FrameFault::StepNotIncreasing { .. } => 5,
+            FrameFault::StepAhead { .. } => 6,
+            FrameFault::StepUnexpected { .. } => 7,
+            FrameFault::StepOutOfRange { .. } => 8,
+            FrameFault::StepOutOfWindow { .. } => 9,
+            FrameFault::Receive => 10,
+        }
+    }
 }
 
 /// Checks a frame's header against the driver's AGV range. Step rules are
@@ -105,6 +165,9 @@ pub fn check_header(
             len,
             want: range.len(),
         });
+    }
+    if header.step > MAX_STEP {
+        return Err(FrameFault::StepOutOfRange { got: header.step });
     }
     Ok(())
 }
@@ -170,6 +233,11 @@ mod tests {
         );
         let e = check_header(&header(1, 0, 9), 9, 1, &r).unwrap_err();
         assert!(e.to_string().contains("count"), "{e}");
+        assert_eq!(
+            check_header(&header(1, u64::MAX, 3), 3, 1, &r),
+            Err(FrameFault::StepOutOfRange { got: u64::MAX })
+        );
+        assert_eq!(check_header(&header(1, MAX_STEP, 3), 3, 1, &r), Ok(()));
     }
 
     #[test]

@@ -31,7 +31,7 @@ pub mod ports;
 #[cfg(feature = "cli")]
 pub use args::LinkArgs;
 pub use config::{LinkConfig, LinkConfigBuilder, LinkConfigError, ServiceLimits, iceoryx_config};
-pub use frames::{FrameFault, check_element, check_header};
+pub use frames::{FrameFault, MAX_STEP, check_element, check_header};
 pub use node::{OpenError, open_node};
 pub use ports::{
     ControllerPorts, DriverLink, DriverPorts, FrameReceiver, FrameSender, ObserverPorts,

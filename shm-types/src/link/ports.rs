@@ -99,6 +99,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> FrameSender<T> {
     /// controller publishes every driver's frame first and then wakes each,
     /// so that woken drivers do not preempt it halfway through publishing.
     pub fn publish(&self, step: u64, items: &[T]) -> Result<(), SendFrameError> {
+        let header = FrameHeader {
+            protocol_version: PROTOCOL_VERSION,
+            driver_id: self.driver,
+            step,
+            count: items.len() as u32,
+            reserved: 0,
+        };
+        self.publish_frame(header, items)
+    }
+
+    /// Publishes `items` under a header given as is, unchecked: for
+    /// fault-injection tools that must send what a faulty peer would (the
+    /// hostile-driver test). Peers use [`FrameSender::publish`].
+    pub fn publish_frame(&self, header: FrameHeader, items: &[T]) -> Result<(), SendFrameError> {
         let driver = self.driver;
         let mut sample =
             self.publisher
@@ -107,13 +121,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> FrameSender<T> {
                     driver,
                     len: items.len(),
                 })?;
-        *sample.user_header_mut() = FrameHeader {
-            protocol_version: PROTOCOL_VERSION,
-            driver_id: driver,
-            step,
-            count: items.len() as u32,
-            reserved: 0,
-        };
+        *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(items);
         sample.send().map_err(|_| SendFrameError::Send { driver })?;
         Ok(())
