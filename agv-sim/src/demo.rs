@@ -11,11 +11,15 @@
 //! the requested steps ran in total. The report sums the monitor totals of
 //! every controller run (a killed run's from its last
 //! [`crate::checkpoint::Checkpoint`]) and carries VmRSS of the controller
-//! and drivers at start and end.
+//! and drivers at start and end, plus a timeline of RSS and journal size
+//! (`timeline.rs`). `--operator-every N` adds operator blocks and pauses
+//! on a timer (`operator.rs`).
 
+mod operator;
 mod procs;
 mod report;
 mod runs;
+mod timeline;
 
 use crate::checkpoint::MonitorTotals;
 use crate::control::{self, ControlArgs};
@@ -93,6 +97,10 @@ pub struct DemoArgs {
     /// HR-steps a vehicle may execute a command late (to the controller).
     #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps, value_name = "K")]
     pub command_latency: u32,
+    /// Every N HR-steps an operator request (block a grid, pause an AGV,
+    /// pause all; undone N steps later) goes to the controller (0: never).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub operator_every: u64,
 }
 
 /// Parses a probability in 0..=1.
@@ -121,6 +129,9 @@ pub enum DemoError {
     /// Ports for signal handling could not be opened.
     #[error(transparent)]
     Open(#[from] shm_types::link::OpenError),
+    /// The map or fleet cannot be placed.
+    #[error("map: {0}")]
+    Placement(#[from] hr_model::placement::PlacementError),
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; every started process was stopped")]
     Interrupted,
@@ -341,6 +352,18 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
         kids: Children::default(),
         reader: None,
     };
+    let placed = a.fleet.place()?;
+    let mut soak = Soak {
+        operator: operator::OperatorTimer::new(
+            a.operator_every,
+            &cfg.link,
+            &placed.map,
+            a.fleet.agents,
+            a.fleet.seed,
+        ),
+        timeline: timeline::Timeline::default(),
+        journal: files.ledger.clone(),
+    };
     let mut runs = vec![ControllerRun::new(procs.start(a.drivers)?)];
     let mut chaos = Chaos::new(
         a.kill_controller_every,
@@ -348,7 +371,9 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
         a.steps,
         a.drivers,
     );
-    let watched = watch(a, &mut procs, &mut runs, &mut chaos, &rx, &signals)?;
+    let watched = watch(
+        a, &mut procs, &mut runs, &mut chaos, &mut soak, &rx, &signals,
+    )?;
     let last = runs.len() - 1;
     while let Ok((run, line)) = rx.try_recv() {
         runs[run].line(&line);
@@ -367,6 +392,10 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
         )));
     };
     let totals: MonitorTotals = runs.iter().map(ControllerRun::totals).sum();
+    // Every task issued is completed or still in progress, across restarts.
+    let n = |k: &str| r[k].as_u64().unwrap_or(0);
+    let tasks_lost =
+        n("tasks_issued").saturating_sub(n("tasks_completed") + n("tasks_in_progress"));
     let rss =
         |v: &[Option<u64>]| serde_json::json!({"controller": v.first(), "drivers": v.get(1..)});
     control::merge(
@@ -383,6 +412,11 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
             "rss_warm_kb": rss(watched.rss_warm.as_deref().unwrap_or_default()),
             "rss_end_kb": rss(&watched.rss_end),
             "ledger_kept": a.ledger.is_some(),
+            "tasks_lost": tasks_lost,
+            "operator": soak.operator.json(),
+            "timeline": soak.timeline.json(),
+            "journal_max_bytes": soak.timeline.journal_max(),
+            "journal_end_bytes": std::fs::metadata(&soak.journal).map_or(0, |m| m.len()),
         }),
     );
     report::print(&r, a.json);
@@ -403,13 +437,21 @@ struct Watched {
     rss_end: Vec<Option<u64>>,
 }
 
+/// What a soak run adds to watching: operator requests and the timeline.
+struct Soak {
+    operator: operator::OperatorTimer,
+    timeline: timeline::Timeline,
+    journal: PathBuf,
+}
+
 /// Follows the controller's lines until it exits: progress bar, RSS
-/// samples, and the chaos kills and restarts.
+/// samples, operator requests, and the chaos kills and restarts.
 fn watch(
     a: &DemoArgs,
     procs: &mut Processes<'_>,
     runs: &mut Vec<ControllerRun>,
     chaos: &mut Chaos,
+    soak: &mut Soak,
     rx: &Receiver<(usize, String)>,
     signals: &Node<ipc::Service>,
 ) -> Result<Watched, DemoError> {
@@ -444,8 +486,10 @@ fn watch(
                     if step >= a.steps / 10 {
                         rss_warm.get_or_insert_with(|| rss_end.clone());
                     }
+                    soak.timeline.offer(step, &rss_end, &soak.journal);
                     rss_at = Instant::now();
                 }
+                soak.operator.tick(step);
                 match chaos.strike(step) {
                     Some(Strike::Controller) => {
                         runs[cur].killed = true;
