@@ -20,6 +20,9 @@ pub struct MonitorTotals {
     pub obstacle_hits: u64,
     /// AGV-steps with the center outside the map.
     pub off_map: u64,
+    /// Pairs that came inside the site's clearance margin.
+    #[serde(default)]
+    pub clearance_violations: u64,
 }
 
 impl From<Counts> for MonitorTotals {
@@ -29,6 +32,7 @@ impl From<Counts> for MonitorTotals {
             kinematic_violations: c.kinematic_violations,
             obstacle_hits: c.obstacle_hits,
             off_map: c.off_map,
+            clearance_violations: c.clearance,
         }
     }
 }
@@ -41,6 +45,7 @@ impl std::ops::Add for MonitorTotals {
             kinematic_violations: self.kinematic_violations + o.kinematic_violations,
             obstacle_hits: self.obstacle_hits + o.obstacle_hits,
             off_map: self.off_map + o.off_map,
+            clearance_violations: self.clearance_violations + o.clearance_violations,
         }
     }
 }
@@ -80,7 +85,7 @@ impl FromStr for Progress {
 }
 
 /// `checkpoint step=.. collisions=.. kinematic=.. obstacle=.. off_map=..
-/// completed=..`: printed at progress lines and whenever a monitor total
+/// clearance=.. completed=..`: printed at progress lines and whenever a monitor total
 /// changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Checkpoint {
@@ -97,12 +102,13 @@ impl fmt::Display for Checkpoint {
         let t = &self.totals;
         write!(
             f,
-            "checkpoint step={} collisions={} kinematic={} obstacle={} off_map={} completed={}",
+            "checkpoint step={} collisions={} kinematic={} obstacle={} off_map={} clearance={} completed={}",
             self.step,
             t.collisions,
             t.kinematic_violations,
             t.obstacle_hits,
             t.off_map,
+            t.clearance_violations,
             self.completed
         )
     }
@@ -128,13 +134,14 @@ impl FromStr for Checkpoint {
                 "kinematic" => &mut t.kinematic_violations,
                 "obstacle" => &mut t.obstacle_hits,
                 "off_map" => &mut t.off_map,
+                "clearance" => &mut t.clearance_violations,
                 "completed" => &mut c.completed,
                 _ => return Err(format!("unknown checkpoint field {k:?}")),
             } = v;
             seen += 1;
         }
-        if seen != 6 {
-            return Err(format!("checkpoint has {seen} fields, expected 6"));
+        if seen != 7 {
+            return Err(format!("checkpoint has {seen} fields, expected 7"));
         }
         Ok(c)
     }
@@ -153,13 +160,14 @@ mod tests {
                 kinematic_violations: 2,
                 obstacle_hits: 3,
                 off_map: 4,
+                clearance_violations: 5,
             },
             completed: 17,
         };
         let line = c.to_string();
         assert_eq!(
             line,
-            "checkpoint step=120 collisions=1 kinematic=2 obstacle=3 off_map=4 completed=17"
+            "checkpoint step=120 collisions=1 kinematic=2 obstacle=3 off_map=4 clearance=5 completed=17"
         );
         assert_eq!(line.parse::<Checkpoint>(), Ok(c));
         assert_eq!(

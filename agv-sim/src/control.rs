@@ -92,6 +92,11 @@ pub struct ControlArgs {
     /// (`ControllerConfig::command_latency_steps`).
     #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
     pub command_latency: u32,
+    /// Site clearance margin in grids: AGVs are granted no grid within
+    /// this many grids of another's claims; the monitor counts pairs that
+    /// come closer than `(1 + K) * 10` cells.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub clearance: u32,
 }
 
 impl ControlArgs {
@@ -118,6 +123,7 @@ impl ControlArgs {
             ("--progress-every", self.progress_every.to_string()),
             ("--policy", self.policy.label().to_string()),
             ("--command-latency", self.command_latency.to_string()),
+            ("--clearance", self.clearance.to_string()),
         ] {
             a.extend([flag.to_string(), value]);
         }
@@ -177,6 +183,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         .config(ControllerConfig {
             scheduler: a.scheduler,
             command_latency_steps: a.command_latency,
+            clearance_grids: a.clearance,
             ..ControllerConfig::default()
         })
         .policy(a.policy.make(f.agents)?)
@@ -193,7 +200,8 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         tasks: a.tasks,
         map: f.map.to_string(),
     };
-    let mut hook = SimHook::new(&sc.map, sc.workload, f.agents, a.progress_every);
+    let mut hook = SimHook::new(&sc.map, sc.workload, f.agents, a.progress_every)
+        .with_clearance(a.clearance * shm_types::HR_RESOLUTION as u32);
     if let Some(path) = &a.ledger {
         hook = hook.with_journal(path, &header)?;
     }
@@ -327,6 +335,7 @@ mod tests {
             policy: PolicyName::LearnedOnly,
             ledger: Some("/tmp/x.journal".into()),
             command_latency: 3,
+            clearance: 1,
         };
         assert_eq!(ControlArgs::parse_args(a.to_args()).unwrap(), a);
         assert_eq!(

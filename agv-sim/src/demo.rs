@@ -101,6 +101,11 @@ pub struct DemoArgs {
     /// pause all; undone N steps later) goes to the controller (0: never).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub operator_every: u64,
+    /// Site clearance margin in grids: AGVs are granted no grid within
+    /// this many grids of another's claims; the monitor counts pairs that
+    /// come closer than `(1 + K) * 10` cells.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub clearance: u32,
 }
 
 /// Parses a probability in 0..=1.
@@ -344,6 +349,7 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
             policy: a.policy,
             ledger: Some(files.ledger.clone()),
             command_latency: a.command_latency,
+            clearance: a.clearance,
             ..ControlArgs::default()
         },
         resumable: a.kill_driver_every > 0,

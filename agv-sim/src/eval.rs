@@ -54,6 +54,11 @@ pub struct EvalArgs {
     /// this many HR-steps late (needs `--command-latency` >= K).
     #[arg(long, default_value_t = 0)]
     pub late: u32,
+    /// Site clearance margin in grids: AGVs are granted no grid within
+    /// this many grids of another's claims; the monitor counts pairs that
+    /// come closer than `(1 + K) * 10` cells.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub clearance: u32,
 }
 
 impl EvalArgs {
@@ -96,6 +101,7 @@ pub fn run_eval_recorded(
     let config = ControllerConfig {
         scheduler: a.scheduler,
         command_latency_steps: a.command_latency,
+        clearance_grids: a.clearance,
         ..ControllerConfig::default()
     };
     let faults = a.fault_config(f.seed)?;
@@ -113,7 +119,8 @@ pub fn run_eval_recorded(
         )?),
         None => None,
     };
-    let mut episode = Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?;
+    let mut episode =
+        Episode::new(ctl, &sc.starts, sc.workload.source(), one_shot)?.with_clearance(a.clearance);
     if let Some(sink) = sink.as_mut() {
         episode = episode.with_recorder(sink);
     }
@@ -201,6 +208,7 @@ pub fn eval_main(
             "kinematic_violations": r.safety.kinematic_violations,
             "obstacle_hits": r.safety.obstacle_hits,
             "off_map": r.safety.off_map,
+            "clearance_violations": r.safety.clearance,
             "runtime_s": r.runtime_s,
             "step_p50_us": r.step_p50_us,
             "step_p99_us": r.step_p99_us,

@@ -68,6 +68,9 @@ pub enum ViolationKind {
     StopOffCenter,
     /// The two state slices do not describe the same AGVs.
     InputMismatch,
+    /// Two discs that were at least the site's clearance apart came closer
+    /// than it during the step (only with a clearance set).
+    Clearance,
 }
 
 impl ViolationKind {
@@ -121,6 +124,8 @@ pub struct Counts {
     pub kinematic_violations: u64,
     /// Slice length or AGV order mismatches between prev and next.
     pub input_errors: u64,
+    /// Pairs that came inside the clearance margin, each once per step.
+    pub clearance: u64,
 }
 
 impl Counts {
@@ -131,6 +136,7 @@ impl Counts {
             + self.off_map
             + self.kinematic_violations
             + self.input_errors
+            + self.clearance
     }
     /// True when nothing was counted.
     pub fn is_clean(&self) -> bool {
@@ -142,6 +148,7 @@ impl Counts {
         self.off_map += o.off_map;
         self.kinematic_violations += o.kinematic_violations;
         self.input_errors += o.input_errors;
+        self.clearance += o.clearance;
     }
     fn bump(&mut self, kind: ViolationKind) {
         match kind {
@@ -149,6 +156,7 @@ impl Counts {
             ViolationKind::ObstacleHit => self.obstacle_hits += 1,
             ViolationKind::OffMap => self.off_map += 1,
             ViolationKind::InputMismatch => self.input_errors += 1,
+            ViolationKind::Clearance => self.clearance += 1,
             _ => self.kinematic_violations += 1,
         }
     }
@@ -213,6 +221,13 @@ impl Seg {
     fn still(s: &AgvState) -> Seg {
         Seg::of(s, s)
     }
+    /// Standing at the motion's start.
+    fn at_start(&self) -> Seg {
+        Seg {
+            from: self.from,
+            to: self.from,
+        }
+    }
     fn delta(&self) -> I64Vec2 {
         self.to - self.from
     }
@@ -263,6 +278,8 @@ pub struct SafetyMonitor {
     strays: Vec<u32>,
     totals: Counts,
     steps: u64,
+    /// Clearance margin in cells beyond the disc diameter (0: none).
+    clearance: i64,
 }
 
 impl SafetyMonitor {
@@ -278,7 +295,15 @@ impl SafetyMonitor {
             strays: Vec::with_capacity(n_agents),
             totals: Counts::default(),
             steps: 0,
+            clearance: 0,
         }
+    }
+
+    /// The same monitor, also reporting pairs that come closer than one
+    /// disc diameter plus `cells` ([`ViolationKind::Clearance`]).
+    pub fn with_clearance(mut self, cells: u32) -> SafetyMonitor {
+        self.clearance = cells as i64;
+        self
     }
 
     /// Totals over every checked step.
@@ -424,7 +449,9 @@ impl SafetyMonitor {
     /// within [`NEIGHBOURHOOD`] of its start grid (each pair once).
     fn test_neighbourhood(&self, i: usize, next: &[AgvState], report: &mut StepReport) {
         let g = Self::grid_cell(self.segs[i].from);
-        let r = I64Vec2::splat(NEIGHBOURHOOD as i64);
+        // A margin of c cells widens the reach by c cells (see NEIGHBOURHOOD).
+        let reach = NEIGHBOURHOOD as i64 + (self.clearance + DIAMETER - 1) / DIAMETER;
+        let r = I64Vec2::splat(reach);
         let lo = (g - r).max(I64Vec2::ZERO);
         let hi = (g + r).min(self.size - I64Vec2::ONE);
         for nr in lo.y..=hi.y {
@@ -441,15 +468,28 @@ impl SafetyMonitor {
     }
 
     fn test_pair(&self, i: usize, j: usize, next: &[AgvState], report: &mut StepReport) {
-        if i != j && come_closer_than(&self.segs[i], &self.segs[j], DIAMETER) {
-            let (a, b) = (i.min(j), i.max(j));
-            report.push(Violation {
-                step: next[a].step,
-                kind: ViolationKind::Collision,
-                agv: next[a].agv_id,
-                other: next[b].agv_id,
-            });
+        if i == j {
+            return;
         }
+        let (si, sj) = (&self.segs[i], &self.segs[j]);
+        let margin = DIAMETER + self.clearance;
+        let kind = if come_closer_than(si, sj, DIAMETER) {
+            ViolationKind::Collision
+        } else if self.clearance > 0
+            && come_closer_than(si, sj, margin)
+            && !come_closer_than(&Seg::at_start(si), &Seg::at_start(sj), margin)
+        {
+            ViolationKind::Clearance
+        } else {
+            return;
+        };
+        let (a, b) = (i.min(j), i.max(j));
+        report.push(Violation {
+            step: next[a].step,
+            kind,
+            agv: next[a].agv_id,
+            other: next[b].agv_id,
+        });
     }
 }
 
@@ -511,66 +551,4 @@ fn displacement_error(p: &AgvState, q: &AgvState) -> Option<ViolationKind> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn seg(x0: i64, y0: i64, x1: i64, y1: i64) -> Seg {
-        Seg {
-            from: I64Vec2::new(x0, y0),
-            to: I64Vec2::new(x1, y1),
-        }
-    }
-
-    #[test]
-    fn closest_approach_closed_form() {
-        // Static: 9 apart collides, 10 apart does not.
-        assert!(come_closer_than(&seg(0, 0, 0, 0), &seg(9, 0, 9, 0), 10));
-        assert!(!come_closer_than(&seg(0, 0, 0, 0), &seg(10, 0, 10, 0), 10));
-        // Head-on swap: clean end points, contact in the middle.
-        assert!(come_closer_than(&seg(0, 0, 20, 0), &seg(20, 0, 0, 0), 10));
-        // Moving apart from 10: closest at t = 0, no collision.
-        assert!(!come_closer_than(&seg(0, 0, -5, 0), &seg(10, 0, 15, 0), 10));
-        // Closing in to end exactly 10 apart.
-        assert!(!come_closer_than(&seg(0, 0, 5, 0), &seg(20, 0, 15, 0), 10));
-        // Diagonal pass with interior minimum sqrt(98) < 10.
-        assert!(come_closer_than(&seg(4, 10, 9, 10), &seg(0, 0, 0, 5), 10));
-    }
-
-    #[test]
-    fn round_div_rounds_to_nearest() {
-        assert_eq!(round_div(I64Vec2::new(7, -7), 2), I64Vec2::new(4, -3));
-        assert_eq!(round_div(I64Vec2::new(10, 0), 3), I64Vec2::new(3, 0));
-        assert_eq!(round_div(I64Vec2::new(0, 0), 5), I64Vec2::ZERO);
-    }
-
-    #[test]
-    fn displacement_rules() {
-        let p = AgvState {
-            x_cells: 15,
-            y_cells: 15,
-            heading: 1,
-            velocity: 1,
-            ..AgvState::default()
-        };
-        let good = AgvState {
-            x_cells: 17,
-            velocity: 2,
-            ..p
-        };
-        let short = AgvState {
-            x_cells: 16,
-            ..good
-        };
-        let diag = AgvState {
-            y_cells: 16,
-            ..good
-        };
-        for (q, want) in [
-            (good, None),
-            (short, Some(ViolationKind::DisplacementMismatch)),
-            (diag, Some(ViolationKind::OffAxisMotion)),
-        ] {
-            assert_eq!(displacement_error(&p, &q), want, "{q:?}");
-        }
-    }
-}
+mod tests;

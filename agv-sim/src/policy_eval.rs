@@ -72,6 +72,7 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         command_latency: ControllerConfig::default().command_latency_steps,
         faults: None,
         late: 0,
+        clearance: 0,
     };
     let r = run_eval(&eval)?;
     let sr2 = r.success as f64 / r.agents as f64;

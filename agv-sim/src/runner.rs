@@ -202,6 +202,12 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         Ok(ep)
     }
 
+    /// The monitor also counts pairs inside a clearance margin of `grids`.
+    pub fn with_clearance(mut self, grids: u32) -> Self {
+        self.monitor = self.monitor.with_clearance(grids * HR_RESOLUTION as u32);
+        self
+    }
+
     /// Adds the seeded fault layer (halts and delays of some AGVs).
     pub fn with_faults(mut self, config: FaultConfig) -> Self {
         self.faults = Some(FaultLayer::new(config, self.states.len()));

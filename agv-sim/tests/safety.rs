@@ -18,22 +18,32 @@ struct Case {
     world: World,
     steps: u64,
     passive_zones: bool,
+    /// The controller's clearance margin, in grids.
+    clearance: u32,
 }
 
 fn run_case(c: &Case) {
+    let clearance = run_case_watching(c, c.clearance);
+    assert_eq!(clearance, 0, "inside the margin: {:?}", c.world);
+}
+
+/// Runs `c`, its monitor watching a margin of `watch` grids, asserting no
+/// collision; returns the pairs that came inside the margin.
+fn run_case_watching(c: &Case, watch: u32) -> u64 {
     let config = ControllerConfig {
         passive_zones: c.passive_zones,
+        clearance_grids: c.clearance,
         ..ControllerConfig::default()
     };
     let Some((map, mut ctl, pairs)) = random_fleet(&c.world, config) else {
-        return;
+        return 0;
     };
     let agents = pairs.len();
     let mut rng = ChaCha8Rng::seed_from_u64(c.world.seed ^ 0x5eed);
     let mut states = rest_at_starts(&map, &pairs, &mut rng);
     let mut next = states.clone();
     let mut cmds = vec![AgvCommand::default(); agents];
-    let mut monitor = SafetyMonitor::new(&map, agents);
+    let mut monitor = SafetyMonitor::new(&map, agents).with_clearance(watch * 10);
     for t in 0..c.steps {
         ctl.step(t, &states, &mut cmds).unwrap();
         assert!(
@@ -45,8 +55,9 @@ fn run_case(c: &Case) {
             next[i] = integrate(&map, &states[i], Some(&cmds[i]), t + 1);
         }
         let report = monitor.check(&states, &next);
+        let unsafe_ = report.counts.total() - report.counts.clearance;
         assert!(
-            report.is_clean(),
+            unsafe_ == 0,
             "{:?} ({agents} placed): step {t}: {:?}",
             c.world,
             report.violations()
@@ -60,6 +71,7 @@ fn run_case(c: &Case) {
         }
         std::mem::swap(&mut states, &mut next);
     }
+    monitor.totals().clearance
 }
 
 fn cases(n: u64, base_seed: u64, dense: bool) -> impl Iterator<Item = Case> {
@@ -80,6 +92,7 @@ fn cases(n: u64, base_seed: u64, dense: bool) -> impl Iterator<Item = Case> {
             },
             steps: r.random_range(60..260),
             passive_zones: r.random_bool(0.7),
+            clearance: 0,
         }
     })
 }
@@ -114,9 +127,30 @@ fn large_fleet_on_the_papers_80_map_never_collides() {
                 },
                 steps: 1200,
                 passive_zones: true,
+                clearance: 0,
             });
         }
     }
+}
+
+/// A site margin of 1 or 2 grids: no pair of AGVs that was outside it
+/// ever comes inside it, and none collides.
+#[test]
+fn random_fleets_keep_the_sites_clearance() {
+    for (k, mut c) in cases(400, 90_000, false).enumerate() {
+        c.clearance = 1 + (k % 2) as u32;
+        run_case(&c);
+    }
+}
+
+/// The margin check is live: without the controller's margin, fleets do
+/// come that close.
+#[test]
+fn without_a_margin_agvs_come_closer_than_it() {
+    let inside: u64 = cases(100, 90_000, false)
+        .map(|c| run_case_watching(&c, 1))
+        .sum();
+    assert!(inside > 0);
 }
 
 #[test]

@@ -7,6 +7,16 @@
 //! least one grid (10 cells) apart, so disjoint claims mean no collision at
 //! any instant of any HR-step, whatever the macro policy decides. This is the
 //! hard layer under the paper's exclusion zones and priorities.
+//!
+//! A site may declare a clearance margin of `k` grids (localization error):
+//! a grid is then *clear* for an AGV only when no other AGV claims a grid
+//! within Chebyshev distance `k` of it ([`ClaimTable::clear_for`]), and
+//! grants check it. Claims granted that way stay `k + 1` grids apart, so
+//! the AGVs stay `(k + 1) * 10` cells apart (L-inf, hence Euclidean). The
+//! spans re-claimed at the start of each step are only checked for overlap:
+//! AGVs that start closer than the margin (placed so, or a vehicle that
+//! rejoined) may move apart but are never granted a grid that brings them
+//! closer.
 
 use hr_model::map::{CoarseMap, GridId};
 use hr_model::view::AgvView;
@@ -16,6 +26,9 @@ use shm_types::{AgvState, HR_RESOLUTION, NONE_ID};
 pub struct ClaimTable {
     owner: Vec<u32>,
     claimed: Vec<GridId>,
+    width: i32,
+    height: i32,
+    clearance: i32,
 }
 
 /// Most grids one AGV can hold: a 3-grid stopping span plus 2 requested, or
@@ -33,7 +46,38 @@ impl ClaimTable {
         ClaimTable {
             owner: vec![NONE_ID; map.len()],
             claimed: Vec::with_capacity(agents * (PER_AGV + extra)),
+            width: map.width() as i32,
+            height: map.height() as i32,
+            clearance: 0,
         }
+    }
+
+    /// The same table with a clearance margin of `grids` (see the module
+    /// docs).
+    pub fn with_clearance(mut self, grids: u32) -> ClaimTable {
+        self.clearance = grids as i32;
+        self
+    }
+
+    /// True when `g` is free for `me` and no other AGV claims a grid within
+    /// the clearance margin of it. O((2k + 1)^2).
+    pub fn clear_for(&self, g: GridId, me: u32) -> bool {
+        if !self.free_for(g, me) {
+            return false;
+        }
+        let k = self.clearance;
+        if k == 0 {
+            return true;
+        }
+        let (r, c) = ((g as i32) / self.width, (g as i32) % self.width);
+        for rr in (r - k).max(0)..=(r + k).min(self.height - 1) {
+            for cc in (c - k).max(0)..=(c + k).min(self.width - 1) {
+                if !self.free_for((rr * self.width + cc) as GridId, me) {
+                    return false;
+                }
+            }
+        }
+        true
     }
 
     /// Releases every claim (O(claims), not O(grids)).
@@ -187,5 +231,23 @@ mod tests {
         t.clear();
         t.claim_around(&m, 0, &far).unwrap();
         assert!(t.claimed().is_empty());
+    }
+
+    #[test]
+    fn a_clearance_margin_keeps_other_claims_k_grids_away() {
+        let map = CoarseMap::new_free("t", 7, 7).unwrap();
+        let mut t = ClaimTable::new(&map, 2).with_clearance(1);
+        t.claim(24, 0); // (3, 3)
+        // Adjacent and diagonal grids are within one grid of AGV 0.
+        for g in [17, 23, 25, 31, 16, 18, 30, 32] {
+            assert!(t.free_for(g, 1), "no overlap");
+            assert!(!t.clear_for(g, 1), "grid {g} is inside the margin");
+            assert!(t.clear_for(g, 0), "its own claims never count");
+        }
+        for g in [10, 22, 26, 38, 0] {
+            assert!(t.clear_for(g, 1), "grid {g} is two grids away");
+        }
+        let plain = ClaimTable::new(&map, 2);
+        assert!(plain.clear_for(23, 1) || plain.owner(23) == NONE_ID);
     }
 }

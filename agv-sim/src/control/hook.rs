@@ -41,6 +41,12 @@ pub struct SimHook {
 }
 
 impl SimHook {
+    /// The monitor also counts pairs inside a clearance margin of `cells`.
+    pub fn with_clearance(mut self, cells: u32) -> SimHook {
+        self.monitor = self.monitor.with_clearance(cells);
+        self
+    }
+
     /// A hook over `workload` on `map` for `agents` AGVs.
     pub fn new(map: &CoarseMap, workload: Workload, agents: usize, progress_every: u64) -> SimHook {
         SimHook {

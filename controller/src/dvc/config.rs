@@ -83,6 +83,11 @@ pub struct ControllerConfig {
     /// AGV is held (fault, lost driver, invalid state) its grants never
     /// expire, so a late vehicle always moves inside its own claim.
     pub command_latency_steps: u32,
+    /// Site clearance margin, in grids: a grid is granted only when no
+    /// other AGV claims a grid within this Chebyshev distance of it, so
+    /// AGVs keep `(1 + clearance) * 10` cells apart beyond localization
+    /// error (0: adjacent grids are safe, the paper's model).
+    pub clearance_grids: u32,
 }
 
 impl Default for ControllerConfig {
@@ -93,6 +98,7 @@ impl Default for ControllerConfig {
             guidance_budget_bytes: 512 << 20,
             stop_and_go: false,
             command_latency_steps: 1,
+            clearance_grids: 0,
         }
     }
 }
@@ -106,7 +112,13 @@ pub enum BuildError {
     /// More AGVs than the priority key can tell apart.
     #[error("{0} AGVs is more than the supported 2,000,000")]
     TooManyAgents(usize),
+    /// A clearance no aisle could honour.
+    #[error("clearance_grids {0} is more than the supported {MAX_CLEARANCE_GRIDS}")]
+    Clearance(u32),
 }
+
+/// Largest clearance margin, in grids.
+pub const MAX_CLEARANCE_GRIDS: u32 = 4;
 
 /// Errors of [`Controller::step`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -186,6 +198,9 @@ impl ControllerBuilder {
         if n > 2_000_000 {
             return Err(BuildError::TooManyAgents(n));
         }
+        if self.config.clearance_grids > MAX_CLEARANCE_GRIDS {
+            return Err(BuildError::Clearance(self.config.clearance_grids));
+        }
         let map = self.map;
         let policy = self
             .policy
@@ -198,7 +213,8 @@ impl ControllerBuilder {
         };
         Ok(Controller {
             guidance: GuidanceFields::with_budget(&map, n, self.config.guidance_budget_bytes),
-            claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv()),
+            claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv())
+                .with_clearance(self.config.clearance_grids),
             grants,
             sat: OccupancySat::new(&map),
             zone_index: ZoneIndex::new(&map, n),

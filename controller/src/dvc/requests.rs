@@ -137,7 +137,7 @@ impl Controller {
             dist[k as usize] = dist_of(g);
             // Beyond the first grid, one another resting AGV was given is
             // not ours either.
-            open &= self.claims.free_for(g, i as u32)
+            open &= self.claims.clear_for(g, i as u32)
                 && self
                     .inheritance
                     .reserved_by(g)
@@ -168,7 +168,7 @@ impl Controller {
         let r = &self.requests[i];
         let mut granted = 0;
         for &g in &r.grids[..r.granted as usize] {
-            if !self.claims.free_for(g, i as u32) {
+            if !self.claims.clear_for(g, i as u32) {
                 break;
             }
             self.claims.claim(g, i as u32);
