@@ -1,11 +1,14 @@
 //! Inference cost of the learned macro policy (paper, "Inference Efficiency
 //! Optimization"): one batched, allocation-free decision step over the
-//! shipped weights at batch 1, 64, 512 and 2048, and burn's own forward on the
-//! same weights for comparison.
+//! shipped weights at batch 1, 64, 512 and 2048 on the fastest kernels of the
+//! CPU, the same on the portable kernels (the fallback of CPUs without
+//! AVX2+FMA, bitwise identical), and burn's own forward on the same weights
+//! for comparison.
 
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use controller::observe::{OBS_LEN, WINDOW_LEN};
 use controller::policy::LearnedPolicy;
+use controller::policy::learned::fast::Kernels;
 use controller::policy::learned::model::CellState;
 use controller::policy::learned::{DEFAULT_WEIGHTS, net_from_bytes};
 use controller::policy::{ACTIONS, MacroAction};
@@ -37,9 +40,24 @@ fn inputs(n: usize) -> (Vec<f32>, Vec<[bool; ACTIONS]>) {
 }
 
 fn fast(c: &mut Criterion) {
-    let mut g = c.benchmark_group("learned_policy_fast");
-    for n in BATCHES {
-        let mut policy = LearnedPolicy::load_default(n).expect("shipped weights");
+    decide(c, "learned_policy_fast", Kernels::Fastest, &BATCHES);
+}
+
+fn portable(c: &mut Criterion) {
+    decide(
+        c,
+        "learned_policy_portable",
+        Kernels::Portable,
+        &BATCHES[..3],
+    );
+}
+
+fn decide(c: &mut Criterion, group: &str, kernels: Kernels, batches: &[usize]) {
+    let mut g = c.benchmark_group(group);
+    for &n in batches {
+        let mut policy = LearnedPolicy::load_default(n)
+            .expect("shipped weights")
+            .with_kernels(kernels);
         let (obs, masks) = inputs(n);
         let agvs: Vec<u32> = (0..n as u32).collect();
         let mut out = vec![MacroAction::Stay; n];
@@ -79,5 +97,5 @@ fn burn_forward(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, fast, burn_forward);
+criterion_group!(benches, fast, portable, burn_forward);
 criterion_main!(benches);

@@ -19,7 +19,7 @@ use burn::tensor::{Bytes, Device};
 use super::{MacroBatch, MacroPolicy, Preference};
 use crate::observe::OBS_LEN;
 use crate::policy::{ACTIONS, MacroAction};
-use fast::{BatchError, FastError, FastNet, FastWeights, StateTable, masked_argmax};
+use fast::{BatchError, FastError, FastNet, FastWeights, Kernels, StateTable, masked_argmax};
 use model::{PolicyConfig, PolicyNet};
 
 /// The trained weights shipped with the controller.
@@ -111,6 +111,14 @@ impl LearnedPolicy {
             agvs: Vec::with_capacity(max_agents),
             valid: Vec::with_capacity(max_agents),
         })
+    }
+
+    /// The same policy on `kernels` (decisions are identical on either; the
+    /// tests compare them), with its LSTM states kept.
+    pub fn with_kernels(mut self, kernels: Kernels) -> LearnedPolicy {
+        let max = self.net.max_batch();
+        self.net = FastNet::with_kernels(self.net.weights().clone(), max, kernels);
+        self
     }
 
     /// Largest fleet (and batch).
@@ -279,9 +287,9 @@ mod tests {
             let masks = random_masks(&mut rng, n);
             let h0: Vec<f32> = (0..n * hd).map(|_| rng.random_range(-1.0..1.0)).collect();
             let c0: Vec<f32> = (0..n * hd).map(|_| rng.random_range(-2.0..2.0)).collect();
-            let mut fast = FastNet::new(FastWeights::from_net(&net).unwrap(), 64);
-            let mut portable = fast.clone();
-            portable.force_portable();
+            let weights = FastWeights::from_net(&net).unwrap();
+            let mut fast = FastNet::new(weights.clone(), 64);
+            let mut portable = FastNet::with_kernels(weights, 64, Kernels::Portable);
             fast.forward_from(&obs, &masks, &h0, &c0).unwrap();
             portable.forward_from(&obs, &masks, &h0, &c0).unwrap();
             let flat: Vec<bool> = masks.iter().flatten().copied().collect();

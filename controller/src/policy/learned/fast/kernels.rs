@@ -2,6 +2,60 @@
 //! Optimization": decisions within the HR-step): the gates' polynomial exp,
 //! the sparse first layer, a register-blocked matrix product, each portable
 //! and, on x86_64, as AVX2+FMA kernels chosen once at construction.
+//!
+//! Both kernels give bitwise-identical outputs, so a fleet replayed on another
+//! CPU takes the same decisions. Each output element is one fixed sequence of
+//! IEEE operations that both follow:
+//! - a product element (dense or sparse) starts from what is already in C
+//!   (the bias, or a previous product) and adds the terms a[p] b[p] in
+//!   increasing p, each by one fused multiply-add (one rounding). The AVX2
+//!   tiles split the work over rows and columns only, never over p; the
+//!   portable loops do the same element by element with [`fma`].
+//! - everything else (exp, gates, ReLU, guidance encoder, head biases) is one
+//!   shared source of plain multiplies and adds. Rust never fuses or reorders
+//!   float operations, so vectorising it changes no bit.
+//!
+//! Why FMA rather than none: without it the AVX2 product needs a multiply and
+//! an add per term, half the arithmetic throughput on the hot path. The
+//! portable path stays exact on CPUs without FMA: [`fma`] is `f32::mul_add`
+//! where the target has the instruction (aarch64, x86_64 built with `fma`)
+//! and otherwise an exact emulation in f64 with round-to-odd (Boldo and
+//! Melquiond), slower than a plain multiply-add but correctly rounded, and
+//! with no libm call.
+
+/// a * b + c rounded once, as the FMA instruction does.
+#[inline(always)]
+pub(super) fn fma(a: f32, b: f32, c: f32) -> f32 {
+    #[cfg(any(target_arch = "aarch64", target_feature = "fma"))]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(any(target_arch = "aarch64", target_feature = "fma")))]
+    {
+        fma_round_to_odd(a, b, c)
+    }
+}
+
+/// Exact f32 fused multiply-add without the instruction: the product of two
+/// f32 is exact in f64 (24 + 24 bits of 53); the sum is rounded to odd in f64
+/// (truncated, last bit set when inexact), and rounding that to f32 equals
+/// rounding the exact sum once, since 53 >= 24 + 2 (Boldo and Melquiond,
+/// "Emulation of FMA and correctly rounded sums", 2008).
+#[inline(always)]
+pub(super) fn fma_round_to_odd(a: f32, b: f32, c: f32) -> f32 {
+    let p = f64::from(a) * f64::from(b);
+    let c = f64::from(c);
+    let s = p + c;
+    // TwoSum: s + err == p + c exactly.
+    let t = s - p;
+    let err = (p - (s - t)) + (c - t);
+    let inexact = err != 0.0 && s.is_finite();
+    // s rounded away from zero: the truncation is its neighbour one bit
+    // pattern closer to zero (same sign).
+    let away = inexact && ((err < 0.0) != (s < 0.0));
+    let odd = (s.to_bits() - u64::from(away)) | u64::from(inexact);
+    f64::from_bits(odd) as f32
+}
 
 /// exp(x) by range reduction and a degree-6 polynomial (relative error
 /// about 2e-7), branch free so that it vectorises.
@@ -51,17 +105,28 @@ pub(super) fn cell_update(gates: &[f32], h: &mut [f32], c: &mut [f32]) {
     }
 }
 
+/// max(x, 0) by a comparison: +0 for -0 and NaN on every CPU (`f32::max`
+/// leaves the sign of a zero unspecified).
 #[inline(always)]
 pub(super) fn relu_in_place(v: &mut [f32]) {
     for x in v {
-        *x = x.max(0.0);
+        *x = if *x > 0.0 { *x } else { 0.0 };
     }
 }
 
+/// y += a x, a multiply and an add per element (the guidance encoder).
 #[inline(always)]
 pub(super) fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
     for (y, &x) in y.iter_mut().zip(x) {
         *y += a * x;
+    }
+}
+
+/// y = fma(a, x, y) per element: one term of a product (see the header).
+#[inline(always)]
+fn axpy_fused(a: f32, x: &[f32], y: &mut [f32]) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y = fma(a, x, *y);
     }
 }
 
@@ -100,7 +165,8 @@ pub(super) fn nonzeros(simd: bool, row: &[f32], out: &mut [(u16, f32)]) -> usize
     count
 }
 
-/// out = bias + sum over `nz` of v * w[i] (rows of width `out.len()`).
+/// out = bias + sum over `nz` of v * w[i] (rows of width `out.len()`), one
+/// FMA per term in the order of `nz`.
 #[inline(always)]
 pub(super) fn sparse_rows(simd: bool, nz: &[(u16, f32)], w: &[f32], bias: &[f32], out: &mut [f32]) {
     let width = out.len();
@@ -120,7 +186,7 @@ pub(super) fn sparse_rows(simd: bool, nz: &[(u16, f32)], w: &[f32], bias: &[f32]
     for &(i, v) in nz {
         let i = i as usize;
         if let Some(row) = w.get(i * width..(i + 1) * width) {
-            axpy(v, row, out);
+            axpy_fused(v, row, out);
         }
     }
 }
@@ -149,7 +215,8 @@ impl<'a> Mat<'a> {
 }
 
 /// C[..a.rows, ..n] += A B with B row-major `a.cols` x `n` and C row stride
-/// `ldc`. Does nothing when the shapes do not fit the slices.
+/// `ldc`, each element by FMAs from its C value in increasing p. Does nothing
+/// when the shapes do not fit the slices.
 #[inline(always)]
 pub(super) fn gemm_acc(simd: bool, a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
     let c_fits = a.rows == 0 || (a.rows - 1) * ldc + n <= c.len();
@@ -172,7 +239,7 @@ fn gemm_scalar(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
         let arow = &a.data[i * a.ld..i * a.ld + a.cols];
         let crow = &mut c[i * ldc..i * ldc + n];
         for (brow, &av) in b.chunks_exact(n).zip(arow) {
-            axpy(av, brow, crow);
+            axpy_fused(av, brow, crow);
         }
     }
 }
@@ -237,7 +304,9 @@ mod avx2 {
         }
     }
 
-    /// C += A B in 4 x 16 register tiles (see `super::gemm_acc`).
+    /// C += A B in 4 x 16 register tiles (see `super::gemm_acc`): each lane
+    /// holds one C element and adds its terms in increasing p, as the
+    /// portable loop does.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
         let mut i = 0;
@@ -274,6 +343,10 @@ mod avx2 {
             let mut j = 0;
             while j + 16 <= n {
                 let mut acc = [[_mm256_setzero_ps(); 2]; R];
+                for (r, ar) in acc.iter_mut().enumerate() {
+                    let cr = cp.add(r * ldc + j);
+                    *ar = [_mm256_loadu_ps(cr), _mm256_loadu_ps(cr.add(8))];
+                }
                 for p in 0..k {
                     let b0 = _mm256_loadu_ps(bp.add(p * n + j));
                     let b1 = _mm256_loadu_ps(bp.add(p * n + j + 8));
@@ -285,18 +358,21 @@ mod avx2 {
                 }
                 for (r, ar) in acc.iter().enumerate() {
                     let cr = cp.add(r * ldc + j);
-                    _mm256_storeu_ps(cr, _mm256_add_ps(_mm256_loadu_ps(cr), ar[0]));
-                    _mm256_storeu_ps(cr.add(8), _mm256_add_ps(_mm256_loadu_ps(cr.add(8)), ar[1]));
+                    _mm256_storeu_ps(cr, ar[0]);
+                    _mm256_storeu_ps(cr.add(8), ar[1]);
                 }
                 j += 16;
             }
+            // Columns past the last tile; `mul_add` is the FMA instruction
+            // in this function (compiled with `fma`).
             for r in 0..R {
                 for jj in j..n {
-                    let mut s = 0.0;
+                    let cr = cp.add(r * ldc + jj);
+                    let mut s = *cr;
                     for p in 0..k {
-                        s += *ap.add(r * a.ld + p) * *bp.add(p * n + jj);
+                        s = (*ap.add(r * a.ld + p)).mul_add(*bp.add(p * n + jj), s);
                     }
-                    *cp.add(r * ldc + jj) += s;
+                    *cr = s;
                 }
             }
         }

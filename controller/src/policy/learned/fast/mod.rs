@@ -6,12 +6,16 @@
 //! The window W is binary and sparse, so its first layer adds the weight rows
 //! of the non-zero inputs only. The dense layers use a small register-blocked
 //! matrix product and the gates a polynomial exp, with AVX2+FMA kernels when
-//! the CPU has them (checked once at construction).
+//! the CPU has them (checked once at construction, or refused with
+//! [`Kernels::Portable`]). Both kernels give bitwise-identical outputs, hence
+//! identical decisions on every CPU (see `kernels`).
 //!
 //! Files: `weights` reads the network's tensors into flat arrays; this
 //! file holds the batched evaluator; `kernels` the numeric kernels.
 
 mod kernels;
+#[cfg(test)]
+mod parity;
 mod weights;
 
 pub use weights::{Dims, FastError, FastWeights};
@@ -74,6 +78,17 @@ impl StateTable {
     }
 }
 
+/// Which numeric kernels a [`FastNet`] runs. Both give bitwise-identical
+/// outputs; the choice only changes speed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernels {
+    /// AVX2+FMA when the CPU has them, else portable.
+    #[default]
+    Fastest,
+    /// The portable kernels on every CPU.
+    Portable,
+}
+
 /// Batched allocation-free evaluator.
 #[derive(Debug, Clone)]
 pub struct FastNet {
@@ -110,14 +125,20 @@ pub enum BatchError {
 }
 
 impl FastNet {
-    /// An evaluator for batches of at most `max_batch` rows.
+    /// An evaluator for batches of at most `max_batch` rows, on the fastest
+    /// kernels of this CPU.
     pub fn new(w: FastWeights, max_batch: usize) -> FastNet {
+        FastNet::with_kernels(w, max_batch, Kernels::Fastest)
+    }
+
+    /// An evaluator for batches of at most `max_batch` rows on `kernels`.
+    pub fn with_kernels(w: FastWeights, max_batch: usize, kernels: Kernels) -> FastNet {
         let d = w.dims;
         let b = max_batch.max(1);
         FastNet {
             w,
             max_batch: b,
-            simd: simd_available(),
+            simd: kernels == Kernels::Fastest && simd_available(),
             enc1: vec![0.0; b * d.w_hidden],
             x: vec![0.0; b * d.x()],
             gates: vec![0.0; b * d.gates()],
@@ -129,9 +150,9 @@ impl FastNet {
         }
     }
 
-    /// Uses the portable kernels even when the CPU has AVX2 (for tests).
-    pub fn force_portable(&mut self) {
-        self.simd = false;
+    /// Whether the AVX2+FMA kernels are in use.
+    pub fn uses_simd(&self) -> bool {
+        self.simd
     }
 
     /// The weights in use.
