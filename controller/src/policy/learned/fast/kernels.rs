@@ -51,9 +51,11 @@ pub(super) fn fma_round_to_odd(a: f32, b: f32, c: f32) -> f32 {
     let err = (p - (s - t)) + (c - t);
     let inexact = err != 0.0 && s.is_finite();
     // s rounded away from zero: the truncation is its neighbour one bit
-    // pattern closer to zero (same sign).
+    // pattern closer to zero (same sign; s is not zero, so no wrap, and
+    // wrapping arithmetic keeps the loop free of overflow checks, hence
+    // vectorised).
     let away = inexact && ((err < 0.0) != (s < 0.0));
-    let odd = (s.to_bits() - u64::from(away)) | u64::from(inexact);
+    let odd = s.to_bits().wrapping_sub(u64::from(away)) | u64::from(inexact);
     f64::from_bits(odd) as f32
 }
 
