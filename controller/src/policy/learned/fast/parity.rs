@@ -49,15 +49,10 @@ fn first_difference(name: &str, a: &[f32], b: &[f32]) -> Option<String> {
         .map(|i| format!("{name}[{i}]: {} vs {}", a[i], b[i]))
 }
 
-/// Every output of row `i`, bitwise, and the action it leads to.
-fn assert_rows_identical(
-    simd: &FastNet,
-    portable: &FastNet,
-    n: usize,
-    valid: &[[bool; ACTIONS]],
-    at: &str,
-) {
-    for i in 0..n {
+/// Every output of each row of the last batch (one per mask), bitwise, and
+/// the action it leads to.
+fn assert_rows_identical(simd: &FastNet, portable: &FastNet, valid: &[[bool; ACTIONS]], at: &str) {
+    for (i, valid) in valid.iter().enumerate() {
         let (hs, cs) = simd.state(i);
         let (hp, cp) = portable.state(i);
         let diff = first_difference("logits", simd.logits(i), portable.logits(i))
@@ -70,8 +65,8 @@ fn assert_rows_identical(
             diff.unwrap_or_default()
         );
         assert_eq!(
-            masked_argmax(simd.logits(i), &valid[i]),
-            masked_argmax(portable.logits(i), &valid[i]),
+            masked_argmax(simd.logits(i), valid),
+            masked_argmax(portable.logits(i), valid),
             "{at}, row {i}: actions differ"
         );
     }
@@ -129,7 +124,7 @@ fn kernels_agree_bitwise_over_evolving_batches() {
                 .forward(&obs, &valid, agvs, &mut table_p, true)
                 .unwrap();
             let at = format!("{name} net, step {step}, batch {n}");
-            assert_rows_identical(&simd, &portable, n, &valid, &at);
+            assert_rows_identical(&simd, &portable, &valid, &at);
             if step % 50 == 49 {
                 let agv = rng.random_range(0..MAX_BATCH);
                 table_s.reset(agv);
@@ -155,7 +150,6 @@ fn kernels_agree_bitwise_over_evolving_batches() {
             assert_rows_identical(
                 &simd,
                 &portable,
-                n,
                 &valid,
                 &format!("{name} net, explicit states, batch {n}"),
             );
