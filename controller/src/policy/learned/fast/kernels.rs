@@ -20,8 +20,10 @@
 //! portable path stays exact on CPUs without FMA: [`fma`] is `f32::mul_add`
 //! where the target has the instruction (aarch64, x86_64 built with `fma`)
 //! and otherwise an exact emulation in f64 with round-to-odd (Boldo and
-//! Melquiond), slower than a plain multiply-add but correctly rounded, and
-//! with no libm call.
+//! Melquiond), with no libm call. That emulation is the price: on x86_64
+//! without FMA the portable step is about 8x slower than with plain
+//! multiply-adds (181 against 23 us per row), still within the HR-step for
+//! fleets of a hundred or so; CPUs with AVX2+FMA or aarch64 do not pay it.
 
 /// a * b + c rounded once, as the FMA instruction does.
 #[inline(always)]
