@@ -7,7 +7,7 @@
 //! no allocation, no lock, no system call on the real-time path. Readers
 //! (the end-of-run report, a metrics endpoint) may read at any time.
 
-use super::telemetry::Event;
+use super::events::Event;
 use hr_model::validate::StateFault;
 use shm_types::link::FrameFault;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -47,6 +47,7 @@ pub(crate) mod collect;
 pub mod config;
 pub mod control_loop;
 pub mod counters;
+pub mod events;
 pub mod operator;
 pub mod telemetry;
 

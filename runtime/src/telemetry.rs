@@ -11,118 +11,13 @@
 
 use super::counters::{Counters, Rejections};
 use hdrhistogram::Histogram;
-use hr_model::validate::StateError;
 use shm_types::NONE_ID;
-use shm_types::link::FrameFault;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Why a driver was declared lost.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LossReason {
-    /// iceoryx2 reported its node dead.
-    DeadNode,
-    /// It did not report within the driver timeout.
-    Timeout,
-    /// Its commands could not be published or its wake-up not raised.
-    Publish,
-    /// At start-up its step was too far from the fleet's.
-    StepWindow,
-}
-
-/// One telemetry event.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Event {
-    /// A control step was published.
-    Step {
-        /// HR-step.
-        step: u64,
-        /// Last needed frame received (or tick) -> last command sent, ns.
-        latency_ns: u64,
-        /// `Controller::step` alone, ns.
-        control_ns: u64,
-        /// Lockstep: commands of the previous step sent -> last state
-        /// frame of this step received, ns (0 when not measured).
-        round_trip_ns: u64,
-        /// AGVs moving after the step.
-        moving: u32,
-    },
-    /// A step's latency exceeded the deadline.
-    DeadlineMiss {
-        /// HR-step.
-        step: u64,
-        /// Its latency, ns.
-        latency_ns: u64,
-    },
-    /// A frame or one element of it was rejected.
-    Frame {
-        /// Controller step.
-        step: u64,
-        /// Publishing driver.
-        driver: u32,
-        /// AGV slot concerned, or [`NONE_ID`] for the whole frame.
-        agv: u32,
-        /// What was wrong.
-        fault: FrameFault,
-    },
-    /// The decision core rejected a state.
-    State {
-        /// Controller step.
-        step: u64,
-        /// Owning driver.
-        driver: u32,
-        /// AGV and field.
-        error: StateError,
-    },
-    /// A driver was declared lost; its AGVs are held as obstacles.
-    DriverLost {
-        /// Controller step.
-        step: u64,
-        /// The driver.
-        driver: u32,
-        /// Why.
-        reason: LossReason,
-    },
-    /// A driver (re)joined.
-    DriverJoined {
-        /// Controller step.
-        step: u64,
-        /// The driver.
-        driver: u32,
-    },
-    /// A live driver repeated the frame it last delivered (a duplicated
-    /// sample or a heartbeat); ignored.
-    Repeat {
-        /// Controller step.
-        step: u64,
-        /// The driver.
-        driver: u32,
-    },
-    /// Lockstep: a driver repeated its previous frame, so it never got the
-    /// commands for `step`; they were published again.
-    Retransmit {
-        /// The step of the commands.
-        step: u64,
-        /// The driver.
-        driver: u32,
-        /// False when publishing failed.
-        sent: bool,
-    },
-    /// Wall clock: a live driver had no fresh frame at the tick.
-    Stale {
-        /// Controller step.
-        step: u64,
-        /// The driver.
-        driver: u32,
-    },
-    /// Last event of a run: events dropped on a full ring.
-    End {
-        /// Dropped events.
-        dropped: u64,
-    },
-}
+pub use super::events::{Event, LossReason};
 
 /// The loop's end of the ring.
 pub struct TelemetryTx {
@@ -386,7 +281,9 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hr_model::validate::StateError;
     use hr_model::validate::StateFault;
+    use shm_types::link::FrameFault;
 
     #[test]
     fn thread_aggregates_events() {

@@ -20,7 +20,8 @@ use super::grid::{CoarseMap, Dir, GridId, MapError};
 pub const MAX_DISTANCE: u32 = u16::MAX as u32 - 1;
 
 /// Ok when every pair of connected grids is at most [`MAX_DISTANCE`] apart.
-pub(super) fn check_distances(map: &CoarseMap) -> Result<(), MapError> {
+/// Map sources (files, generators) call it before handing a map out.
+pub fn check_distances(map: &CoarseMap) -> Result<(), MapError> {
     let mut sweep = Sweep {
         map,
         dist: vec![u32::MAX; map.len()],
@@ -121,7 +122,8 @@ mod tests {
 
     #[test]
     fn a_long_serpentine_is_refused_naming_the_limit() {
-        let e = CoarseMap::from_blocked("snake", 401, 401, serpentine(401)).unwrap_err();
+        let m = CoarseMap::from_blocked("snake", 401, 401, serpentine(401)).unwrap();
+        let e = check_distances(&m).unwrap_err();
         let msg = e.to_string();
         assert!(msg.contains("map snake") && msg.contains("65534"), "{msg}");
         assert!(
@@ -132,7 +134,8 @@ mod tests {
 
     #[test]
     fn a_short_serpentine_and_open_maps_pass() {
-        assert!(CoarseMap::from_blocked("snake", 101, 101, serpentine(101)).is_ok());
+        let m = CoarseMap::from_blocked("snake", 101, 101, serpentine(101)).unwrap();
+        assert!(check_distances(&m).is_ok());
         let open = CoarseMap::new_free("open", 300, 300).unwrap();
         assert!(check_distances(&open).is_ok());
     }

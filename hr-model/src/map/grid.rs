@@ -130,7 +130,6 @@ impl CoarseMap {
             )));
         }
         m.blocked = blocked;
-        m.check_distances()?;
         Ok(m)
     }
 
@@ -211,7 +210,7 @@ impl CoarseMap {
     /// (`u16::MAX` = unreachable). `queue` is scratch of at least `len()`.
     /// Allocation free, so it may run on the real-time thread. Maps are
     /// checked at load to keep distances within
-    /// [`MAX_DISTANCE`](super::MAX_DISTANCE); should an operator's blocks
+    /// `MAX_DISTANCE` (`diameter.rs`); should an operator's blocks
     /// lengthen them beyond it, they saturate there (every grid is still
     /// visited once, so the queue cannot overrun).
     pub fn bfs_distances(&self, goal: GridId, out: &mut [u16], queue: &mut [GridId]) {
@@ -237,12 +236,6 @@ impl CoarseMap {
                 }
             }
         }
-    }
-
-    /// Err when two connected grids are farther apart than a distance
-    /// field holds (see [`MAX_DISTANCE`](super::MAX_DISTANCE)).
-    pub fn check_distances(&self) -> Result<(), MapError> {
-        super::diameter::check_distances(self)
     }
 
     /// Connected-component label of every grid (`u32::MAX` for obstacles).

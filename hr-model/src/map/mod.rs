@@ -11,7 +11,7 @@ pub mod random;
 pub mod spec;
 pub mod warehouse;
 
-pub use diameter::MAX_DISTANCE;
+pub use diameter::{MAX_DISTANCE, check_distances};
 pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
 pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
 pub use random::{random_map, random_start_goals};

@@ -37,10 +37,12 @@ pub fn parse_map(file: &str, text: &str) -> Result<CoarseMap, MapError> {
     let mut lines = numbered_lines(text);
     let (width, height, map_line) = parse_map_header(file, &mut lines)?;
     let blocked = parse_map_rows(file, &mut lines, width, height, map_line)?;
-    CoarseMap::from_blocked(&map_name(file), width, height, blocked).map_err(|e| match e {
+    let map = CoarseMap::from_blocked(&map_name(file), width, height, blocked)?;
+    super::diameter::check_distances(&map).map_err(|e| match e {
         MapError::Invalid(reason) => MapError::Invalid(format!("{file}: {reason}")),
         e => e,
-    })
+    })?;
+    Ok(map)
 }
 
 /// Reads and parses a MovingAI `.map` file.

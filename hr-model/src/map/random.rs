@@ -44,7 +44,7 @@ pub fn random_map(size: u32, density: f64, seed: u64) -> Result<CoarseMap, MapEr
     for g in 0..map.len() as GridId {
         map.set_blocked(g, rng.random_bool(density));
     }
-    map.check_distances()?;
+    super::diameter::check_distances(&map)?;
     Ok(map)
 }
 
