@@ -88,6 +88,10 @@ pub struct ControlArgs {
     /// where the journal ends), appended to while running.
     #[arg(long)]
     pub ledger: Option<PathBuf>,
+    /// Events between two compactions of the task journal (header +
+    /// snapshot replace the file; 0: never). Small values are for tests.
+    #[arg(long, default_value_t = crate::journal::COMPACT_EVERY)]
+    pub journal_compact_every: u64,
     /// HR-steps a vehicle may execute a command late
     /// (`ControllerConfig::command_latency_steps`).
     #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
@@ -118,6 +122,10 @@ impl ControlArgs {
             ("--progress-every", self.progress_every.to_string()),
             ("--policy", self.policy.label().to_string()),
             ("--command-latency", self.command_latency.to_string()),
+            (
+                "--journal-compact-every",
+                self.journal_compact_every.to_string(),
+            ),
         ] {
             a.extend([flag.to_string(), value]);
         }
@@ -195,7 +203,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
     };
     let mut hook = SimHook::new(&sc.map, sc.workload, f.agents, a.progress_every);
     if let Some(path) = &a.ledger {
-        hook = hook.with_journal(path, &header)?;
+        hook = hook.with_journal(path, &header, a.journal_compact_every)?;
     }
     let t0 = Instant::now();
     let run = hirad_runtime::run(&cfg, &mut ctl, &mut hook);
@@ -241,6 +249,10 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "journal_events_dropped": journal.dropped,
         "journal_fsyncs": journal.fsyncs,
         "journal_error": journal.error,
+        "journal_compactions": journal.compactions,
+        "journal_compaction_error": journal.compaction_error,
+        "journal_snapshot_events": recovered.snapshot_events,
+        "journal_bytes": a.ledger.as_ref().and_then(|p| std::fs::metadata(p).ok()).map(|m| m.len()),
     });
     let mut j = serde_json::json!({
         "throughput_per_1000_steps": throughput,
@@ -321,6 +333,7 @@ mod tests {
             progress_every: 10,
             policy: PolicyName::LearnedOnly,
             ledger: Some("/tmp/x.journal".into()),
+            journal_compact_every: 16,
             command_latency: 3,
         };
         assert_eq!(ControlArgs::parse_args(a.to_args()).unwrap(), a);

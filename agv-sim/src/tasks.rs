@@ -13,6 +13,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
 
+mod state;
+
+pub use state::{Retain, RngState, SourceState};
+
 /// One task: optionally go to `pickup` first, then to `goal`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Task {
@@ -110,21 +114,41 @@ pub trait TaskSource {
     fn arrive(&mut self, agv: u32, grid: GridId, step: u64) -> Arrival;
     /// Current accounting.
     fn ledger(&self) -> Ledger;
-    /// Finished tasks in completion order.
+    /// Finished tasks in completion order: all, or each AGV's first (see
+    /// [`Retain`]).
     fn completed(&self) -> &[Completion];
     /// True when every task was issued and completed.
     fn is_finished(&self) -> bool {
         let l = self.ledger();
         l.remaining == 0 && l.in_progress == 0
     }
+    /// The complete state, for a journal snapshot (None: this source has
+    /// none, and its journal is never compacted).
+    fn state(&self) -> Option<SourceState> {
+        None
+    }
+    /// Continues from `state`; Err says why it is not a state of this
+    /// source's scenario (the source is then unchanged).
+    fn restore(&mut self, state: &SourceState) -> Result<(), String> {
+        let _ = state;
+        Err("this task source has no snapshots".into())
+    }
+    /// An independent copy (the journal writer's replica; None without
+    /// snapshots).
+    fn replica(&self) -> Option<Box<dyn TaskSource + Send>> {
+        None
+    }
 }
 
 /// An AGV's task in flight.
-#[derive(Debug, Clone, Copy)]
-struct Active {
-    task: Task,
-    issued_at: u64,
-    picked_at: Option<u64>,
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Active {
+    /// The task.
+    pub task: Task,
+    /// Step it was assigned at.
+    pub issued_at: u64,
+    /// Step its pick-up was reached at.
+    pub picked_at: Option<u64>,
 }
 
 impl Active {
@@ -141,6 +165,10 @@ impl Active {
 struct Board {
     active: Vec<Option<Active>>,
     issued: u64,
+    completed: u64,
+    retain: Retain,
+    /// Per AGV: one of its completions is kept.
+    kept: Vec<bool>,
     completions: Vec<Completion>,
 }
 
@@ -149,6 +177,9 @@ impl Board {
         Board {
             active: vec![None; n_agents],
             issued: 0,
+            completed: 0,
+            retain: Retain::All,
+            kept: vec![false; n_agents],
             completions: Vec::new(),
         }
     }
@@ -195,21 +226,25 @@ impl Board {
         }
         let done = *a;
         *slot = None;
-        self.completions.push(Completion {
-            task: done.task,
-            agv,
-            issued_at: done.issued_at,
-            picked_at: done.picked_at,
-            completed_at: step,
-        });
+        self.completed += 1;
+        let kept = &mut self.kept[agv as usize];
+        if self.retain == Retain::All || !*kept {
+            *kept = true;
+            self.completions.push(Completion {
+                task: done.task,
+                agv,
+                issued_at: done.issued_at,
+                picked_at: done.picked_at,
+                completed_at: step,
+            });
+        }
         Arrival::Completed(done.task)
     }
 
     fn ledger(&self, remaining: u64) -> Ledger {
-        let completed = self.completions.len() as u64;
         Ledger {
             issued: self.issued,
-            completed,
+            completed: self.completed,
             in_progress: self.active.iter().filter(|a| a.is_some()).count() as u64,
             remaining,
         }
@@ -274,6 +309,11 @@ impl OneShotTasks {
     pub fn is_empty(&self) -> bool {
         self.starts.is_empty()
     }
+
+    /// Keeps only each AGV's first completion (see [`Retain`]).
+    pub fn retain_first_completions(&mut self) {
+        self.board.retain_first();
+    }
 }
 
 impl TaskSource for OneShotTasks {
@@ -308,6 +348,18 @@ impl TaskSource for OneShotTasks {
 
     fn completed(&self) -> &[Completion] {
         &self.board.completions
+    }
+
+    fn state(&self) -> Option<SourceState> {
+        Some(self.board.state(None))
+    }
+
+    fn restore(&mut self, s: &SourceState) -> Result<(), String> {
+        self.restore_state(s)
+    }
+
+    fn replica(&self) -> Option<Box<dyn TaskSource + Send>> {
+        Some(Box::new(self.clone()))
     }
 }
 
@@ -372,6 +424,12 @@ impl LifelongTasks {
             total: config.total_tasks,
             board: Board::new(n_agents),
         })
+    }
+
+    /// Keeps only each AGV's first completion (see [`Retain`]): bounded
+    /// memory over a lifelong run.
+    pub fn retain_first_completions(&mut self) {
+        self.board.retain_first();
     }
 
     /// True while an active task targets `grid`.
@@ -459,5 +517,17 @@ impl TaskSource for LifelongTasks {
 
     fn completed(&self) -> &[Completion] {
         &self.board.completions
+    }
+
+    fn state(&self) -> Option<SourceState> {
+        Some(self.board.state(Some(self.rng_state())))
+    }
+
+    fn restore(&mut self, s: &SourceState) -> Result<(), String> {
+        self.restore_state(s)
+    }
+
+    fn replica(&self) -> Option<Box<dyn TaskSource + Send>> {
+        Some(Box::new(self.clone()))
     }
 }

@@ -28,8 +28,12 @@ fn run(prefix: &str) -> Run<'_> {
 }
 
 fn control(prefix: &str, ledger: &Path, steps: u64) -> (Proc, Lines) {
+    control_with(prefix, ledger, steps, &[])
+}
+
+fn control_with(prefix: &str, ledger: &Path, steps: u64, extra: &[&str]) -> (Proc, Lines) {
     let (steps, ledger) = (steps.to_string(), ledger.display().to_string());
-    run(prefix).control(&[
+    let mut args = vec![
         "--steps",
         &steps,
         "--progress-every",
@@ -38,7 +42,20 @@ fn control(prefix: &str, ledger: &Path, steps: u64) -> (Proc, Lines) {
         "greedy",
         "--ledger",
         &ledger,
-    ])
+    ];
+    args.extend_from_slice(extra);
+    run(prefix).control(&args)
+}
+
+/// The header `agv-sim control` writes for this file's runs.
+fn header() -> journal::JournalHeader {
+    journal::JournalHeader {
+        agents: AGENTS,
+        seed: SEED,
+        workload: "lifelong".into(),
+        tasks: 1_000_000,
+        map: MAP.into(),
+    }
 }
 
 fn driver(prefix: &str, d: u32) -> Proc {
@@ -67,23 +84,29 @@ fn until_completed(lines: &Lines, tasks: u64, timeout: Duration) -> Option<Check
     None
 }
 
-/// Waits until the journal file holds at least `n` completion lines.
-fn journaled_completions(path: &Path, n: usize, timeout: Duration) -> bool {
+/// Waits until the journal file holds at least `n` completions (in its
+/// snapshot or as completion lines).
+fn journaled_completions(path: &Path, n: u64, timeout: Duration) -> bool {
     let until = std::time::Instant::now() + timeout;
     while std::time::Instant::now() < until {
-        let text = std::fs::read_to_string(path).unwrap_or_default();
-        if text.lines().filter(|l| l.starts_with("C ")).count() >= n {
-            return true;
+        if let Ok(Some(j)) = journal::read(path) {
+            let snap = j.snapshot.map_or(0, |(_, s)| s.state.completed);
+            let lines = j.events.iter();
+            let c = lines.filter(|(_, e)| matches!(e, JournalEvent::Completed(_)));
+            if snap + c.count() as u64 >= n {
+                return true;
+            }
         }
         std::thread::sleep(Duration::from_millis(5));
     }
     false
 }
 
-/// The journal's own account, checked event by event: every id issued
-/// once, completed at most once and only after its issue, at most one
-/// task in progress per AGV. Returns (issued, completed, in progress,
-/// completions at or after `after`).
+/// The journal's own account, checked event by event from its snapshot
+/// (ids 0..issued issued, those in flight on their AGVs, the rest done):
+/// every id issued once, completed at most once and only after its issue,
+/// at most one task in progress per AGV. Returns (issued, completed, in
+/// progress, completion lines at or after `after`).
 fn audit(path: &Path, after: u64) -> (u64, u64, u64, u64) {
     let j = journal::read(path)
         .expect("journal readable")
@@ -92,6 +115,27 @@ fn audit(path: &Path, after: u64) -> (u64, u64, u64, u64) {
     let mut done: BTreeSet<u32> = BTreeSet::new();
     let mut busy: BTreeMap<u32, u32> = BTreeMap::new(); // AGV -> task
     let mut late = 0;
+    if let Some((line, snap)) = &j.snapshot {
+        let s = &snap.state;
+        for &(agv, a) in &s.active {
+            assert!(
+                busy.insert(agv, a.task.id).is_none(),
+                "line {line}: AGV {agv} twice"
+            );
+        }
+        let open: BTreeSet<u32> = busy.values().copied().collect();
+        for id in 0..s.issued as u32 {
+            issued.insert(id, u32::MAX);
+            if !open.contains(&id) {
+                done.insert(id);
+            }
+        }
+        assert_eq!(
+            done.len() as u64,
+            s.completed,
+            "line {line}: snapshot ledger"
+        );
+    }
     for (line, ev) in &j.events {
         match *ev {
             JournalEvent::Issued { agv, task, .. } => {
@@ -196,6 +240,102 @@ fn killed_controller_restarts_without_losing_or_duplicating_a_task() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Polls (every 50 us) until `path` exists, noting the largest size of
+/// `journal` seen meanwhile; false on timeout.
+fn appears(path: &Path, journal: &Path, largest: &mut u64, timeout: Duration) -> bool {
+    let until = std::time::Instant::now() + timeout;
+    while std::time::Instant::now() < until {
+        if path.exists() {
+            return true;
+        }
+        *largest = (*largest).max(std::fs::metadata(journal).map_or(0, |m| m.len()));
+        std::thread::sleep(Duration::from_micros(50));
+    }
+    false
+}
+
+#[test]
+fn controller_killed_during_compaction_keeps_every_task_and_a_bounded_journal() {
+    let prefix = unique_prefix("compact");
+    let dir = temp_dir("compact");
+    let ledger = dir.join("tasks.journal");
+    let tmp = journal::tmp_path(&ledger);
+    let (steps, every) = (3_000, 8);
+    // Compaction every 8 events: one every few HR-steps.
+    let extra = ["--journal-compact-every", "8"];
+    let bound = journal::size_bound(&header(), every);
+    let size = || std::fs::metadata(&ledger).map_or(0, |m| m.len());
+    let (mut ctl, mut lines) = control_with(&prefix, &ledger, steps, &extra);
+    let mut d0 = driver(&prefix, 0);
+    let mut d1 = driver(&prefix, 1);
+    let (mut before, mut during, mut largest) = ((0, 0), 0, 0);
+    for kill in 0..4 {
+        until_completed(&lines, before.1 + 3, Duration::from_secs(120))
+            .unwrap_or_else(|| panic!("controller {kill} completed 3 more tasks"));
+        let began = appears(&tmp, &ledger, &mut largest, Duration::from_secs(30));
+        assert!(began, "a compaction began");
+        ctl.kill(); // SIGKILL while FILE.tmp is being written, or just after
+        // A FILE.tmp left behind: killed before the rename.
+        during += u64::from(tmp.exists());
+        while let Some(l) = lines.next(Duration::from_millis(200)) {
+            let c = parse_checkpoint(&l);
+            assert!(c.is_none_or(|c| c.totals.collisions == 0), "{l}");
+        }
+        largest = largest.max(size());
+        let (issued, completed, open, _) = audit(&ledger, 0);
+        assert_eq!(issued, completed + open);
+        assert!(
+            issued >= before.0 && completed >= before.1,
+            "kill {kill}: the journal went back from {before:?} to ({issued}, {completed})"
+        );
+        before = (issued, completed);
+        (ctl, lines) = control_with(&prefix, &ledger, steps, &extra);
+    }
+    // Measured: nearly every kill lands before the rename (fsync of the
+    // new file takes longer than the kill); two make the point.
+    assert!(
+        during >= 2,
+        "{during} of 4 kills hit a compaction in progress"
+    );
+    let r = finish(&mut ctl, &lines, Duration::from_secs(240));
+    for d in [&mut d0, &mut d1] {
+        let s = d.wait_for(Duration::from_secs(15)).expect("driver exits");
+        assert!(s.success(), "{} ended on end-of-run: {s}", d.name);
+    }
+    assert!(!tmp.exists(), "no FILE.tmp after a clean end");
+    assert_eq!(u(&r, "end_step"), steps, "{r}");
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    assert_eq!(r["ledger_consistent"], true, "{r}");
+    assert_eq!(
+        r["journal_compaction_error"],
+        serde_json::Value::Null,
+        "{r}"
+    );
+    assert_eq!(u(&r, "journal_events_dropped"), 0, "{r}");
+    assert!(u(&r, "journal_compactions") > 0, "{r}");
+    assert!(u(&r, "journal_snapshot_events") > 0, "{r}");
+    // The last restart recovered exactly what the journal held at the kill.
+    assert_eq!(
+        (u(&r, "recovered_issued"), u(&r, "recovered_completed")),
+        before,
+        "{r}"
+    );
+    assert!(u(&r, "completed_this_run") > 0, "fleet kept moving: {r}");
+    let (issued, completed, open, _) = audit(&ledger, 0);
+    assert_eq!(issued, u(&r, "tasks_issued"), "{r}");
+    assert_eq!(completed, u(&r, "tasks_completed"), "{r}");
+    assert_eq!(open, u(&r, "tasks_in_progress"), "{r}");
+    largest = largest.max(size());
+    assert!(
+        largest <= bound,
+        "journal reached {largest} bytes > bound {bound}"
+    );
+    eprintln!("{during}/4 kills during compaction; journal at most {largest} B, bound {bound} B");
+    drop((d0, d1));
+    assert_clean(&prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn garbled_journal_is_refused_with_file_and_line() {
     let dir = temp_dir("garbled");
@@ -203,18 +343,8 @@ fn garbled_journal_is_refused_with_file_and_line() {
     // A well-formed header for this scenario, then a garbled event line.
     let spec = MAP.parse().expect("map spec");
     let mut sc = agv_sim::scenario::build(&spec, None, AGENTS, SEED, 1_000_000).unwrap();
-    let (mut w, _) = journal::open(
-        &ledger,
-        &journal::JournalHeader {
-            agents: AGENTS,
-            seed: SEED,
-            workload: "lifelong".into(),
-            tasks: 1_000_000,
-            map: MAP.into(),
-        },
-        sc.workload.source(),
-    )
-    .expect("journal created");
+    let (mut w, _) =
+        journal::open(&ledger, &header(), sc.workload.source()).expect("journal created");
     w.push(JournalEvent::Completed(Reached {
         step: 1,
         agv: 0,

@@ -59,14 +59,22 @@ impl SimHook {
         }
     }
 
-    /// Journals the task source to `path`; an existing journal is
-    /// replayed first, so the source continues where it ended.
+    /// Journals the task source to `path`, compacted every
+    /// `compact_every` events (0: never); an existing journal is replayed
+    /// first, so the source continues where it ended. The source keeps
+    /// only each AGV's first completion (all the dispatcher needs), so
+    /// neither it nor the journal grows with the tasks done.
     pub fn with_journal(
         mut self,
         path: &Path,
         header: &JournalHeader,
+        compact_every: u64,
     ) -> Result<SimHook, JournalError> {
-        let (w, r) = journal::open(path, header, self.workload.source())?;
+        match &mut self.workload {
+            Workload::OneShot(t) => t.retain_first_completions(),
+            Workload::Lifelong(t) => t.retain_first_completions(),
+        }
+        let (w, r) = journal::open_with(path, header, self.workload.source(), compact_every)?;
         self.dispatcher.recover(self.workload.source().completed());
         self.journal = Some(w);
         self.recovered = r;

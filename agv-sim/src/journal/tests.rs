@@ -7,12 +7,17 @@ use rand_chacha::ChaCha8Rng;
 const AGENTS: usize = 6;
 
 fn source() -> LifelongTasks {
+    stream(AGENTS, 1_000, 7)
+}
+
+/// A lifelong stream of `tasks` tasks for `agents` AGVs.
+fn stream(agents: usize, tasks: u32, seed: u64) -> LifelongTasks {
     let w = warehouse_a(WarehouseSize::G1);
     let config = LifelongConfig {
-        total_tasks: 1_000,
-        seed: 7,
+        total_tasks: tasks,
+        seed,
     };
-    LifelongTasks::new(&w.map, &w.pickups, &w.dropoffs, AGENTS, config).unwrap()
+    LifelongTasks::new(&w.map, &w.pickups, &w.dropoffs, agents, config).unwrap()
 }
 
 fn header() -> JournalHeader {
@@ -35,20 +40,24 @@ fn temp(name: &str) -> PathBuf {
 
 /// Drives `src` like the hook does (AGVs teleport to their targets at
 /// random steps) and journals every change; returns the events.
-fn drive(src: &mut dyn TaskSource, w: &mut JournalWriter, from: u64, steps: u64) {
+fn drive(src: &mut dyn TaskSource, w: &mut JournalWriter, from: u64, steps: u64) -> u64 {
     let mut rng = ChaCha8Rng::seed_from_u64(from);
+    let mut pushed = 0;
     for step in from..from + steps {
         for agv in 0..AGENTS as u32 {
             if let Some(g) = src.target(agv) {
                 if rng.random_bool(0.3) {
                     let a = src.arrive(agv, g, step);
                     w.push(JournalEvent::of_arrival(a, agv, g, step).unwrap());
+                    pushed += 1;
                 }
             } else if let Some(task) = src.assign(agv, step).unwrap() {
                 w.push(JournalEvent::Issued { step, agv, task });
+                pushed += 1;
             }
         }
     }
+    pushed
 }
 
 /// Everything observable of a source, for comparing two of them.
@@ -237,3 +246,5 @@ fn one_shot_tasks_replay_too() {
         "a done AGV gets no second task"
     );
 }
+
+mod compaction;

@@ -1,6 +1,8 @@
 //! The writing end of a journal: a wait-free ring from the loop thread to
-//! a writer thread that appends, hands every batch to the OS and fsyncs.
+//! a writer thread that appends, hands every batch to the OS, fsyncs and
+//! compacts ([`super::compact`]).
 
+use super::compact::{Compactor, Failed};
 use super::format::{JournalEvent, seal};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -28,8 +30,12 @@ pub struct WriterStats {
     pub dropped: u64,
     /// fdatasync calls.
     pub fsyncs: u64,
+    /// Compactions done (journal replaced by header + snapshot).
+    pub compactions: u64,
     /// The first write error, if any.
     pub error: Option<String>,
+    /// Why compaction stopped, if it did (journaling goes on, unbounded).
+    pub compaction_error: Option<String>,
 }
 
 /// The loop-thread end of an open journal.
@@ -42,14 +48,18 @@ pub struct JournalWriter {
 }
 
 impl JournalWriter {
-    /// Starts the writer thread appending to `file`.
-    pub(super) fn start(file: File) -> std::io::Result<JournalWriter> {
+    /// Starts the writer thread appending to `file` (and compacting it
+    /// with `compactor`).
+    pub(super) fn start(
+        file: File,
+        compactor: Option<Compactor>,
+    ) -> std::io::Result<JournalWriter> {
         let (tx, rx) = rtrb::RingBuffer::new(RING_CAPACITY);
         let dropped = Arc::new(AtomicU64::new(0));
         let seen = dropped.clone();
         let thread = std::thread::Builder::new()
             .name("hirad-journal".into())
-            .spawn(move || write_loop(rx, file, seen))?;
+            .spawn(move || write_loop(rx, file, compactor, seen))?;
         Ok(JournalWriter {
             tx,
             broken: false,
@@ -66,6 +76,11 @@ impl JournalWriter {
         }
         self.broken = true;
         self.dropped.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Events queued and not yet taken by the writer thread.
+    pub fn queued(&self) -> usize {
+        RING_CAPACITY - self.tx.slots()
     }
 
     /// Events dropped so far.
@@ -91,58 +106,120 @@ impl JournalWriter {
     }
 }
 
-/// The writer thread: drain, append, hand to the OS, fsync on schedule.
+/// The writer thread's output and counters.
+struct Out {
+    out: BufWriter<File>,
+    s: WriterStats,
+    /// Events in the buffer.
+    batch: u64,
+    /// Events handed to the OS and not fsynced.
+    unsynced: u64,
+}
+
+/// The writer thread: drain, append, hand to the OS, fsync on schedule,
+/// compact every so many events.
 fn write_loop(
     mut rx: rtrb::Consumer<JournalEvent>,
     file: File,
+    mut compactor: Option<Compactor>,
     dropped: Arc<AtomicU64>,
 ) -> WriterStats {
-    let mut s = WriterStats::default();
-    let mut out = BufWriter::with_capacity(1 << 16, file);
-    let (mut unsynced, mut synced_at) = (0u64, Instant::now());
+    let mut o = Out {
+        out: BufWriter::with_capacity(1 << 16, file),
+        s: WriterStats::default(),
+        batch: 0,
+        unsynced: 0,
+    };
+    let mut synced_at = Instant::now();
     let mut warned = false;
     loop {
-        let mut batch = 0u64;
+        let mut any = false;
         while let Ok(ev) = rx.pop() {
-            if s.error.is_none()
-                && let Err(e) = out.write_all(seal(&ev.body()).as_bytes())
+            any = true;
+            if o.s.error.is_none()
+                && let Err(e) = o.out.write_all(seal(&ev.body()).as_bytes())
             {
-                s.error = Some(e.to_string());
+                o.s.error = Some(e.to_string());
             }
-            if s.error.is_some() {
-                s.dropped += 1;
-            } else {
-                batch += 1;
+            if o.s.error.is_some() {
+                o.s.dropped += 1;
+                continue;
+            }
+            o.batch += 1;
+            let due = compactor.as_mut().map(|c| c.apply(ev));
+            match due {
+                Some(Ok(true)) => {
+                    o.flush();
+                    if o.s.error.is_none() && compact(&mut o, &mut compactor) {
+                        synced_at = Instant::now();
+                    }
+                }
+                Some(Err(reason)) => (o.s.compaction_error, compactor) = (Some(reason), None),
+                Some(Ok(false)) | None => {}
             }
         }
         let done = rx.is_abandoned() && rx.is_empty();
-        if batch > 0 && s.error.is_none() {
-            // One write(2) per batch: from here a SIGKILL loses nothing.
-            if let Err(e) = out.flush() {
-                s.error = Some(e.to_string());
+        // One write(2) per batch: from here a SIGKILL loses nothing.
+        o.flush();
+        let due = o.unsynced >= FSYNC_EVERY_EVENTS || synced_at.elapsed() >= FSYNC_EVERY || done;
+        if o.unsynced > 0 && due && o.s.error.is_none() {
+            match o.out.get_ref().sync_data() {
+                Ok(()) => o.s.fsyncs += 1,
+                Err(e) => o.s.error = Some(e.to_string()),
             }
-            s.written += batch;
-            unsynced += batch;
-        }
-        let due = unsynced >= FSYNC_EVERY_EVENTS || synced_at.elapsed() >= FSYNC_EVERY || done;
-        if unsynced > 0 && due && s.error.is_none() {
-            match out.get_ref().sync_data() {
-                Ok(()) => s.fsyncs += 1,
-                Err(e) => s.error = Some(e.to_string()),
-            }
-            (unsynced, synced_at) = (0, Instant::now());
+            (o.unsynced, synced_at) = (0, Instant::now());
         }
         if !warned && dropped.load(Ordering::Relaxed) > 0 {
             warned = true;
             eprintln!("journal: event ring full, journaling stopped (journal is a prefix)");
         }
         if done {
-            return s;
+            return o.s;
         }
-        if batch == 0 {
+        if !any {
             std::thread::sleep(IDLE_SLEEP);
         }
     }
+}
+
+impl Out {
+    /// Hands the buffered events to the OS.
+    fn flush(&mut self) {
+        if self.batch == 0 || self.s.error.is_some() {
+            return;
+        }
+        match self.out.flush() {
+            Ok(()) => {
+                self.s.written += self.batch;
+                self.unsynced += self.batch;
+            }
+            Err(e) => self.s.error = Some(e.to_string()),
+        }
+        self.batch = 0;
+    }
+}
+
+/// One compaction; true when the journal was replaced (and is fsynced:
+/// the new file was synced before its rename).
+fn compact(o: &mut Out, compactor: &mut Option<Compactor>) -> bool {
+    let Some(c) = compactor.as_mut() else {
+        return false;
+    };
+    let (file, failed) = match c.compact() {
+        Ok(f) => (Some(f), None),
+        Err(Failed::Kept(e)) => (None, Some(format!("compaction failed, journal kept: {e}"))),
+        Err(Failed::Installed(f, e)) => (Some(f), Some(format!("directory fsync: {e}"))),
+    };
+    if failed.is_some() {
+        (o.s.compaction_error, *compactor) = (failed, None);
+    }
+    let Some(file) = file else {
+        return false;
+    };
+    o.out = BufWriter::with_capacity(1 << 16, file);
+    o.unsynced = 0;
+    o.s.compactions += 1;
+    true
 }
 
 #[cfg(test)]
