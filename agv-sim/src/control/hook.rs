@@ -230,8 +230,22 @@ impl StepHook for SimHook {
                     self.observed[i] = false;
                 }
             }
-            self.monitor
+            let report = self
+                .monitor
                 .check_observed(&self.prev, &self.cur, &self.observed);
+            // Rare by construction: each one is worth a line a soak run keeps
+            // even when this process is killed before its report.
+            for v in report.violations() {
+                eprintln!(
+                    "hirad monitor: step {}: {:?} AGV {} other {} (prev {:?} -> now {:?})",
+                    v.step,
+                    v.kind,
+                    v.agv,
+                    v.other,
+                    self.prev.get(v.agv as usize),
+                    self.cur.get(v.agv as usize)
+                );
+            }
             if any_held {
                 self.moved_while_held += view
                     .states

@@ -38,7 +38,12 @@ fn recovers_into(
     // Continued into sinks: the file itself stays as it was.
     let mut live = live.clone();
     for src in [&mut again, &mut live] {
-        let mut sink = open(&temp("sink-c"), h, &mut source()).unwrap().0;
+        // One sink per call: the tests of this binary run in parallel.
+        static SINKS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let k = SINKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let mut sink = open(&temp(&format!("sink-c-{k}")), h, &mut source())
+            .unwrap()
+            .0;
         drive(src, &mut sink, from, 30);
         sink.finish();
     }
