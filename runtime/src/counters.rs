@@ -106,7 +106,7 @@ impl Counters {
                 }
             }
             Event::Stale { .. } => bump(&self.stale_frames),
-            Event::End { .. } => {}
+            Event::End => {}
         }
     }
 

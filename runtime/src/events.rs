@@ -102,9 +102,6 @@ pub enum Event {
         /// The driver.
         driver: u32,
     },
-    /// Last event of a run: events dropped on a full ring.
-    End {
-        /// Dropped events.
-        dropped: u64,
-    },
+    /// Last event of a run (the drops are in the counters).
+    End,
 }

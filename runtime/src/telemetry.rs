@@ -22,7 +22,6 @@ pub use super::events::{Event, LossReason};
 /// The loop's end of the ring.
 pub struct TelemetryTx {
     tx: rtrb::Producer<Event>,
-    dropped: u64,
     counters: Arc<Counters>,
 }
 
@@ -33,7 +32,6 @@ impl TelemetryTx {
     pub fn send(&mut self, e: Event) {
         self.counters.count(&e);
         if self.tx.push(e).is_err() {
-            self.dropped += 1;
             self.counters.dropped_events.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -45,9 +43,7 @@ impl TelemetryTx {
 
     /// Sends the end event (waiting for room: not for the real-time path).
     pub fn finish(mut self) {
-        let mut e = Event::End {
-            dropped: self.dropped,
-        };
+        let mut e = Event::End;
         for _ in 0..10_000 {
             match self.tx.push(e) {
                 Ok(()) => return,
@@ -129,14 +125,7 @@ pub fn start(
             r
         })
         .expect("spawning the telemetry thread");
-    (
-        TelemetryTx {
-            tx,
-            dropped: 0,
-            counters,
-        },
-        handle,
-    )
+    (TelemetryTx { tx, counters }, handle)
 }
 
 impl TelemetryReport {
@@ -189,21 +178,18 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 round_trip_ns,
                 ..
             } => {
-                r.steps += 1;
                 lat.saturating_record((latency_ns / 1000).max(1));
                 ctl.saturating_record((control_ns / 1000).max(1));
                 if round_trip_ns > 0 {
                     rt.saturating_record((round_trip_ns / 1000).max(1));
                 }
             }
-            Event::DeadlineMiss { .. } => r.deadline_misses += 1,
             Event::Frame {
                 step,
                 driver,
                 agv,
                 fault,
             } => {
-                r.frame_faults += 1;
                 let who = if agv == NONE_ID {
                     String::from("frame")
                 } else {
@@ -219,7 +205,6 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 driver,
                 error,
             } => {
-                r.state_faults += 1;
                 note(
                     &mut r,
                     format!("step {step}: driver {driver}: {error}; held as obstacle"),
@@ -230,7 +215,6 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 driver,
                 reason,
             } => {
-                r.drivers_lost += 1;
                 let why = match reason {
                     LossReason::DeadNode => "node dead",
                     LossReason::Timeout => "timed out",
@@ -244,27 +228,21 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 }
             }
             Event::DriverJoined { step, driver } => {
-                r.drivers_joined += 1;
                 if log && step > 0 {
                     eprintln!("hirad runtime: step {step}: driver {driver} joined");
                 }
             }
-            Event::Stale { .. } => r.stale_frames += 1,
-            Event::Repeat { .. } => r.repeated_frames += 1,
             Event::Retransmit { step, driver, sent } => {
-                r.retransmits += 1;
                 if !sent {
-                    r.retransmit_failures += 1;
                     note(
                         &mut r,
                         format!("step {step}: driver {driver}: retransmitting commands failed"),
                     );
                 }
             }
-            Event::End { dropped } => {
-                r.dropped_events = dropped;
-                break;
-            }
+            // Totals come from the counters (`take_totals`).
+            Event::DeadlineMiss { .. } | Event::Stale { .. } | Event::Repeat { .. } => {}
+            Event::End => break,
         }
     }
     r.step_p50_us = lat.value_at_quantile(0.5);
