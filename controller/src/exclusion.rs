@@ -71,9 +71,12 @@ impl ExclusionZone {
     }
 }
 
-/// Top-priority zone holder per grid, flat by grid id.
+/// Top-priority zone holder per grid, flat by grid id: 4 bytes per grid
+/// (the owner; its key is kept per owner), so a 2,000 x 2,000 site needs
+/// 16 MB, not 64.
 pub struct ZoneIndex {
-    top: Vec<(PriorityKey, u32)>,
+    top: Vec<u32>,
+    key_of: Vec<PriorityKey>,
     touched: Vec<GridId>,
 }
 
@@ -81,35 +84,37 @@ impl ZoneIndex {
     /// Sized for `map` and `agents` zones of at most five grids.
     pub fn new(map: &CoarseMap, agents: usize) -> ZoneIndex {
         ZoneIndex {
-            top: vec![(0, NONE_ID); map.len()],
+            top: vec![NONE_ID; map.len()],
+            key_of: vec![0; agents],
             touched: Vec::with_capacity(agents * 5),
         }
     }
     /// Empties the index in O(touched grids).
     pub fn clear(&mut self) {
         for &g in &self.touched {
-            self.top[g as usize] = (0, NONE_ID);
+            self.top[g as usize] = NONE_ID;
         }
         self.touched.clear();
     }
-    /// Inserts `owner`'s zone with priority `key`; on equal keys the first
-    /// owner stays on top.
+    /// Inserts `owner`'s zone with priority `key` (one zone per owner
+    /// between clears); on equal keys the first owner stays on top.
     pub fn insert(&mut self, zone: &ExclusionZone, key: PriorityKey, owner: u32) {
+        self.key_of[owner as usize] = key;
         for g in zone.grids() {
             let slot = &mut self.top[g as usize];
-            if slot.1 == NONE_ID {
+            if *slot == NONE_ID {
                 debug_assert!(self.touched.len() < self.touched.capacity());
                 self.touched.push(g);
-                *slot = (key, owner);
-            } else if key > slot.0 {
-                *slot = (key, owner);
+                *slot = owner;
+            } else if key > self.key_of[*slot as usize] {
+                *slot = owner;
             }
         }
     }
     /// Top (key, owner) at `g`, if any zone covers it.
     pub fn top(&self, g: GridId) -> Option<(PriorityKey, u32)> {
-        let t = self.top[g as usize];
-        (t.1 != NONE_ID).then_some(t)
+        let o = self.top[g as usize];
+        (o != NONE_ID).then(|| (self.key_of[o as usize], o))
     }
 }
 
@@ -154,7 +159,7 @@ mod tests {
     #[test]
     fn zone_index_keeps_the_highest_key_per_grid_until_cleared() {
         let m = CoarseMap::new_free("t", 6, 3).unwrap();
-        let mut idx = ZoneIndex::new(&m, 2);
+        let mut idx = ZoneIndex::new(&m, 3);
         let a = ExclusionZone::of(&m, m.id(1, 1).unwrap(), Dir::Right);
         let b = ExclusionZone::of(&m, m.id(1, 4).unwrap(), Dir::Left);
         let shared = m.id(1, 2).unwrap(); // a's first grid ahead, b's second
@@ -163,7 +168,7 @@ mod tests {
         assert_eq!(idx.top(shared), Some((9, 1)), "higher key wins");
         assert_eq!(idx.top(m.id(0, 1).unwrap()), Some((5, 0)), "a alone");
         assert_eq!(idx.top(m.id(0, 5).unwrap()), None, "no zone there");
-        idx.insert(&a, 9, 0);
+        idx.insert(&a, 9, 2);
         assert_eq!(idx.top(shared), Some((9, 1)), "a tie keeps the first");
         idx.clear();
         let cleared = (0..m.len() as GridId).all(|g| idx.top(g).is_none());

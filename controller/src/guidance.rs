@@ -1,9 +1,31 @@
 //! Shortest-path distance fields to goal grids, kept in a pool sized at
 //! start-up. Used by the active-deceleration rule (d_x vs d_xx, paper
-//! "Alternating Decision-Velocity Control") and by the heuristic macro policy.
+//! "Alternating Decision-Velocity Control"), by PIBT-style coordination and
+//! by the heuristic macro policy.
 //!
-//! A field is computed (BFS over the static map, allocation free) when a goal
-//! is first acquired; goals without a field fall back to Manhattan distance.
+//! A field is computed (BFS over the routing map, allocation free) when a
+//! goal is first acquired and shared by every AGV with that goal; goals
+//! without a field (the pool's memory is spent) fall back to Manhattan
+//! distance, and [`GuidanceFields::acquire`] says so, so the caller counts
+//! them.
+//!
+//! # Two bits per grid
+//! A field stores `d mod 3` per grid (3 = unreachable), 2 bits, not the
+//! distance itself: grid maps are bipartite, so the distances of adjacent
+//! free grids differ by exactly 1, and `d mod 3` tells +1 from -1. Knowing
+//! d at one grid (an [`Anchor`]) gives it at every neighbour in O(1)
+//! ([`GuidanceFields::step`]); every query of the controller is at an
+//! AGV's grid or a few grids from it along free grids. An anchor follows
+//! its AGV from step to step along the straight run it drove; when that
+//! fails (a new goal, a jump), d is recovered exactly by walking downhill
+//! (each step to a neighbour of residue one less) to the goal, O(d).
+//!
+//! Why this layout: a 2,000 x 2,000 site has 4 million grids; u16 fields
+//! take 8 MB each, so 100 AGVs with distinct goals need 800 MB, and a 512 MB
+//! budget left most of them on Manhattan distance. At 2 bits a field is
+//! 1 MB (100 MB for that fleet), and 10,000 goals on a 400 x 400 map fit
+//! in 400 MB. Blocked or landmark schemes would lose exactness; sharing is
+//! kept (one field per goal grid).
 //!
 //! # Operator blocks at bounded cost
 //! A grid blocked or freed at run time changes a field only locally in most
@@ -13,27 +35,58 @@
 //!   shortest path through `g` continues through such an `n`, and an `n`
 //!   with another predecessor keeps its distance (that predecessor's own
 //!   shortest path cannot use `g`), hence so does everything behind it.
-//! - *Freeing* `g` gives it `1 + min` over its neighbours and changes
-//!   nothing else unless a neighbour is farther than `d(g) + 1`.
+//! - *Freeing* `g` with at most one reachable neighbour `n` gives it
+//!   `d(n) + 1` and changes nothing else; with more, the field is redone
+//!   (residues cannot compare neighbours two grids apart).
 //!
 //! Unaffected fields are patched at `g` alone; affected ones are marked
 //! stale and recomputed by [`GuidanceFields::refresh`] under a per-call
 //! budget of BFS grids, so a burst of operator requests costs a bounded
-//! amount per HR-step. A stale field still guides (it is the field of the
-//! map before the change, wrong only around `g`); safety never depends on
-//! it, since masks and claims read the map itself.
+//! amount per HR-step. A stale field still guides; where its residues no
+//! longer step by 1, [`GuidanceFields::step`] and the downhill walk fall
+//! back to Manhattan distance. Safety never depends on a field: masks and
+//! claims read the map itself.
 
-use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId, MAX_DISTANCE};
+use std::collections::HashMap;
 
-const NO_SLOT: u32 = u32::MAX;
+/// Residue of unreachable grids and obstacles.
+const UNREACHED: u8 = 3;
+/// Grids per stored word.
+const PER_WORD: usize = 32;
 
-/// Pool of BFS distance fields, one per goal in use.
+/// The exact distance to a goal at one grid, for one computation of the
+/// goal's field (`version`): what [`GuidanceFields::step`] starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Anchor {
+    /// The grid.
+    pub grid: GridId,
+    /// Its distance in grids (`u32::MAX`: unreachable).
+    pub dist: u32,
+    /// Which field computation it was read from (0: none, Manhattan).
+    pub version: u32,
+}
+
+impl Anchor {
+    /// No anchor yet.
+    pub const NONE: Anchor = Anchor {
+        grid: GridId::MAX,
+        dist: u32::MAX,
+        version: 0,
+    };
+}
+
+/// Pool of distance fields, one per goal in use.
 pub struct GuidanceFields {
     grids: usize,
-    fields: Vec<u16>,
+    words: usize,
+    fields: Vec<u64>,
     slot_goal: Vec<GridId>,
     slot_refs: Vec<u32>,
-    goal_slot: Vec<u32>,
+    /// Version of each slot's current computation (unique, never 0).
+    slot_version: Vec<u32>,
+    next_version: u32,
+    goal_slot: HashMap<GridId, u32>,
     /// Slots whose field predates a map change that affects it.
     stale: Vec<bool>,
     stale_count: usize,
@@ -41,7 +94,10 @@ pub struct GuidanceFields {
     cursor: usize,
     /// Full BFS runs so far (for the cost accounting of map changes).
     bfs_runs: u64,
+    /// Downhill walks so far (anchors recovered from scratch).
+    walks: u64,
     queue: Vec<GridId>,
+    scratch: Vec<u16>,
     width: u32,
 }
 
@@ -49,24 +105,37 @@ impl GuidanceFields {
     /// A pool for `map` holding at most `capacity` fields.
     pub fn new(map: &CoarseMap, capacity: usize) -> GuidanceFields {
         let grids = map.len();
+        let words = grids.div_ceil(PER_WORD);
+        let mut goal_slot = HashMap::new();
+        goal_slot.reserve(capacity);
         GuidanceFields {
             grids,
-            fields: vec![u16::MAX; grids * capacity],
+            words,
+            fields: vec![u64::MAX; words * capacity],
             slot_goal: vec![GridId::MAX; capacity],
             slot_refs: vec![0; capacity],
-            goal_slot: vec![NO_SLOT; grids],
+            slot_version: vec![0; capacity],
+            next_version: 1,
+            goal_slot,
             stale: vec![false; capacity],
             stale_count: 0,
             cursor: 0,
             bfs_runs: 0,
+            walks: 0,
             queue: vec![0; grids],
+            scratch: vec![0; grids],
             width: map.width(),
         }
     }
 
+    /// Bytes one field takes on `map`.
+    pub fn field_bytes(map: &CoarseMap) -> usize {
+        map.len().div_ceil(PER_WORD) * std::mem::size_of::<u64>()
+    }
+
     /// A pool whose fields take at most `bytes` of memory.
     pub fn with_budget(map: &CoarseMap, wanted: usize, bytes: usize) -> GuidanceFields {
-        let per_field = map.len() * std::mem::size_of::<u16>();
+        let per_field = Self::field_bytes(map);
         GuidanceFields::new(map, wanted.min(bytes / per_field.max(1)).max(1))
     }
 
@@ -78,8 +147,7 @@ impl GuidanceFields {
     /// Takes a reference on `goal`'s field, computing it if needed. Returns
     /// false when every slot is referenced (the goal then uses Manhattan).
     pub fn acquire(&mut self, map: &CoarseMap, goal: GridId) -> bool {
-        let s = self.goal_slot[goal as usize];
-        if s != NO_SLOT {
+        if let Some(&s) = self.goal_slot.get(&goal) {
             self.slot_refs[s as usize] += 1;
             if self.stale[s as usize] {
                 self.recompute(map, s as usize);
@@ -95,32 +163,59 @@ impl GuidanceFields {
         };
         let old = self.slot_goal[s];
         if old != GridId::MAX {
-            self.goal_slot[old as usize] = NO_SLOT;
+            self.goal_slot.remove(&old);
         }
         self.slot_goal[s] = goal;
         self.slot_refs[s] = 1;
-        self.goal_slot[goal as usize] = s as u32;
+        self.goal_slot.insert(goal, s as u32);
         self.recompute(map, s);
         true
     }
 
     fn recompute(&mut self, map: &CoarseMap, s: usize) {
-        let field = &mut self.fields[s * self.grids..(s + 1) * self.grids];
-        map.bfs_distances(self.slot_goal[s], field, &mut self.queue);
+        map.bfs_distances(self.slot_goal[s], &mut self.scratch, &mut self.queue);
+        let field = &mut self.fields[s * self.words..(s + 1) * self.words];
+        for (w, chunk) in field.iter_mut().zip(self.scratch.chunks(PER_WORD)) {
+            let mut word = u64::MAX;
+            for (k, &d) in chunk.iter().enumerate() {
+                let r = if d == u16::MAX {
+                    UNREACHED
+                } else {
+                    (d % 3) as u8
+                };
+                word &= !(3 << (2 * k));
+                word |= (r as u64) << (2 * k);
+            }
+            *w = word;
+        }
         if self.stale[s] {
             self.stale[s] = false;
             self.stale_count -= 1;
         }
+        self.slot_version[s] = self.next_version;
+        self.next_version = self.next_version.wrapping_add(1).max(1);
         self.bfs_runs += 1;
     }
 
     /// Drops a reference taken by [`acquire`](Self::acquire). The field stays
     /// cached until its slot is needed.
     pub fn release(&mut self, goal: GridId) {
-        let s = self.goal_slot[goal as usize];
-        if s != NO_SLOT && self.slot_refs[s as usize] > 0 {
+        if let Some(&s) = self.goal_slot.get(&goal)
+            && self.slot_refs[s as usize] > 0
+        {
             self.slot_refs[s as usize] -= 1;
         }
+    }
+
+    fn residue(&self, s: usize, g: GridId) -> u8 {
+        let g = g as usize;
+        ((self.fields[s * self.words + g / PER_WORD] >> (2 * (g % PER_WORD))) & 3) as u8
+    }
+
+    fn set_residue(&mut self, s: usize, g: GridId, r: u8) {
+        let g = g as usize;
+        let w = &mut self.fields[s * self.words + g / PER_WORD];
+        *w = (*w & !(3 << (2 * (g % PER_WORD)))) | ((r as u64) << (2 * (g % PER_WORD)));
     }
 
     /// `map` now has grid `g` blocked (or freed, `blocked == false`):
@@ -131,43 +226,40 @@ impl GuidanceFields {
             if self.slot_goal[s] == GridId::MAX || self.stale[s] {
                 continue;
             }
-            let field = &mut self.fields[s * self.grids..(s + 1) * self.grids];
-            let d = |n: GridId| field[n as usize];
+            let r = |n: GridId| self.residue(s, n);
             let around = || {
                 Dir::ALL
                     .into_iter()
                     .filter_map(|dir| map.free_neighbor(g, dir))
+                    .filter(|&n| r(n) != UNREACHED)
             };
             let own_goal = self.slot_goal[s] == g;
-            let affected = if blocked {
-                let dg = d(g);
-                own_goal
-                    || (dg != u16::MAX
-                        && (dg == u16::MAX - 1
-                            || around().any(|n| {
-                                d(n) == dg + 1
-                                    && !Dir::ALL.into_iter().any(|dir| {
-                                        map.free_neighbor(n, dir)
-                                            .is_some_and(|m| m != g && d(m) == dg)
-                                    })
-                            })))
-            } else if own_goal {
-                true
+            let (affected, patch) = if blocked {
+                let rg = r(g);
+                let after = (rg + 1) % 3;
+                let orphan = rg != UNREACHED
+                    && around().any(|n| {
+                        r(n) == after
+                            && !Dir::ALL.into_iter().any(|dir| {
+                                map.free_neighbor(n, dir)
+                                    .is_some_and(|m| m != g && r(m) == rg)
+                            })
+                    });
+                (own_goal || orphan, UNREACHED)
             } else {
-                let best = around().map(d).min().unwrap_or(u16::MAX);
-                let dg = best.saturating_add(1).min(u16::MAX - 1);
-                let dg = if best == u16::MAX { u16::MAX } else { dg };
-                let farther = around().any(|n| d(n) > dg.saturating_add(1));
-                if !farther {
-                    field[g as usize] = dg;
+                let mut reachable = around();
+                match (reachable.next(), reachable.next()) {
+                    _ if own_goal => (true, 0),
+                    (None, _) => (false, UNREACHED),
+                    (Some(n), None) => (false, (r(n) + 1) % 3),
+                    _ => (true, 0),
                 }
-                farther
             };
             if affected {
                 self.stale[s] = true;
                 self.stale_count += 1;
-            } else if blocked {
-                field[g as usize] = u16::MAX;
+            } else {
+                self.set_residue(s, g, patch);
             }
         }
     }
@@ -210,21 +302,183 @@ impl GuidanceFields {
         self.bfs_runs
     }
 
-    /// Shortest-path distance in grids from `from` to `goal` if a field is
-    /// cached (`Some(u16::MAX)` = unreachable), None otherwise.
-    pub fn exact(&self, goal: GridId, from: GridId) -> Option<u16> {
-        let s = self.goal_slot[goal as usize];
-        (s != NO_SLOT).then(|| self.fields[s as usize * self.grids + from as usize])
+    /// Downhill walks so far (anchors found from scratch).
+    pub fn walks(&self) -> u64 {
+        self.walks
     }
 
-    /// Distance from `from` to `goal`: exact when cached, else Manhattan.
-    /// Unreachable grids get `u32::MAX`.
-    pub fn distance(&self, goal: GridId, from: GridId) -> u32 {
-        match self.exact(goal, from) {
-            Some(u16::MAX) => u32::MAX,
-            Some(d) => d as u32,
-            None => self.manhattan(goal, from),
+    /// Whether `goal` has a field (else its distances are Manhattan).
+    pub fn has_field(&self, goal: GridId) -> bool {
+        self.goal_slot.contains_key(&goal)
+    }
+
+    fn slot(&self, goal: GridId) -> Option<usize> {
+        self.goal_slot.get(&goal).map(|&s| s as usize)
+    }
+
+    /// The anchor of `goal` at `grid`, reusing `prev` (the last anchor of
+    /// the same AGV) when `grid` lies on a straight free run from it, else
+    /// walking downhill. Without a field: Manhattan distance.
+    pub fn locate(&mut self, goal: GridId, grid: GridId, prev: Anchor) -> Anchor {
+        let Some(s) = self.slot(goal) else {
+            return Anchor {
+                grid,
+                dist: self.manhattan(goal, grid),
+                version: 0,
+            };
+        };
+        let version = self.slot_version[s];
+        if prev.version == version && prev.dist != u32::MAX {
+            if let Some(dist) = self.along(s, prev, grid) {
+                return Anchor {
+                    grid,
+                    dist,
+                    version,
+                };
+            }
         }
+        self.walks += 1;
+        let dist = self
+            .walk(s, goal, grid)
+            .unwrap_or_else(|| self.manhattan(goal, grid));
+        Anchor {
+            grid,
+            dist,
+            version,
+        }
+    }
+
+    /// Distance at `to` from `prev` along the straight run between them.
+    fn along(&self, s: usize, prev: Anchor, to: GridId) -> Option<u32> {
+        let (w, a, b) = (self.width, prev.grid, to);
+        let (ra, ca, rb, cb) = (a / w, a % w, b / w, b % w);
+        if ra != rb && ca != cb {
+            return None;
+        }
+        let (mut at, mut d) = (a, prev.dist);
+        let stride: i64 = if ra == rb { 1 } else { w as i64 };
+        let dir: i64 = if b > a { stride } else { -stride };
+        for _ in 0..(ra.abs_diff(rb) + ca.abs_diff(cb)) {
+            let next = (at as i64 + dir) as GridId;
+            d = self.step_slot(s, at, d, next)?;
+            at = next;
+        }
+        Some(d)
+    }
+
+    /// Exact distance at `to` (adjacent to `from`, both free) given the
+    /// distance `d_from` at `from`; `u32::MAX` if unreachable. O(1).
+    fn step_slot(&self, s: usize, from: GridId, d_from: u32, to: GridId) -> Option<u32> {
+        let (rf, rt) = (self.residue(s, from), self.residue(s, to));
+        if rt == UNREACHED {
+            return Some(u32::MAX);
+        }
+        if rf == UNREACHED || d_from == u32::MAX {
+            return None;
+        }
+        match (rt + 3 - rf) % 3 {
+            1 => Some(d_from + 1),
+            2 if d_from > 0 => Some(d_from - 1),
+            _ => None, // a stale field
+        }
+    }
+
+    /// Distance from `goal` at `to`, a neighbour of `from` whose distance
+    /// is `d_from`: exact with a field (O(1); a downhill walk where a stale
+    /// field does not step by 1), else Manhattan. `u32::MAX`: unreachable.
+    pub fn step(&self, goal: GridId, from: GridId, d_from: u32, to: GridId) -> u32 {
+        match self.slot(goal) {
+            None => self.manhattan(goal, to),
+            Some(s) => self
+                .step_slot(s, from, d_from, to)
+                .or_else(|| self.walk(s, goal, to))
+                .unwrap_or_else(|| self.manhattan(goal, to)),
+        }
+    }
+
+    /// Distance from `goal` at `g`, a grid at most two free steps from the
+    /// anchor `a` (the grid itself, a neighbour, or a neighbour of one):
+    /// O(1) with a field; anything farther walks. Without a field: Manhattan.
+    pub fn near(&self, goal: GridId, a: Anchor, g: GridId) -> u32 {
+        let Some(s) = self.slot(goal) else {
+            return self.manhattan(goal, g);
+        };
+        if a.version == self.slot_version[s] && a.dist != u32::MAX {
+            if g == a.grid {
+                return a.dist;
+            }
+            let w = self.width;
+            let hop =
+                |from: GridId, to: GridId| (to as usize) < self.grids && adjacent(w, from, to);
+            if hop(a.grid, g) {
+                if let Some(d) = self.step_slot(s, a.grid, a.dist, g) {
+                    return d;
+                }
+            } else {
+                for m in [g.checked_sub(w), Some(g + w), g.checked_sub(1), Some(g + 1)]
+                    .into_iter()
+                    .flatten()
+                {
+                    if hop(a.grid, m)
+                        && hop(m, g)
+                        && let Some(dm) = self.step_slot(s, a.grid, a.dist, m)
+                        && dm != u32::MAX
+                        && let Some(d) = self.step_slot(s, m, dm, g)
+                    {
+                        return d;
+                    }
+                }
+            }
+        }
+        self.walk(s, goal, g)
+            .unwrap_or_else(|| self.manhattan(goal, g))
+    }
+
+    /// Exact distance by a walk downhill to the goal, None where a stale
+    /// field has no downhill neighbour.
+    fn walk(&self, s: usize, goal: GridId, from: GridId) -> Option<u32> {
+        let mut r = self.residue(s, from);
+        if r == UNREACHED {
+            return Some(u32::MAX);
+        }
+        let (mut at, mut d) = (from, 0u32);
+        while at != goal {
+            let down = (r + 2) % 3;
+            let w = self.width;
+            let next = [
+                at.checked_sub(w),
+                Some(at + w),
+                at.checked_sub(1),
+                Some(at + 1),
+            ]
+            .into_iter()
+            .flatten()
+            .filter(|&n| (n as usize) < self.grids && adjacent(w, at, n))
+            .find(|&n| self.residue(s, n) == down)?;
+            (at, r, d) = (next, down, d + 1);
+            if d > MAX_DISTANCE {
+                return None;
+            }
+        }
+        Some(d)
+    }
+
+    /// Shortest-path distance in grids from `from` to `goal` if a field is
+    /// cached (`Some(u32::MAX)` = unreachable), None otherwise. O(d): a
+    /// walk; the step uses anchors.
+    pub fn exact(&self, goal: GridId, from: GridId) -> Option<u32> {
+        let s = self.slot(goal)?;
+        Some(
+            self.walk(s, goal, from)
+                .unwrap_or_else(|| self.manhattan(goal, from)),
+        )
+    }
+
+    /// Distance from `from` to `goal`: exact when cached (O(d), see
+    /// [`exact`](Self::exact)), else Manhattan. Unreachable: `u32::MAX`.
+    pub fn distance(&self, goal: GridId, from: GridId) -> u32 {
+        self.exact(goal, from)
+            .unwrap_or_else(|| self.manhattan(goal, from))
     }
 
     fn manhattan(&self, a: GridId, b: GridId) -> u32 {
@@ -232,6 +486,11 @@ impl GuidanceFields {
         let (rb, cb) = (b / self.width, b % self.width);
         ra.abs_diff(rb) + ca.abs_diff(cb)
     }
+}
+
+/// Whether `n` is a 4-neighbour of `a` on a map `w` grids wide.
+fn adjacent(w: u32, a: GridId, n: GridId) -> bool {
+    (a.abs_diff(n) == 1 && a / w == n / w) || a.abs_diff(n) == w
 }
 
 #[cfg(test)]
@@ -291,7 +550,7 @@ mod tests {
                     for v in 0..map.len() as GridId {
                         assert_eq!(
                             f.exact(goal, v),
-                            Some(want[v as usize]),
+                            Some(wide(want[v as usize])),
                             "goal {goal} grid {v}"
                         );
                     }
@@ -301,6 +560,78 @@ mod tests {
         let runs = f.bfs_runs() - start_runs;
         let rebuild_all = (changes * goals.len()) as u64;
         assert!(runs * 4 < rebuild_all, "{runs} BFS runs vs {rebuild_all}");
+    }
+
+    fn wide(d: u16) -> u32 {
+        if d == u16::MAX { u32::MAX } else { d as u32 }
+    }
+
+    /// Anchors carried along random walks (runs, jumps, goal changes), and
+    /// the one- and two-step queries around them, equal a u16 BFS field
+    /// everywhere.
+    #[test]
+    fn two_bit_fields_decode_exactly_around_anchors() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for seed in 0..6 {
+            let map = hr_model::map::random_map(37, 0.25, seed).unwrap();
+            let free: Vec<GridId> = (0..map.len() as GridId)
+                .filter(|&g| !map.is_blocked(g))
+                .collect();
+            let mut f = GuidanceFields::new(&map, 3);
+            let (mut want, mut q) = (vec![0u16; map.len()], vec![0; map.len()]);
+            let mut goal = free[0];
+            let mut at = free[1];
+            let mut anchor = Anchor::NONE;
+            for round in 0..400 {
+                if round % 100 == 0 {
+                    f.release(goal);
+                    goal = free[rng.random_range(0..free.len())];
+                    assert!(f.acquire(&map, goal));
+                    map.bfs_distances(goal, &mut want, &mut q);
+                }
+                // Mostly straight runs of 1..4 grids, sometimes a jump.
+                if rng.random_bool(0.05) {
+                    at = free[rng.random_range(0..free.len())];
+                } else {
+                    let dir = Dir::ALL[rng.random_range(0..4)];
+                    for _ in 0..rng.random_range(1..5) {
+                        match map.free_neighbor(at, dir) {
+                            Some(n) => at = n,
+                            None => break,
+                        }
+                    }
+                }
+                anchor = f.locate(goal, at, anchor);
+                assert_eq!(anchor.dist, wide(want[at as usize]), "anchor at {at}");
+                for d1 in Dir::ALL {
+                    let Some(n) = map.free_neighbor(at, d1) else {
+                        continue;
+                    };
+                    let dn = f.step(goal, at, anchor.dist, n);
+                    assert_eq!(dn, wide(want[n as usize]), "step {at} -> {n}");
+                    assert_eq!(f.near(goal, anchor, n), dn);
+                    for d2 in Dir::ALL {
+                        if let Some(m) = map.free_neighbor(n, d2) {
+                            assert_eq!(f.near(goal, anchor, m), wide(want[m as usize]), "near {m}");
+                        }
+                    }
+                }
+            }
+            assert!(
+                f.walks() < 60,
+                "{} walks: anchors mostly follow their runs",
+                f.walks()
+            );
+        }
+    }
+
+    #[test]
+    fn a_field_takes_two_bits_per_grid() {
+        let m = CoarseMap::new_free("t", 2000, 2000).unwrap();
+        assert_eq!(GuidanceFields::field_bytes(&m), 1_000_000);
+        let f = GuidanceFields::with_budget(&m, 1000, 100 << 20);
+        assert_eq!(f.capacity(), 104);
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod grants;
 pub mod guidance;
 pub mod micro;
 pub mod observe;
+pub mod occupancy;
 pub mod pibt;
 pub mod policy;
 pub mod priority;

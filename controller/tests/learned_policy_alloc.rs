@@ -54,6 +54,7 @@ fn rows(map: &CoarseMap, n: usize, obs: &mut [f32]) -> Vec<BatchRow> {
                 agv: i as u32,
                 pos,
                 goal,
+                dist: u32::MAX,
                 waited: 0,
                 stall: 0,
                 valid,

@@ -11,9 +11,9 @@ use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
+use crate::occupancy::{Counting, Occupancy};
 use crate::pibt::Inheritance;
 use crate::policy::{ACTIONS, GreedyGuidancePolicy, MacroAction, MacroPolicy};
-use crate::priority::OccupancySat;
 use crate::waiting::WaitTracker;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::NONE_ID;
@@ -88,6 +88,9 @@ pub struct ControllerConfig {
     /// AGVs keep `(1 + clearance) * 10` cells apart beyond localization
     /// error (0: adjacent grids are safe, the paper's model).
     pub clearance_grids: u32,
+    /// How the priority windows are counted (the same counts either way;
+    /// see [`crate::occupancy`]).
+    pub counting: Counting,
 }
 
 impl Default for ControllerConfig {
@@ -99,6 +102,7 @@ impl Default for ControllerConfig {
             stop_and_go: false,
             command_latency_steps: 1,
             clearance_grids: 0,
+            counting: Counting::Auto,
         }
     }
 }
@@ -216,10 +220,11 @@ impl ControllerBuilder {
             claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv())
                 .with_clearance(self.config.clearance_grids),
             grants,
-            sat: OccupancySat::new(&map),
+            occupancy: Occupancy::new(&map, n, self.config.counting),
             zone_index: ZoneIndex::new(&map, n),
             waits: WaitTracker::new(n),
             goal: vec![NONE_ID; n],
+            anchors: vec![crate::guidance::Anchor::NONE; n],
             views: vec![None; n],
             status: vec![AgvStatus::Invalid; n],
             keys: vec![0; n],

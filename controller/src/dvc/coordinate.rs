@@ -29,7 +29,7 @@
 
 use super::{AgvStatus, Controller};
 use crate::claims::ClaimTable;
-use crate::guidance::GuidanceFields;
+use crate::guidance::{Anchor, GuidanceFields};
 use crate::pibt::{Access, CANDIDATES, Ground};
 use crate::policy::{MacroAction, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
@@ -83,6 +83,7 @@ impl Controller {
             views: &self.views,
             status: &self.status,
             goal: &self.goal,
+            anchors: &self.anchors,
             guidance: &self.guidance,
             prefs: &self.prefs,
             row_of: &self.row_of,
@@ -150,6 +151,7 @@ struct Terrain<'a> {
     views: &'a [Option<AgvView>],
     status: &'a [AgvStatus],
     goal: &'a [GridId],
+    anchors: &'a [Anchor],
     guidance: &'a GuidanceFields,
     prefs: &'a [Preference],
     row_of: &'a [u32],
@@ -166,6 +168,14 @@ impl Terrain<'_> {
         z ^ (z >> 31)
     }
 
+    /// `agv`'s goal distance at `g`, a grid near it (0 without a goal).
+    fn goal_distance(&self, agv: u32, g: GridId) -> u32 {
+        match self.goal[agv as usize] {
+            NONE_ID => 0,
+            goal => self.guidance.near(goal, self.anchors[agv as usize], g),
+        }
+    }
+
     /// Score of grid `g` for AGV `agv` pushed by `pusher`: its own goal
     /// distance first (PIBT's rule), then among equals the grid farthest
     /// from the pusher's goal, then one off the pusher's line, then a free
@@ -175,14 +185,8 @@ impl Terrain<'_> {
     /// away from their goals), or it backs into the pocket the pusher wants,
     /// while a step off the pusher's way lets it pass.
     fn evasion(&self, agv: u32, pusher: u32, g: GridId) -> f64 {
-        let own = match self.goal[agv as usize] {
-            NONE_ID => 0,
-            goal => self.guidance.distance(goal, g),
-        };
-        let theirs = match self.goal[pusher as usize] {
-            NONE_ID => 0,
-            goal => self.guidance.distance(goal, g).min(1 << 16),
-        };
+        let own = self.goal_distance(agv, g);
+        let theirs = self.goal_distance(pusher, g).min(1 << 16);
         let free = self.claims.owner(g) == NONE_ID;
         let inline = self.views[pusher as usize].is_some_and(|p| {
             let ((rp, cp), (r, c)) = (self.map.row_col(p.rear), self.map.row_col(g));
@@ -217,10 +221,7 @@ impl Ground for Terrain<'_> {
             let score = match (row, a) {
                 _ if pusher != NONE_ID => self.evasion(agv, pusher, g),
                 (NONE_ID, MacroAction::Stay) => f64::INFINITY,
-                (NONE_ID, _) => match self.goal[i] {
-                    NONE_ID => 0.0,
-                    goal => -f64::from(self.guidance.distance(goal, g)),
-                },
+                (NONE_ID, _) => -f64::from(self.goal_distance(agv, g)),
                 (row, a) => f64::from(self.prefs[row as usize][a as usize]),
             };
             if score > f64::NEG_INFINITY {

@@ -55,6 +55,7 @@ impl Controller {
                 agv: i as u32,
                 pos,
                 goal,
+                dist: self.guidance.near(goal, self.anchors[i], pos),
                 waited,
                 stall: self.waits.stall(i),
                 valid,

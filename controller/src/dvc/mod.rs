@@ -62,10 +62,11 @@ pub use config::{
 use crate::claims::ClaimTable;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
-use crate::guidance::GuidanceFields;
+use crate::guidance::{Anchor, GuidanceFields};
+use crate::occupancy::Occupancy;
 use crate::pibt::Inheritance;
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
-use crate::priority::{OccupancySat, PriorityKey, priority_key};
+use crate::priority::{PriorityKey, priority_key};
 use crate::waiting::WaitTracker;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
@@ -145,12 +146,14 @@ pub struct Controller {
     policy: Box<dyn MacroPolicy>,
     guidance: GuidanceFields,
     goal: Vec<GridId>,
+    /// Each AGV's goal distance at its rear grid, this step.
+    anchors: Vec<Anchor>,
     waits: WaitTracker,
     /// Paths of recent commands a late vehicle may still execute.
     grants: GrantLog,
     // Per-step scratch, sized at construction.
     claims: ClaimTable,
-    sat: OccupancySat,
+    occupancy: Occupancy,
     zone_index: ZoneIndex,
     views: Vec<Option<AgvView>>,
     status: Vec<AgvStatus>,
@@ -241,6 +244,7 @@ impl Controller {
         self.clear_goal(agv);
         self.guidance.acquire(&self.map, goal);
         self.goal[i] = goal;
+        self.anchors[i] = Anchor::NONE;
         self.goal_since[i] = self.now + 1;
         self.waits.reset(i);
         self.policy.reset_agent(agv);
@@ -320,20 +324,26 @@ impl Controller {
         }
     }
 
-    /// Stall clocks; they stand still while an AGV is held (paused,
-    /// faulted), so a fleet-wide pause does not age everyone at once.
+    /// Goal distances at every AGV's rear grid (anchors for the step's
+    /// guidance queries), then the stall clocks; those stand still while an
+    /// AGV is held (paused, faulted), so a fleet-wide pause does not age
+    /// everyone at once.
     fn track_progress(&mut self) {
         for i in 0..self.n {
             let (Some(v), goal) = (self.views[i], self.goal[i]) else {
                 continue;
             };
+            if goal != NONE_ID {
+                self.anchors[i] = self.guidance.locate(goal, v.rear, self.anchors[i]);
+            }
             if self.status[i] != AgvStatus::Active {
                 continue;
             }
             let d = if goal == NONE_ID {
                 u32::MAX
             } else {
-                self.guidance.distance(goal, v.current(&self.map))
+                self.guidance
+                    .near(goal, self.anchors[i], v.current(&self.map))
             };
             self.waits.progress(i, d);
         }
@@ -368,11 +378,7 @@ impl Controller {
                 }
             }
         }
-        self.sat.reset(&self.map);
-        for &g in self.claims.claimed() {
-            self.sat.mark(g);
-        }
-        self.sat.build();
+        self.occupancy.prepare(&self.map, &self.claims);
     }
 
     /// Priority keys and the zones of moving AGVs.
@@ -386,14 +392,8 @@ impl Controller {
             };
             let cur = v.current(&self.map);
             let (r, c) = self.map.row_col(cur);
-            self.keys[i] = priority_key(
-                &self.sat,
-                v.motion.velocity,
-                self.waits.waited(i),
-                r,
-                c,
-                i as u32,
-            );
+            let counts = self.occupancy.counts(&self.map, &self.claims, r, c);
+            self.keys[i] = priority_key(counts, v.motion.velocity, self.waits.waited(i), i as u32);
             if v.motion.velocity > 0 {
                 self.zones[i] = self.zone(cur, v.heading);
             }

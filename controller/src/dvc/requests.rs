@@ -5,6 +5,7 @@
 //! what is left.
 
 use super::{AgvStatus, Controller, StepStats};
+use crate::guidance::Anchor;
 use crate::micro::{self, DistancesAhead};
 use hr_model::map::{Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice};
@@ -116,12 +117,19 @@ impl Controller {
         let goal = self.goal[i];
         // Without a goal every open grid is as good (and finite: a pushed
         // AGV without a task must still be able to step aside).
-        let dist_of = |g: GridId| {
+        // Each grid's distance steps from the one before (O(1) each).
+        let mut anchor = self.anchors[i];
+        let mut dist_of = |g: GridId| {
             if goal == NONE_ID {
-                1
-            } else {
-                self.guidance.distance(goal, g)
+                return 1;
             }
+            let d = self.guidance.near(goal, anchor, g);
+            anchor = Anchor {
+                grid: g,
+                dist: d,
+                ..anchor
+            };
+            d
         };
         let mut dist = [u32::MAX; 4];
         dist[0] = dist_of(from);

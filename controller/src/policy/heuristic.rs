@@ -67,13 +67,12 @@ impl MacroPolicy for GreedyGuidancePolicy {
         self.decide(batch, out);
         for (row, p) in batch.rows.iter().zip(prefs.iter_mut()) {
             let axis = axis_preference(batch.map, row.pos, row.goal);
-            let here = batch.guidance.distance(row.goal, row.pos);
+            let here = row.dist;
             for a in MacroAction::ALL {
                 let d = match a.dir() {
-                    Some(d) => batch
-                        .map
-                        .free_neighbor(row.pos, d)
-                        .map_or(u32::MAX, |n| batch.guidance.distance(row.goal, n)),
+                    Some(d) => batch.map.free_neighbor(row.pos, d).map_or(u32::MAX, |n| {
+                        batch.guidance.step(row.goal, row.pos, here, n)
+                    }),
                     None => here,
                 };
                 p[a as usize] = if !row.valid[a as usize] || d == u32::MAX {
@@ -92,12 +91,11 @@ impl MacroPolicy for GreedyGuidancePolicy {
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         for (row, a) in batch.rows.iter().zip(out.iter_mut()) {
             let dist = |d: Dir| {
-                batch
-                    .map
-                    .free_neighbor(row.pos, d)
-                    .map_or(u32::MAX, |n| batch.guidance.distance(row.goal, n))
+                batch.map.free_neighbor(row.pos, d).map_or(u32::MAX, |n| {
+                    batch.guidance.step(row.goal, row.pos, row.dist, n)
+                })
             };
-            let here = batch.guidance.distance(row.goal, row.pos);
+            let here = row.dist;
             let axis = axis_preference(batch.map, row.pos, row.goal);
             let best = Dir::ALL
                 .into_iter()
@@ -131,6 +129,7 @@ mod tests {
             agv: 0,
             pos: 2,
             goal: 4,
+            dist: 2,
             waited,
             stall: 0,
             valid,

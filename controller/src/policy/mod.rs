@@ -30,6 +30,9 @@ pub struct BatchRow {
     pub pos: GridId,
     /// Its goal grid.
     pub goal: GridId,
+    /// Its goal distance at `pos` (exact with a field, else Manhattan):
+    /// the anchor of [`GuidanceFields::step`] for the grids around it.
+    pub dist: u32,
     /// HR-steps it has been waiting at rest.
     pub waited: u32,
     /// HR-steps since it last got closer to its goal than ever before.
