@@ -192,6 +192,8 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
             scheduler: a.scheduler,
             command_latency_steps: a.command_latency,
             clearance_grids: a.clearance,
+            // The loop never runs a BFS: new goals wait for their field.
+            guidance_off_thread: true,
             ..ControllerConfig::default()
         })
         .policy(a.policy.make(f.agents)?)
@@ -294,6 +296,9 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
             .iter()
             .map(|r| serde_json::json!({"driver": r.driver, "field": r.field, "count": r.count}))
             .collect::<Vec<_>>(),
+        "guidance_pending_max": hook.guidance_pending_max,
+        "guidance_degraded_max": hook.guidance_degraded_max,
+        "guidance_degraded_at_end": hook.guidance_degraded_last,
         "runtime_s": runtime_s,
     });
     let totals = MonitorTotals::from(hook.monitor().totals());

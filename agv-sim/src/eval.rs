@@ -1,9 +1,10 @@
 //! `agv-sim eval`: one episode in process (controller + simulated vehicles,
 //! lockstep) through [`crate::runner`], printed as text and optionally JSON.
 
+use crate::bounds::Bounds;
 use crate::policy::PolicyName;
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
-use crate::scenario;
+use crate::scenario::{self, Workload};
 use agv_driver::faults::{FaultConfig, check_tolerated, parse_fraction};
 use clap::Args;
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
@@ -108,6 +109,13 @@ pub fn run_eval_recorded(
     if faults.is_some() {
         check_tolerated(a.late, a.command_latency)?;
     }
+    let bounds = match &sc.workload {
+        Workload::OneShot(t) => {
+            let pairs = t.starts().iter().copied().zip(t.goals().iter().copied());
+            Some(Bounds::one_shot(&sc.map, pairs))
+        }
+        Workload::Lifelong(_) => None,
+    };
     let ctl = Controller::builder(sc.map.clone(), f.agents)
         .config(config)
         .policy(a.policy.make(f.agents)?)
@@ -126,6 +134,9 @@ pub fn run_eval_recorded(
     }
     if let Some(c) = faults {
         episode = episode.with_faults(c);
+    }
+    if let Some(b) = bounds {
+        episode = episode.with_bounds(b);
     }
     let report = episode.run(a.limits())?;
     if let Some(sink) = sink {
@@ -190,6 +201,12 @@ pub fn eval_main(
         r.step_p99_us,
         r.step_max_us
     );
+    if r.guidance_degraded_max > 0 {
+        println!(
+            "guidance: up to {} AGVs at once routed by Manhattan distance (guidance memory spent; raise the budget)",
+            r.guidance_degraded_max
+        );
+    }
     if a.json {
         let j = serde_json::json!({
             "map": map,
@@ -214,6 +231,7 @@ pub fn eval_main(
             "step_p99_us": r.step_p99_us,
             "step_max_us": r.step_max_us,
             "inferences": r.inferences,
+            "guidance_degraded_max": r.guidance_degraded_max,
             "makespan_lb_steps": b.makespan_lb_steps,
             "flowtime_lb_steps": b.flowtime_lb_steps,
             "task_lb_steps_mean": b.task_lb_steps_mean,

@@ -106,6 +106,9 @@ pub struct EpisodeReport {
     pub yielded: u64,
     /// States the controller rejected.
     pub invalid_states: u64,
+    /// Most AGVs in one step routing by Manhattan distance because the
+    /// guidance memory was spent (0: every AGV had its exact field).
+    pub guidance_degraded_max: u64,
     /// True when every task finished (or every AGV arrived) before a limit.
     pub finished: bool,
     /// What the fault layer did (all zero without one).
@@ -151,6 +154,8 @@ pub struct Episode<'a, C: FleetControl = Controller> {
     recorder: Option<&'a mut ReplaySink>,
     /// Every issued task with its AGV's grid at issue, by task id.
     issues: Vec<(GridId, Task)>,
+    /// The report's bounds came from [`Episode::with_bounds`].
+    bounds_given: bool,
 }
 
 impl<'a, C: FleetControl> Episode<'a, C> {
@@ -197,6 +202,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
             one_shot,
             recorder: None,
             issues: Vec::new(),
+            bounds_given: false,
         };
         ep.dispatch()?;
         Ok(ep)
@@ -205,6 +211,15 @@ impl<'a, C: FleetControl> Episode<'a, C> {
     /// The monitor also counts pairs inside a clearance margin of `grids`.
     pub fn with_clearance(mut self, grids: u32) -> Self {
         self.monitor = self.monitor.with_clearance(grids * HR_RESOLUTION as u32);
+        self
+    }
+
+    /// One-shot bounds computed beforehand (before the controller's buffers
+    /// exist, so their scratch does not add to the peak memory); `run`
+    /// then does not compute them again.
+    pub fn with_bounds(mut self, bounds: Bounds) -> Self {
+        self.report.bounds = bounds;
+        self.bounds_given = true;
         self
     }
 
@@ -246,7 +261,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
 
     /// Runs until every AGV arrived / every task finished, or a limit.
     pub fn run(mut self, limits: EpisodeLimits) -> Result<EpisodeReport, EpisodeError> {
-        if self.one_shot {
+        if self.one_shot && !self.bounds_given {
             // Every AGV got its one task at rest on its start in `new`.
             let pairs = self.issues.iter().map(|&(start, task)| (start, task.goal));
             self.report.bounds = Bounds::one_shot(&self.map, pairs);
@@ -292,6 +307,8 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         self.report.inferences += stats.inferences as u64;
         self.report.yielded += stats.yielded as u64;
         self.report.invalid_states += stats.invalid_states as u64;
+        self.report.guidance_degraded_max =
+            (self.report.guidance_degraded_max).max(stats.guidance_degraded as u64);
         self.dispatch()?;
         if let Some(rec) = self.recorder.as_deref_mut() {
             // Drops and fleet-size errors are counted inside the sink.

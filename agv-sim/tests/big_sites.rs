@@ -64,3 +64,104 @@ fn window_scans_decide_as_the_summed_area_table() {
         same_commands(&world, &[with(Counting::Table), with(Counting::Scan)], 150);
     }
 }
+
+/// Runs `world` to the end (every AGV arrived at its goal) or `steps`, checking
+/// safety at every HR-step; returns (steps run, most pending, most
+/// degraded, AGVs that moved while their field was pending).
+fn run_to_goals(world: &World, config: ControllerConfig, steps: u64) -> (u64, u32, u32, u32) {
+    use agv_sim::monitor::SafetyMonitor;
+    let (map, mut ctl, pairs) = random_fleet(world, config).expect("room for the fleet");
+    let n = pairs.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(world.seed ^ 0x5eed);
+    let mut states = rest_at_starts(&map, &pairs, &mut rng);
+    let mut next = states.clone();
+    let mut cmds = vec![AgvCommand::default(); n];
+    let mut monitor = SafetyMonitor::new(&map, n);
+    let (mut pending_max, mut degraded_max, mut early) = (0, 0, 0);
+    let mut arrived = vec![false; n];
+    for t in 0..steps {
+        let stats = ctl.step(t, &states, &mut cmds).unwrap();
+        pending_max = pending_max.max(stats.guidance_pending);
+        degraded_max = degraded_max.max(stats.guidance_degraded);
+        if t == 0 && stats.guidance_pending > 0 {
+            early += cmds.iter().filter(|c| c.target_velocity > 0).count() as u32;
+        }
+        for i in 0..n {
+            next[i] = integrate(&map, &states[i], Some(&cmds[i]), t + 1);
+        }
+        let report = monitor.check(&states, &next);
+        assert_eq!(
+            report.counts.total(),
+            0,
+            "{world:?} step {t}: {:?}",
+            report.violations()
+        );
+        std::mem::swap(&mut states, &mut next);
+        for i in 0..n {
+            let there = states[i].velocity == 0
+                && hr_model::validate::decode(&map, &states[i], i as u32, t + 1)
+                    .is_ok_and(|v| v.rear == pairs[i].goal && v.offset == 0);
+            if there && !arrived[i] {
+                // First arrival, as the one-shot dispatcher counts it: the
+                // goal is done and its field may go to others.
+                arrived[i] = true;
+                ctl.clear_goal(i as u32);
+            }
+        }
+        if arrived.iter().all(|&a| a) {
+            return (t + 1, pending_max, degraded_max, early);
+        }
+        if stats.guidance_pending > 0 {
+            // Give the worker time, as a real HR-step would.
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+    panic!("{world:?}: not every AGV home in {steps} steps");
+}
+
+fn open_world(seed: u64) -> World {
+    World {
+        size: 24,
+        density: 0.1,
+        agents: 20,
+        scheduler: controller::dvc::Scheduler::Asy,
+        random_policy: false,
+        seed,
+    }
+}
+
+/// Fields computed off the loop: AGVs wait at rest until theirs is in,
+/// then every one gets home, safely.
+#[test]
+fn agvs_wait_for_fields_made_off_the_loop_then_get_home() {
+    for seed in 0..3 {
+        let config = ControllerConfig {
+            guidance_off_thread: true,
+            ..ControllerConfig::default()
+        };
+        let (_, pending, degraded, early) = run_to_goals(&open_world(seed), config, 3000);
+        assert!(
+            pending > 0,
+            "seed {seed}: the first step saw pending fields"
+        );
+        assert_eq!(early, 0, "seed {seed}: an AGV left before its field was in");
+        assert_eq!(degraded, 0);
+    }
+}
+
+/// A budget too small for the fleet: the AGVs without a field are counted
+/// and still get home, taking fields as others arrive.
+#[test]
+fn agvs_beyond_the_guidance_budget_are_counted_and_still_get_home() {
+    let map = hr_model::map::random::random_map(24, 0.1, 1).unwrap();
+    let field = controller::guidance::GuidanceFields::field_bytes(&map);
+    for off_thread in [false, true] {
+        let config = ControllerConfig {
+            guidance_budget_bytes: 5 * field,
+            guidance_off_thread: off_thread,
+            ..ControllerConfig::default()
+        };
+        let (_, _, degraded, _) = run_to_goals(&open_world(1), config, 6000);
+        assert_eq!(degraded, 15, "20 AGVs, 5 fields (off thread: {off_thread})");
+    }
+}

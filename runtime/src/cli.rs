@@ -128,6 +128,7 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     let mut ctl = Controller::builder(map.clone(), a.fleet.agents)
         .config(ControllerConfig {
             scheduler: a.mode,
+            guidance_off_thread: true,
             ..ControllerConfig::default()
         })
         .build()?;

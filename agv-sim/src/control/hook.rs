@@ -38,6 +38,12 @@ pub struct SimHook {
     start_step: u64,
     /// Monitor totals of the last `checkpoint` line.
     last_checkpoint: MonitorTotals,
+    /// Most AGVs in one step waiting for their guidance field.
+    pub guidance_pending_max: u32,
+    /// Most AGVs in one step without a field (guidance memory spent).
+    pub guidance_degraded_max: u32,
+    /// AGVs without a field at the last step.
+    pub guidance_degraded_last: u32,
 }
 
 impl SimHook {
@@ -65,6 +71,9 @@ impl SimHook {
             recovered: Recovered::default(),
             start_step: 0,
             last_checkpoint: MonitorTotals::default(),
+            guidance_pending_max: 0,
+            guidance_degraded_max: 0,
+            guidance_degraded_last: 0,
         }
     }
 
@@ -191,6 +200,10 @@ impl StepHook for SimHook {
     }
 
     fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError> {
+        let g = ctl.guidance_status();
+        self.guidance_pending_max = self.guidance_pending_max.max(g.pending);
+        self.guidance_degraded_max = self.guidance_degraded_max.max(g.degraded);
+        self.guidance_degraded_last = g.degraded;
         // States of the start step were seen at start; the monitor checks
         // t-1 -> t.
         if view.step > self.start_step {

@@ -91,6 +91,11 @@ pub struct ControllerConfig {
     /// How the priority windows are counted (the same counts either way;
     /// see [`crate::occupancy`]).
     pub counting: Counting,
+    /// Compute guidance fields on a worker thread (the real-time loop),
+    /// so a new goal never costs the step a BFS: the AGV waits at rest
+    /// until its field is in. Off (inline BFS at `set_goal`, every run
+    /// reproducible): offline evaluation, tests, training.
+    pub guidance_off_thread: bool,
 }
 
 impl Default for ControllerConfig {
@@ -103,6 +108,7 @@ impl Default for ControllerConfig {
             command_latency_steps: 1,
             clearance_grids: 0,
             counting: Counting::Auto,
+            guidance_off_thread: false,
         }
     }
 }
@@ -119,6 +125,9 @@ pub enum BuildError {
     /// A clearance no aisle could honour.
     #[error("clearance_grids {0} is more than the supported {MAX_CLEARANCE_GRIDS}")]
     Clearance(u32),
+    /// The guidance worker thread could not start.
+    #[error("cannot start the guidance worker thread: {0}")]
+    GuidanceWorker(std::io::Error),
 }
 
 /// Largest clearance margin, in grids.
@@ -215,8 +224,14 @@ impl ControllerBuilder {
         } else {
             0
         };
+        let mut guidance = GuidanceFields::with_budget(&map, n, self.config.guidance_budget_bytes);
+        if self.config.guidance_off_thread {
+            guidance = guidance
+                .with_worker(&map)
+                .map_err(BuildError::GuidanceWorker)?;
+        }
         Ok(Controller {
-            guidance: GuidanceFields::with_budget(&map, n, self.config.guidance_budget_bytes),
+            guidance,
             claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv())
                 .with_clearance(self.config.clearance_grids),
             grants,
@@ -225,6 +240,8 @@ impl ControllerBuilder {
             waits: WaitTracker::new(n),
             goal: vec![NONE_ID; n],
             anchors: vec![crate::guidance::Anchor::NONE; n],
+            guided: vec![false; n],
+            guidance_status: Default::default(),
             views: vec![None; n],
             status: vec![AgvStatus::Invalid; n],
             keys: vec![0; n],

@@ -79,6 +79,13 @@ use shm_types::{AgvCommand, AgvState, NONE_ID, operating_mode, state_flags};
 /// BFS grids spent per step on distance fields made stale by operator
 /// blocks (about 0.5 ms on this machine's class).
 const GUIDANCE_REFRESH_GRIDS: usize = 100_000;
+/// Finished fields copied in from the guidance worker per step, in bytes
+/// (at least one field): 4 MB is about 0.2 ms of copying.
+const GUIDANCE_INSTALL_BYTES: usize = 4 << 20;
+/// AGVs without a field that may try for one per step: with inline BFS
+/// each try costs a BFS, so one; with the worker a try only queues a job.
+const GUIDANCE_RETRIES_INLINE: usize = 1;
+const GUIDANCE_RETRIES_OFF_THREAD: usize = 256;
 
 /// Why an AGV is or is not under control this step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,6 +119,21 @@ pub struct StepStats {
     pub claim_conflicts: u32,
     /// AGVs with nonzero velocity after this step.
     pub moving: u32,
+    /// AGVs waiting at rest for their goal's guidance field (being
+    /// computed off the loop).
+    pub guidance_pending: u32,
+    /// AGVs with a goal but no field (the guidance memory is spent): they
+    /// route by Manhattan distance until a field frees up.
+    pub guidance_degraded: u32,
+}
+
+/// Guidance of the fleet at the last step (see [`StepStats`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GuidanceStatus {
+    /// AGVs waiting at rest for their field.
+    pub pending: u32,
+    /// AGVs routing by Manhattan distance for want of memory.
+    pub degraded: u32,
 }
 
 /// The HiRAD decision core for one fleet on one map.
@@ -148,6 +170,10 @@ pub struct Controller {
     goal: Vec<GridId>,
     /// Each AGV's goal distance at its rear grid, this step.
     anchors: Vec<Anchor>,
+    /// Whether each AGV holds a reference on its goal's field.
+    guided: Vec<bool>,
+    /// Last step's (pending, degraded) guidance counts.
+    guidance_status: GuidanceStatus,
     waits: WaitTracker,
     /// Paths of recent commands a late vehicle may still execute.
     grants: GrantLog,
@@ -218,6 +244,10 @@ impl Controller {
             .copied()
             .filter(|&g| g != NONE_ID)
     }
+    /// How many AGVs waited for or went without a guidance field last step.
+    pub fn guidance_status(&self) -> GuidanceStatus {
+        self.guidance_status
+    }
     /// Validation failures of the last step (every one).
     pub fn last_faults(&self) -> &[StateError] {
         &self.faults
@@ -242,7 +272,7 @@ impl Controller {
             return Err(GoalError::BadGoal { agv, goal });
         }
         self.clear_goal(agv);
-        self.guidance.acquire(&self.map, goal);
+        self.guided[i] = self.guidance.acquire(&self.map, goal);
         self.goal[i] = goal;
         self.anchors[i] = Anchor::NONE;
         self.goal_since[i] = self.now + 1;
@@ -254,7 +284,10 @@ impl Controller {
     /// Removes the goal of `agv`: it rests (and still steps aside when blocking).
     pub fn clear_goal(&mut self, agv: u32) {
         if let Some(g) = self.goal(agv) {
-            self.guidance.release(g);
+            if self.guided[agv as usize] {
+                self.guidance.release(g);
+            }
+            self.guided[agv as usize] = false;
             self.goal[agv as usize] = NONE_ID;
         }
     }
@@ -284,6 +317,10 @@ impl Controller {
         // Fields an operator's map change made stale: a bounded share per
         // step (at most one field on maps above the budget).
         self.guidance.refresh(&self.map, GUIDANCE_REFRESH_GRIDS);
+        self.guidance.install(
+            (GUIDANCE_INSTALL_BYTES / GuidanceFields::field_bytes(&self.map).max(1)).max(1),
+        );
+        self.retry_guidance(&mut stats);
         self.ingest(t, states, &mut stats);
         self.track_progress();
         self.claim_all(states, &mut stats);
@@ -295,6 +332,38 @@ impl Controller {
         self.grant_claims(&mut stats);
         self.emit(t + 1, commands, &mut stats);
         Ok(stats)
+    }
+
+    /// Counts AGVs waiting for or without a field; a few of the latter
+    /// try again for one (a slot may have freed up).
+    fn retry_guidance(&mut self, stats: &mut StepStats) {
+        let mut tries = if self.guidance.off_thread() {
+            GUIDANCE_RETRIES_OFF_THREAD
+        } else {
+            GUIDANCE_RETRIES_INLINE
+        };
+        // O(pool) per look for room, at most once per try.
+        let mut room = self.guidance.can_take();
+        for i in 0..self.n {
+            let goal = self.goal[i];
+            if goal == NONE_ID {
+                continue;
+            }
+            if !self.guided[i] && tries > 0 && room {
+                tries -= 1;
+                self.guided[i] = self.guidance.acquire(&self.map, goal);
+                room = self.guided[i] && self.guidance.can_take();
+            }
+            if !self.guided[i] {
+                stats.guidance_degraded += 1;
+            } else if self.guidance.pending(goal) {
+                stats.guidance_pending += 1;
+            }
+        }
+        self.guidance_status = GuidanceStatus {
+            pending: stats.guidance_pending,
+            degraded: stats.guidance_degraded,
+        };
     }
 
     fn ingest(&mut self, t: u64, states: &[AgvState], stats: &mut StepStats) {
@@ -424,9 +493,13 @@ impl Controller {
 
     /// At rest on a center with a goal elsewhere: the macro decision of
     /// this AGV is actionable.
+    /// An AGV whose field is still being computed waits at rest.
     fn wants_direction(&self, i: usize) -> bool {
         let goal = self.goal[i];
-        self.at_rest(i) && goal != NONE_ID && self.views[i].is_some_and(|v| v.rear != goal)
+        self.at_rest(i)
+            && goal != NONE_ID
+            && self.views[i].is_some_and(|v| v.rear != goal)
+            && !self.guidance.pending(goal)
     }
 
     /// The scheme's priority resolution over this step's requests.

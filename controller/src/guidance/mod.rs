@@ -49,6 +49,9 @@
 
 use hr_model::map::{CoarseMap, Dir, GridId, MAX_DISTANCE};
 use std::collections::HashMap;
+use worker::{Job, Worker};
+
+mod worker;
 
 /// Residue of unreachable grids and obstacles.
 const UNREACHED: u8 = 3;
@@ -99,6 +102,32 @@ pub struct GuidanceFields {
     queue: Vec<GridId>,
     scratch: Vec<u16>,
     width: u32,
+    /// Whether a slot's field is computed (else its job is in flight).
+    ready: Vec<bool>,
+    /// Whether a slot has a job at the worker.
+    in_flight: Vec<bool>,
+    /// Ticket of each slot's latest job.
+    ticket: Vec<u32>,
+    next_ticket: u32,
+    /// The preparer thread, when fields are computed off the loop.
+    worker: Option<Worker>,
+}
+
+/// Packs BFS distances (`u16::MAX`: unreachable) into residues.
+pub(crate) fn pack_residues(dist: &[u16], field: &mut [u64]) {
+    for (w, chunk) in field.iter_mut().zip(dist.chunks(PER_WORD)) {
+        let mut word = u64::MAX;
+        for (k, &d) in chunk.iter().enumerate() {
+            let r = if d == u16::MAX {
+                UNREACHED
+            } else {
+                (d % 3) as u8
+            };
+            word &= !(3 << (2 * k));
+            word |= (r as u64) << (2 * k);
+        }
+        *w = word;
+    }
 }
 
 impl GuidanceFields {
@@ -125,6 +154,92 @@ impl GuidanceFields {
             queue: vec![0; grids],
             scratch: vec![0; grids],
             width: map.width(),
+            ready: vec![false; capacity],
+            in_flight: vec![false; capacity],
+            ticket: vec![0; capacity],
+            next_ticket: 1,
+            worker: None,
+        }
+    }
+
+    /// Computes fields on a worker thread from now on: [`acquire`]
+    /// (Self::acquire) and [`refresh`](Self::refresh) only queue jobs, and
+    /// [`install`](Self::install) takes the finished fields. Until its
+    /// field is in, a goal reads as without one (Manhattan) and
+    /// [`pending`](Self::pending) says so. The BFS scratch moves to the
+    /// worker.
+    pub fn with_worker(mut self, map: &CoarseMap) -> std::io::Result<GuidanceFields> {
+        self.worker = Some(Worker::spawn(map, self.words, self.capacity())?);
+        self.queue = Vec::new();
+        self.scratch = Vec::new();
+        Ok(self)
+    }
+
+    /// Whether fields are computed off the loop.
+    pub fn off_thread(&self) -> bool {
+        self.worker.is_some()
+    }
+
+    /// Whether `goal` holds a slot whose field is still being computed.
+    pub fn pending(&self, goal: GridId) -> bool {
+        self.goal_slot
+            .get(&goal)
+            .is_some_and(|&s| !self.ready[s as usize])
+    }
+
+    /// Takes finished fields from the worker (at most `max` of them, each
+    /// a copy of one field) into their slots. Returns how many.
+    pub fn install(&mut self, max: usize) -> usize {
+        let mut taken = 0;
+        while taken < max {
+            let Some(worker) = self.worker.as_mut() else {
+                break;
+            };
+            let Some(done) = worker.poll() else { break };
+            let s = done.slot as usize;
+            let current = self.in_flight[s] && self.ticket[s] == done.ticket;
+            let fresh = done.epoch == Some(worker.epoch());
+            if current {
+                self.fields[s * self.words..(s + 1) * self.words].copy_from_slice(&done.field);
+                self.in_flight[s] = false;
+                self.ready[s] = true;
+                self.bump_version(s);
+                self.bfs_runs += 1;
+                if self.stale[s] && fresh {
+                    self.stale[s] = false;
+                    self.stale_count -= 1;
+                } else if !self.stale[s] && !fresh {
+                    self.stale[s] = true;
+                    self.stale_count += 1;
+                }
+                taken += 1;
+            }
+            if let Some(worker) = self.worker.as_mut() {
+                worker.recycle(done.field);
+            }
+        }
+        taken
+    }
+
+    fn bump_version(&mut self, s: usize) {
+        self.slot_version[s] = self.next_version;
+        self.next_version = self.next_version.wrapping_add(1).max(1);
+    }
+
+    /// Sends slot `s`'s job to the worker.
+    fn submit(&mut self, s: usize) {
+        let Some(worker) = self.worker.as_mut() else {
+            return;
+        };
+        let job = Job {
+            slot: s as u32,
+            ticket: self.next_ticket,
+            goal: self.slot_goal[s],
+        };
+        if worker.submit(job) {
+            self.ticket[s] = job.ticket;
+            self.next_ticket = self.next_ticket.wrapping_add(1).max(1);
+            self.in_flight[s] = true;
         }
     }
 
@@ -149,15 +264,18 @@ impl GuidanceFields {
     pub fn acquire(&mut self, map: &CoarseMap, goal: GridId) -> bool {
         if let Some(&s) = self.goal_slot.get(&goal) {
             self.slot_refs[s as usize] += 1;
-            if self.stale[s as usize] {
+            if self.stale[s as usize] && self.worker.is_none() {
                 self.recompute(map, s as usize);
             }
             return true;
         }
-        // Prefer an empty slot, else evict an unreferenced one.
+        // Prefer an empty slot, else evict an unreferenced one (never one
+        // whose job is in flight).
         let Some(s) = (0..self.capacity())
             .find(|&s| self.slot_goal[s] == GridId::MAX)
-            .or_else(|| (0..self.capacity()).find(|&s| self.slot_refs[s] == 0))
+            .or_else(|| {
+                (0..self.capacity()).find(|&s| self.slot_refs[s] == 0 && !self.in_flight[s])
+            })
         else {
             return false;
         };
@@ -168,32 +286,45 @@ impl GuidanceFields {
         self.slot_goal[s] = goal;
         self.slot_refs[s] = 1;
         self.goal_slot.insert(goal, s as u32);
-        self.recompute(map, s);
-        true
-    }
-
-    fn recompute(&mut self, map: &CoarseMap, s: usize) {
-        map.bfs_distances(self.slot_goal[s], &mut self.scratch, &mut self.queue);
-        let field = &mut self.fields[s * self.words..(s + 1) * self.words];
-        for (w, chunk) in field.iter_mut().zip(self.scratch.chunks(PER_WORD)) {
-            let mut word = u64::MAX;
-            for (k, &d) in chunk.iter().enumerate() {
-                let r = if d == u16::MAX {
-                    UNREACHED
-                } else {
-                    (d % 3) as u8
-                };
-                word &= !(3 << (2 * k));
-                word |= (r as u64) << (2 * k);
-            }
-            *w = word;
-        }
         if self.stale[s] {
             self.stale[s] = false;
             self.stale_count -= 1;
         }
-        self.slot_version[s] = self.next_version;
-        self.next_version = self.next_version.wrapping_add(1).max(1);
+        if self.worker.is_some() {
+            self.ready[s] = false;
+            self.submit(s);
+        } else {
+            self.recompute(map, s);
+        }
+        true
+    }
+
+    /// Whether [`acquire`](Self::acquire) of a new goal would find a slot.
+    pub fn can_take(&self) -> bool {
+        (0..self.capacity()).any(|s| {
+            self.slot_goal[s] == GridId::MAX || (self.slot_refs[s] == 0 && !self.in_flight[s])
+        })
+    }
+
+    /// Computes slot `s`'s field now (inline), or queues it (worker).
+    fn recompute(&mut self, map: &CoarseMap, s: usize) {
+        if self.worker.is_some() {
+            if !self.in_flight[s] {
+                self.submit(s);
+            }
+            return;
+        }
+        map.bfs_distances(self.slot_goal[s], &mut self.scratch, &mut self.queue);
+        pack_residues(
+            &self.scratch,
+            &mut self.fields[s * self.words..(s + 1) * self.words],
+        );
+        if self.stale[s] {
+            self.stale[s] = false;
+            self.stale_count -= 1;
+        }
+        self.ready[s] = true;
+        self.bump_version(s);
         self.bfs_runs += 1;
     }
 
@@ -222,8 +353,12 @@ impl GuidanceFields {
     /// patches every cached field at `g` where that is exact and marks the
     /// others stale (see the module docs). O(capacity), no BFS.
     pub fn map_changed(&mut self, map: &CoarseMap, g: GridId, blocked: bool) {
+        if let Some(w) = &self.worker {
+            w.set_blocked(g, blocked);
+        }
         for s in 0..self.capacity() {
-            if self.slot_goal[s] == GridId::MAX || self.stale[s] {
+            // A field in flight is checked against the map epoch when in.
+            if self.slot_goal[s] == GridId::MAX || self.stale[s] || !self.ready[s] {
                 continue;
             }
             let r = |n: GridId| self.residue(s, n);
@@ -279,9 +414,11 @@ impl GuidanceFields {
             }
             let s = self.cursor;
             self.cursor = (self.cursor + 1) % cap;
-            if self.stale[s] {
+            if self.stale[s] && !self.in_flight[s] {
                 self.recompute(map, s);
-                spent += self.grids;
+                if self.worker.is_none() {
+                    spent += self.grids;
+                }
             }
         }
         self.stale_count
@@ -291,7 +428,7 @@ impl GuidanceFields {
     /// [`refresh`](Self::refresh)).
     pub fn rebuild(&mut self, map: &CoarseMap) {
         for s in 0..self.capacity() {
-            if self.slot_goal[s] != GridId::MAX {
+            if self.slot_goal[s] != GridId::MAX && self.worker.is_none() {
                 self.recompute(map, s);
             }
         }
@@ -309,11 +446,15 @@ impl GuidanceFields {
 
     /// Whether `goal` has a field (else its distances are Manhattan).
     pub fn has_field(&self, goal: GridId) -> bool {
-        self.goal_slot.contains_key(&goal)
+        self.slot(goal).is_some()
     }
 
+    /// The slot of `goal` if its field is computed.
     fn slot(&self, goal: GridId) -> Option<usize> {
-        self.goal_slot.get(&goal).map(|&s| s as usize)
+        self.goal_slot
+            .get(&goal)
+            .map(|&s| s as usize)
+            .filter(|&s| self.ready[s])
     }
 
     /// The anchor of `goal` at `grid`, reusing `prev` (the last anchor of
@@ -328,14 +469,15 @@ impl GuidanceFields {
             };
         };
         let version = self.slot_version[s];
-        if prev.version == version && prev.dist != u32::MAX {
-            if let Some(dist) = self.along(s, prev, grid) {
-                return Anchor {
-                    grid,
-                    dist,
-                    version,
-                };
-            }
+        if prev.version == version
+            && prev.dist != u32::MAX
+            && let Some(dist) = self.along(s, prev, grid)
+        {
+            return Anchor {
+                grid,
+                dist,
+                version,
+            };
         }
         self.walks += 1;
         let dist = self
@@ -494,160 +636,4 @@ fn adjacent(w: u32, a: GridId, n: GridId) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn acquire_computes_and_evicts_only_unreferenced() {
-        let mut m = CoarseMap::new_free("t", 4, 1).unwrap();
-        m.set_blocked(2, true);
-        let mut f = GuidanceFields::new(&m, 1);
-        assert!(f.acquire(&m, 0));
-        assert_eq!(f.distance(0, 1), 1);
-        assert_eq!(f.distance(0, 3), u32::MAX, "behind the wall");
-        assert!(!f.acquire(&m, 3), "the only slot is referenced");
-        assert_eq!(f.distance(3, 0), 3, "falls back to Manhattan");
-        f.release(0);
-        assert!(f.acquire(&m, 3));
-        assert_eq!(f.exact(0, 1), None);
-        assert_eq!(f.exact(3, 3), Some(0));
-    }
-
-    /// Random blocks and frees: patched and refreshed fields always equal
-    /// a fresh BFS on the changed map, with far fewer BFS runs than
-    /// rebuilding every field per change.
-    #[test]
-    fn map_changes_patch_or_refresh_exactly() {
-        use rand::{Rng, SeedableRng};
-        let mut map = hr_model::map::random_map(30, 0.15, 4).unwrap();
-        let base = map.clone();
-        let goals: Vec<GridId> = (0..map.len() as GridId)
-            .filter(|&g| !map.is_blocked(g))
-            .step_by(37)
-            .collect();
-        let mut f = GuidanceFields::new(&map, goals.len());
-        for &g in &goals {
-            assert!(f.acquire(&map, g));
-        }
-        let start_runs = f.bfs_runs();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let mut changes = 0;
-        for _ in 0..300 {
-            let g = rng.random_range(0..map.len() as GridId);
-            if base.is_blocked(g) {
-                continue;
-            }
-            let blocked = !map.is_blocked(g);
-            map.set_blocked(g, blocked);
-            f.map_changed(&map, g, blocked);
-            changes += 1;
-            if rng.random_bool(0.3) {
-                while f.refresh(&map, 0) > 0 {}
-                let mut want = vec![0u16; map.len()];
-                let mut q = vec![0; map.len()];
-                for &goal in &goals {
-                    map.bfs_distances(goal, &mut want, &mut q);
-                    for v in 0..map.len() as GridId {
-                        assert_eq!(
-                            f.exact(goal, v),
-                            Some(wide(want[v as usize])),
-                            "goal {goal} grid {v}"
-                        );
-                    }
-                }
-            }
-        }
-        let runs = f.bfs_runs() - start_runs;
-        let rebuild_all = (changes * goals.len()) as u64;
-        assert!(runs * 4 < rebuild_all, "{runs} BFS runs vs {rebuild_all}");
-    }
-
-    fn wide(d: u16) -> u32 {
-        if d == u16::MAX { u32::MAX } else { d as u32 }
-    }
-
-    /// Anchors carried along random walks (runs, jumps, goal changes), and
-    /// the one- and two-step queries around them, equal a u16 BFS field
-    /// everywhere.
-    #[test]
-    fn two_bit_fields_decode_exactly_around_anchors() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        for seed in 0..6 {
-            let map = hr_model::map::random_map(37, 0.25, seed).unwrap();
-            let free: Vec<GridId> = (0..map.len() as GridId)
-                .filter(|&g| !map.is_blocked(g))
-                .collect();
-            let mut f = GuidanceFields::new(&map, 3);
-            let (mut want, mut q) = (vec![0u16; map.len()], vec![0; map.len()]);
-            let mut goal = free[0];
-            let mut at = free[1];
-            let mut anchor = Anchor::NONE;
-            for round in 0..400 {
-                if round % 100 == 0 {
-                    f.release(goal);
-                    goal = free[rng.random_range(0..free.len())];
-                    assert!(f.acquire(&map, goal));
-                    map.bfs_distances(goal, &mut want, &mut q);
-                }
-                // Mostly straight runs of 1..4 grids, sometimes a jump.
-                if rng.random_bool(0.05) {
-                    at = free[rng.random_range(0..free.len())];
-                } else {
-                    let dir = Dir::ALL[rng.random_range(0..4)];
-                    for _ in 0..rng.random_range(1..5) {
-                        match map.free_neighbor(at, dir) {
-                            Some(n) => at = n,
-                            None => break,
-                        }
-                    }
-                }
-                anchor = f.locate(goal, at, anchor);
-                assert_eq!(anchor.dist, wide(want[at as usize]), "anchor at {at}");
-                for d1 in Dir::ALL {
-                    let Some(n) = map.free_neighbor(at, d1) else {
-                        continue;
-                    };
-                    let dn = f.step(goal, at, anchor.dist, n);
-                    assert_eq!(dn, wide(want[n as usize]), "step {at} -> {n}");
-                    assert_eq!(f.near(goal, anchor, n), dn);
-                    for d2 in Dir::ALL {
-                        if let Some(m) = map.free_neighbor(n, d2) {
-                            assert_eq!(f.near(goal, anchor, m), wide(want[m as usize]), "near {m}");
-                        }
-                    }
-                }
-            }
-            assert!(
-                f.walks() < 60,
-                "{} walks: anchors mostly follow their runs",
-                f.walks()
-            );
-        }
-    }
-
-    #[test]
-    fn a_field_takes_two_bits_per_grid() {
-        let m = CoarseMap::new_free("t", 2000, 2000).unwrap();
-        assert_eq!(GuidanceFields::field_bytes(&m), 1_000_000);
-        let f = GuidanceFields::with_budget(&m, 1000, 100 << 20);
-        assert_eq!(f.capacity(), 104);
-    }
-
-    #[test]
-    fn refresh_spends_its_budget_and_no_more() {
-        let mut m = CoarseMap::new_free("t", 10, 1).unwrap();
-        let mut f = GuidanceFields::new(&m, 3);
-        for g in [0, 1, 2] {
-            assert!(f.acquire(&m, g));
-        }
-        // A wall at 5 cuts every goal from the right half.
-        m.set_blocked(5, true);
-        f.map_changed(&m, 5, true);
-        let runs = f.bfs_runs();
-        assert_eq!(f.refresh(&m, 10), 2, "one field of 10 grids per 10");
-        assert_eq!(f.bfs_runs(), runs + 1);
-        assert_eq!(f.refresh(&m, 25), 0);
-        assert_eq!(f.distance(0, 7), u32::MAX);
-    }
-}
+mod tests;
