@@ -14,10 +14,12 @@
 //! Both give the same counts (tested against each other and brute force).
 
 use crate::claims::ClaimTable;
-use crate::priority::RADII;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::NONE_ID;
 
+/// Half-widths of the windows the priority compares, outermost (the
+/// observation window, b = 11) first.
+pub const RADII: [i32; 5] = [5, 4, 3, 2, 1];
 /// Grids in the outermost window (b = 11).
 pub const WINDOW_GRIDS: usize = 121;
 const OUTER: i32 = RADII[0];

@@ -8,11 +8,9 @@
 //! counts (static obstacles, off-map, AGV-held grids) come from
 //! [`crate::occupancy`].
 
+pub use crate::occupancy::RADII;
 use crate::occupancy::WindowCounts;
 
-/// Half-widths of the windows compared, outermost (the observation window,
-/// b = 11) first.
-pub const RADII: [i32; 5] = [5, 4, 3, 2, 1];
 /// HR-steps of waiting per aging level.
 pub const AGING_QUANTUM: u32 = 8;
 /// Largest aging level.
