@@ -299,6 +299,8 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "guidance_pending_max": hook.guidance_pending_max,
         "guidance_degraded_max": hook.guidance_degraded_max,
         "guidance_degraded_at_end": hook.guidance_degraded_last,
+        "guidance_pending_at_end": hook.guidance_pending_last,
+        "guidance_all_in_at_step": hook.guidance_all_in_at,
         "runtime_s": runtime_s,
     });
     let totals = MonitorTotals::from(hook.monitor().totals());

@@ -130,23 +130,48 @@ fn open_world(seed: u64) -> World {
     }
 }
 
-/// Fields computed off the loop: AGVs wait at rest until theirs is in,
-/// then every one gets home, safely.
+/// Fields computed off the loop, on small maps: the worker keeps up, so
+/// every field is in at the step after its request and the run decides
+/// exactly as with inline fields.
 #[test]
-fn agvs_wait_for_fields_made_off_the_loop_then_get_home() {
-    for seed in 0..3 {
-        let config = ControllerConfig {
+fn fields_made_off_the_loop_decide_as_inline_ones() {
+    let mut r = ChaCha8Rng::seed_from_u64(180);
+    for seed in 0..6 {
+        let world = World {
+            size: r.random_range(8..30),
+            density: r.random_range(0.0..0.3),
+            agents: r.random_range(2..60),
+            scheduler: coin_scheduler(&mut r),
+            random_policy: false,
+            seed,
+        };
+        let off = ControllerConfig {
             guidance_off_thread: true,
             ..ControllerConfig::default()
         };
-        let (_, pending, degraded, early) = run_to_goals(&open_world(seed), config, 3000);
-        assert!(
-            pending > 0,
-            "seed {seed}: the first step saw pending fields"
-        );
-        assert_eq!(early, 0, "seed {seed}: an AGV left before its field was in");
-        assert_eq!(degraded, 0);
+        same_commands(&world, &[ControllerConfig::default(), off], 150);
     }
+}
+
+/// A site too big for the worker to keep up at start-up: AGVs whose
+/// field is not in wait at rest, then every one gets home, safely.
+#[test]
+fn agvs_wait_for_fields_made_off_the_loop_then_get_home() {
+    let world = World {
+        size: 700,
+        density: 0.1,
+        agents: 40,
+        scheduler: controller::dvc::Scheduler::Asy,
+        random_policy: false,
+        seed: 3,
+    };
+    let config = ControllerConfig {
+        guidance_off_thread: true,
+        ..ControllerConfig::default()
+    };
+    let (_, _, degraded, early) = run_to_goals(&world, config, 20_000);
+    assert_eq!(early, 0, "an AGV left before its field was in");
+    assert_eq!(degraded, 0);
 }
 
 /// A budget too small for the fleet: the AGVs without a field are counted

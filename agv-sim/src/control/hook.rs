@@ -44,6 +44,10 @@ pub struct SimHook {
     pub guidance_degraded_max: u32,
     /// AGVs without a field at the last step.
     pub guidance_degraded_last: u32,
+    /// AGVs still waiting for their field at the last step.
+    pub guidance_pending_last: u32,
+    /// First step with no AGV waiting for its field (after some did).
+    pub guidance_all_in_at: Option<u64>,
 }
 
 impl SimHook {
@@ -74,6 +78,8 @@ impl SimHook {
             guidance_pending_max: 0,
             guidance_degraded_max: 0,
             guidance_degraded_last: 0,
+            guidance_pending_last: 0,
+            guidance_all_in_at: None,
         }
     }
 
@@ -204,6 +210,10 @@ impl StepHook for SimHook {
         self.guidance_pending_max = self.guidance_pending_max.max(g.pending);
         self.guidance_degraded_max = self.guidance_degraded_max.max(g.degraded);
         self.guidance_degraded_last = g.degraded;
+        if g.pending == 0 && self.guidance_pending_last > 0 {
+            self.guidance_all_in_at = Some(view.step);
+        }
+        self.guidance_pending_last = g.pending;
         // States of the start step were seen at start; the monitor checks
         // t-1 -> t.
         if view.step > self.start_step {

@@ -82,6 +82,10 @@ const GUIDANCE_REFRESH_GRIDS: usize = 100_000;
 /// Finished fields copied in from the guidance worker per step, in bytes
 /// (at least one field): 4 MB is about 0.2 ms of copying.
 const GUIDANCE_INSTALL_BYTES: usize = 4 << 20;
+/// Longest wait per step for fields asked for at earlier steps: a worker
+/// that keeps up (small and medium sites) delivers each at the next step,
+/// so runs repeat exactly; a start-up of thousands spreads over steps.
+const GUIDANCE_WAIT: std::time::Duration = std::time::Duration::from_millis(10);
 /// AGVs without a field that may try for one per step: with inline BFS
 /// each try costs a BFS, so one; with the worker a try only queues a job.
 const GUIDANCE_RETRIES_INLINE: usize = 1;
@@ -319,6 +323,7 @@ impl Controller {
         self.guidance.refresh(&self.map, GUIDANCE_REFRESH_GRIDS);
         self.guidance.install(
             (GUIDANCE_INSTALL_BYTES / GuidanceFields::field_bytes(&self.map).max(1)).max(1),
+            GUIDANCE_WAIT,
         );
         self.retry_guidance(&mut stats);
         self.ingest(t, states, &mut stats);

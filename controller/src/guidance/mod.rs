@@ -110,6 +110,9 @@ pub struct GuidanceFields {
     /// Ticket of each slot's latest job.
     ticket: Vec<u32>,
     next_ticket: u32,
+    /// Jobs sent to the worker and answers taken back.
+    submitted: u64,
+    received: u64,
     /// The preparer thread, when fields are computed off the loop.
     worker: Option<Worker>,
 }
@@ -136,8 +139,12 @@ impl GuidanceFields {
     pub fn new(map: &CoarseMap, capacity: usize) -> GuidanceFields {
         let grids = map.len();
         let words = grids.div_ceil(PER_WORD);
+        // At most `capacity` goals live at once; room for twice that keeps
+        // the table at most half full, so the tombstones of evictions are
+        // cleaned by rehashing in place, never by growing (no allocation
+        // in the step). A grid-indexed table would cost 4 bytes per grid.
         let mut goal_slot = HashMap::new();
-        goal_slot.reserve(capacity);
+        goal_slot.reserve(2 * capacity);
         GuidanceFields {
             grids,
             words,
@@ -159,6 +166,8 @@ impl GuidanceFields {
             in_flight: vec![false; capacity],
             ticket: vec![0; capacity],
             next_ticket: 1,
+            submitted: 0,
+            received: 0,
             worker: None,
         }
     }
@@ -189,14 +198,28 @@ impl GuidanceFields {
     }
 
     /// Takes finished fields from the worker (at most `max` of them, each
-    /// a copy of one field) into their slots. Returns how many.
-    pub fn install(&mut self, max: usize) -> usize {
+    /// a copy of one field) into their slots, in the order they were asked
+    /// for. Waits (spinning, no system call) up to `wait` for the jobs
+    /// queued before this call: a worker that keeps up then hands every
+    /// field over at the step after its request, whatever the thread
+    /// timing, so lockstep runs stay reproducible; one that falls behind
+    /// costs at most `wait` per call. Returns how many were installed.
+    pub fn install(&mut self, max: usize, wait: std::time::Duration) -> usize {
+        let target = self.submitted;
+        let until = std::time::Instant::now() + wait;
         let mut taken = 0;
         while taken < max {
             let Some(worker) = self.worker.as_mut() else {
                 break;
             };
-            let Some(done) = worker.poll() else { break };
+            let Some(done) = worker.poll() else {
+                if self.received >= target || std::time::Instant::now() >= until {
+                    break;
+                }
+                std::hint::spin_loop();
+                continue;
+            };
+            self.received += 1;
             let s = done.slot as usize;
             let current = self.in_flight[s] && self.ticket[s] == done.ticket;
             let fresh = done.epoch == Some(worker.epoch());
@@ -238,6 +261,7 @@ impl GuidanceFields {
             goal: self.slot_goal[s],
         };
         if worker.submit(job) {
+            self.submitted += 1;
             self.ticket[s] = job.ticket;
             self.next_ticket = self.next_ticket.wrapping_add(1).max(1);
             self.in_flight[s] = true;

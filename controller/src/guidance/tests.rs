@@ -159,7 +159,7 @@ fn refresh_spends_its_budget_and_no_more() {
 /// Waits until the worker's fields are in.
 fn install_all(f: &mut GuidanceFields, goals: &[GridId]) {
     for _ in 0..20_000 {
-        f.install(usize::MAX);
+        f.install(usize::MAX, std::time::Duration::ZERO);
         if goals.iter().all(|&g| !f.pending(g)) {
             return;
         }
@@ -221,11 +221,11 @@ fn worker_fields_catch_up_with_map_changes() {
         let blocked = !map.is_blocked(g);
         map.set_blocked(g, blocked);
         f.map_changed(&map, g, blocked);
-        f.install(rng.random_range(0..3));
+        f.install(rng.random_range(0..3), std::time::Duration::ZERO);
         f.refresh(&map, 0);
     }
     for _ in 0..20_000 {
-        f.install(usize::MAX);
+        f.install(usize::MAX, std::time::Duration::ZERO);
         if f.refresh(&map, usize::MAX) == 0 && goals.iter().all(|&g| !f.pending(g)) {
             break;
         }
