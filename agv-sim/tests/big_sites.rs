@@ -67,7 +67,7 @@ fn window_scans_decide_as_the_summed_area_table() {
 
 /// Runs `world` to the end (every AGV arrived at its goal) or `steps`, checking
 /// safety at every HR-step; returns (steps run, most pending, most
-/// degraded, AGVs that moved while their field was pending).
+/// degraded, AGVs that started at step 0 while their field was pending).
 fn run_to_goals(world: &World, config: ControllerConfig, steps: u64) -> (u64, u32, u32, u32) {
     use agv_sim::monitor::SafetyMonitor;
     let (map, mut ctl, pairs) = random_fleet(world, config).expect("room for the fleet");
@@ -83,8 +83,11 @@ fn run_to_goals(world: &World, config: ControllerConfig, steps: u64) -> (u64, u3
         let stats = ctl.step(t, &states, &mut cmds).unwrap();
         pending_max = pending_max.max(stats.guidance_pending);
         degraded_max = degraded_max.max(stats.guidance_degraded);
-        if t == 0 && stats.guidance_pending > 0 {
-            early += cmds.iter().filter(|c| c.target_velocity > 0).count() as u32;
+        if t == 0 {
+            // Starts are far apart on the sparse test map: nobody is pushed.
+            early += (0..n as u32)
+                .filter(|&i| ctl.awaiting_guidance(i) && cmds[i as usize].target_velocity > 0)
+                .count() as u32;
         }
         for i in 0..n {
             next[i] = integrate(&map, &states[i], Some(&cmds[i]), t + 1);
@@ -169,7 +172,11 @@ fn agvs_wait_for_fields_made_off_the_loop_then_get_home() {
         guidance_off_thread: true,
         ..ControllerConfig::default()
     };
-    let (_, _, degraded, early) = run_to_goals(&world, config, 20_000);
+    let (_, pending, degraded, early) = run_to_goals(&world, config, 20_000);
+    assert!(
+        pending > 0,
+        "40 BFS of 490,000 grids outlast the 10 ms wait"
+    );
     assert_eq!(early, 0, "an AGV left before its field was in");
     assert_eq!(degraded, 0);
 }

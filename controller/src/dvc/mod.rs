@@ -248,6 +248,11 @@ impl Controller {
             .copied()
             .filter(|&g| g != NONE_ID)
     }
+    /// Whether `agv` has a goal whose field is still being computed (it
+    /// waits at rest; it may still be pushed aside).
+    pub fn awaiting_guidance(&self, agv: u32) -> bool {
+        self.goal(agv).is_some_and(|g| self.guidance.pending(g))
+    }
     /// How many AGVs waited for or went without a guidance field last step.
     pub fn guidance_status(&self) -> GuidanceStatus {
         self.guidance_status
