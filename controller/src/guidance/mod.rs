@@ -58,6 +58,9 @@ mod worker;
 const UNREACHED: u8 = 3;
 /// Grids per stored word.
 const PER_WORD: usize = 32;
+/// Largest backlog of BFS work [`GuidanceFields::install`] waits for
+/// (about 2 ms on this machine).
+pub const WAIT_GRIDS: usize = 1 << 19;
 
 /// The exact distance to a goal at one grid, for one computation of the
 /// goal's field (`version`): what [`GuidanceFields::step`] starts from.
@@ -87,6 +90,8 @@ pub struct GuidanceFields {
     fields: Vec<u64>,
     slot_goal: Vec<GridId>,
     slot_refs: Vec<u32>,
+    /// Slots ever taken (the first `used`; the rest are empty).
+    used: usize,
     /// Version of each slot's current computation (unique, never 0).
     slot_version: Vec<u32>,
     next_version: u32,
@@ -151,6 +156,7 @@ impl GuidanceFields {
             fields: vec![u64::MAX; words * capacity],
             slot_goal: vec![GridId::MAX; capacity],
             slot_refs: vec![0; capacity],
+            used: 0,
             slot_version: vec![0; capacity],
             next_version: 1,
             goal_slot,
@@ -199,13 +205,21 @@ impl GuidanceFields {
 
     /// Takes finished fields from the worker (at most `max` of them, each
     /// a copy of one field) into their slots, in the order they were asked
-    /// for. Waits (spinning, no system call) up to `wait` for the jobs
-    /// queued before this call: a worker that keeps up then hands every
-    /// field over at the step after its request, whatever the thread
-    /// timing, so lockstep runs stay reproducible; one that falls behind
-    /// costs at most `wait` per call. Returns how many were installed.
+    /// for. When the jobs queued before this call are small work (at most
+    /// [`WAIT_GRIDS`] grids of BFS in all), waits for them, spinning with
+    /// no system call, up to `wait`: a worker that keeps up then hands
+    /// every field over at the step after its request, whatever the thread
+    /// timing, so lockstep runs repeat exactly. Bigger backlogs (a start-up
+    /// of thousands) are taken as they come, never waited for. Returns how
+    /// many were installed.
     pub fn install(&mut self, max: usize, wait: std::time::Duration) -> usize {
         let target = self.submitted;
+        let backlog = (target - self.received) as usize * self.grids;
+        let wait = if backlog <= WAIT_GRIDS {
+            wait
+        } else {
+            std::time::Duration::ZERO
+        };
         let until = std::time::Instant::now() + wait;
         let mut taken = 0;
         while taken < max {
@@ -296,14 +310,17 @@ impl GuidanceFields {
         }
         // Prefer an empty slot, else evict an unreferenced one (never one
         // whose job is in flight).
-        let Some(s) = (0..self.capacity())
-            .find(|&s| self.slot_goal[s] == GridId::MAX)
+        // Slots are taken in order and never emptied, so the empty ones
+        // are those from `used` on: O(1) while the pool fills.
+        let Some(s) = (self.used < self.capacity())
+            .then_some(self.used)
             .or_else(|| {
                 (0..self.capacity()).find(|&s| self.slot_refs[s] == 0 && !self.in_flight[s])
             })
         else {
             return false;
         };
+        self.used = self.used.max(s + 1);
         let old = self.slot_goal[s];
         if old != GridId::MAX {
             self.goal_slot.remove(&old);
@@ -326,9 +343,8 @@ impl GuidanceFields {
 
     /// Whether [`acquire`](Self::acquire) of a new goal would find a slot.
     pub fn can_take(&self) -> bool {
-        (0..self.capacity()).any(|s| {
-            self.slot_goal[s] == GridId::MAX || (self.slot_refs[s] == 0 && !self.in_flight[s])
-        })
+        self.used < self.capacity()
+            || (0..self.capacity()).any(|s| self.slot_refs[s] == 0 && !self.in_flight[s])
     }
 
     /// Computes slot `s`'s field now (inline), or queues it (worker).
