@@ -30,7 +30,9 @@ const ASY_VS_ALT: (&str, usize, f64) = ("random:160:0.1", 2048, 0.71);
 const WARMUP: u64 = 50;
 const STEPS: u64 = 300;
 
-fn p99_us(spec: &str, agents: usize, scheduler: Scheduler) -> (u64, u64, u64) {
+/// (p50, p99, max) step latency in microseconds, and the mean macro
+/// inferences per measured step.
+fn p99_us(spec: &str, agents: usize, scheduler: Scheduler) -> (u64, u64, u64, f64) {
     let mut sc = scenario(spec, agents, 1);
     let ctl = Controller::builder(sc.map.clone(), agents)
         .scheduler(scheduler)
@@ -43,13 +45,15 @@ fn p99_us(spec: &str, agents: usize, scheduler: Scheduler) -> (u64, u64, u64) {
         ep.step().unwrap();
     }
     let mut lat = Vec::with_capacity(STEPS as usize);
+    let mut inferences = 0u64;
     for _ in 0..STEPS {
-        ep.step().unwrap();
+        inferences += ep.step().unwrap().inferences as u64;
         lat.push(ep.last_step_us());
     }
     lat.sort_unstable();
     let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
-    (q(0.5), q(0.99), *lat.last().unwrap())
+    let per_step = inferences as f64 / STEPS as f64;
+    (q(0.5), q(0.99), *lat.last().unwrap(), per_step)
 }
 
 fn main() -> ExitCode {
@@ -60,23 +64,23 @@ fn main() -> ExitCode {
         .unwrap_or(1.0);
     let mut failed = false;
     println!(
-        "{:<16} {:>6} {:>5} {:>9} {:>9} {:>9} {:>10}  result",
-        "map", "AGVs", "mode", "p50 us", "p99 us", "max us", "budget us"
+        "{:<16} {:>6} {:>5} {:>9} {:>9} {:>9} {:>10} {:>9}  result",
+        "map", "AGVs", "mode", "p50 us", "p99 us", "max us", "budget us", "inf/step"
     );
     for (spec, n, s, budget) in BUDGETS {
         let budget = (budget as f64 * scale) as u64;
-        let (p50, p99, max) = p99_us(spec, n, s);
+        let (p50, p99, max, inf) = p99_us(spec, n, s);
         let ok = p99 <= budget;
         failed |= !ok;
         println!(
-            "{spec:<16} {n:>6} {:>5} {p50:>9} {p99:>9} {max:>9} {budget:>10}  {}",
+            "{spec:<16} {n:>6} {:>5} {p50:>9} {p99:>9} {max:>9} {budget:>10} {inf:>9.0}  {}",
             format!("{s:?}").to_lowercase(),
             if ok { "ok" } else { "MISSED" }
         );
     }
     let (spec, n, cut) = ASY_VS_ALT;
-    let (_, asy, _) = p99_us(spec, n, Scheduler::Asy);
-    let (_, alt, _) = p99_us(spec, n, Scheduler::Alt);
+    let (_, asy, _, _) = p99_us(spec, n, Scheduler::Asy);
+    let (_, alt, _, _) = p99_us(spec, n, Scheduler::Alt);
     let got = 1.0 - asy as f64 / alt as f64;
     let want = (cut * scale).min(cut);
     let ok = got >= want;
