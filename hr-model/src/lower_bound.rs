@@ -49,6 +49,15 @@ pub fn run_steps(k: u32) -> u32 {
     steps
 }
 
+/// `run_steps(k)` for every run length k a straight line on `map` can
+/// have (0 for k = 0).
+fn run_costs(map: &CoarseMap) -> Vec<u32> {
+    let longest = map.width().max(map.height());
+    (0..=longest)
+        .map(|k| if k == 0 { 0 } else { run_steps(k) })
+        .collect()
+}
+
 /// Fewest HR-steps from every grid to `goal` (`u32::MAX`: unreachable or
 /// an obstacle), written into `out` (one entry per grid).
 pub fn steps_to(map: &CoarseMap, goal: GridId, out: &mut [u32]) {
@@ -57,10 +66,7 @@ pub fn steps_to(map: &CoarseMap, goal: GridId, out: &mut [u32]) {
     if goal as usize >= map.len() || map.is_blocked(goal) {
         return;
     }
-    let longest = map.width().max(map.height());
-    let cost: Vec<u32> = (0..=longest)
-        .map(|k| if k == 0 { 0 } else { run_steps(k) })
-        .collect();
+    let cost = run_costs(map);
     // Runs are reversible, so searching from the goal gives every start.
     let mut heap = BinaryHeap::new();
     out[goal as usize] = 0;
@@ -108,10 +114,7 @@ pub struct PairBound {
 impl PairBound {
     /// Scratch for searches on `map`.
     pub fn new(map: &CoarseMap) -> PairBound {
-        let longest = map.width().max(map.height());
-        let cost: Vec<u32> = (0..=longest)
-            .map(|k| if k == 0 { 0 } else { run_steps(k) })
-            .collect();
+        let cost = run_costs(map);
         // What makes the heuristic admissible.
         assert!(
             cost.iter()
