@@ -46,7 +46,7 @@ fn same_commands(world: &World, configs: &[ControllerConfig], steps: u64) {
 }
 
 #[test]
-fn window_scans_decide_as_the_summed_area_table() {
+fn window_bits_decide_as_the_summed_area_table() {
     let mut r = ChaCha8Rng::seed_from_u64(18);
     for seed in 0..12 {
         let world = World {
@@ -61,7 +61,7 @@ fn window_scans_decide_as_the_summed_area_table() {
             counting,
             ..ControllerConfig::default()
         };
-        same_commands(&world, &[with(Counting::Table), with(Counting::Scan)], 150);
+        same_commands(&world, &[with(Counting::Table), with(Counting::Bits)], 150);
     }
 }
 

@@ -25,6 +25,9 @@ use shm_types::{AgvState, HR_RESOLUTION, NONE_ID};
 /// Owner of every grid for one HR-step, flat by grid id.
 pub struct ClaimTable {
     owner: Vec<u32>,
+    /// One bit per grid, set when claimed: most lookups find a grid
+    /// unclaimed, and the bits stay in cache where `owner` would not.
+    taken: Vec<u64>,
     claimed: Vec<GridId>,
     width: i32,
     height: i32,
@@ -45,6 +48,7 @@ impl ClaimTable {
     pub fn with_extra(map: &CoarseMap, agents: usize, extra: usize) -> ClaimTable {
         ClaimTable {
             owner: vec![NONE_ID; map.len()],
+            taken: vec![0; map.len().div_ceil(64)],
             claimed: Vec::with_capacity(agents * (PER_AGV + extra)),
             width: map.width() as i32,
             height: map.height() as i32,
@@ -84,19 +88,29 @@ impl ClaimTable {
     pub fn clear(&mut self) {
         for &g in &self.claimed {
             self.owner[g as usize] = NONE_ID;
+            self.taken[g as usize / 64] = 0;
         }
         self.claimed.clear();
     }
 
     /// Owner of `g`, or [`NONE_ID`].
     pub fn owner(&self, g: GridId) -> u32 {
-        self.owner[g as usize]
+        let g = g as usize;
+        if self.taken[g / 64] >> (g % 64) & 1 == 0 {
+            return NONE_ID;
+        }
+        self.owner[g]
     }
 
     /// True when `g` is unclaimed or claimed by `me`.
     pub fn free_for(&self, g: GridId, me: u32) -> bool {
-        let o = self.owner[g as usize];
+        let o = self.owner(g);
         o == NONE_ID || o == me
+    }
+
+    /// Most grids a step can claim (sized at start-up).
+    pub fn capacity(&self) -> usize {
+        self.claimed.capacity()
     }
 
     /// Grids claimed so far this step.
@@ -106,16 +120,17 @@ impl ClaimTable {
 
     /// Claims `g` for `agv`; the caller has checked it is free for `agv`.
     pub fn claim(&mut self, g: GridId, agv: u32) {
-        if self.owner[g as usize] == NONE_ID {
+        if self.owner(g) == NONE_ID {
             debug_assert!(self.claimed.len() < self.claimed.capacity());
             self.claimed.push(g);
+            self.taken[g as usize / 64] |= 1 << (g % 64);
         }
         self.owner[g as usize] = agv;
     }
 
     /// Claims `g` for `agv` unless another AGV holds it (returned).
     pub fn try_claim(&mut self, g: GridId, agv: u32) -> Result<(), u32> {
-        match self.owner[g as usize] {
+        match self.owner(g) {
             o if o == NONE_ID || o == agv => {
                 self.claim(g, agv);
                 Ok(())

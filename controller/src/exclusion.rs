@@ -73,9 +73,11 @@ impl ExclusionZone {
 
 /// Top-priority zone holder per grid, flat by grid id: 4 bytes per grid
 /// (the owner; its key is kept per owner), so a 2,000 x 2,000 site needs
-/// 16 MB, not 64.
+/// 16 MB, not 64. A bit per grid says whether any zone covers it, so the
+/// common answer (none) is read from 1/32 of that memory.
 pub struct ZoneIndex {
     top: Vec<u32>,
+    covered: Vec<u64>,
     key_of: Vec<PriorityKey>,
     touched: Vec<GridId>,
 }
@@ -85,6 +87,7 @@ impl ZoneIndex {
     pub fn new(map: &CoarseMap, agents: usize) -> ZoneIndex {
         ZoneIndex {
             top: vec![NONE_ID; map.len()],
+            covered: vec![0; map.len().div_ceil(64)],
             key_of: vec![0; agents],
             touched: Vec::with_capacity(agents * 5),
         }
@@ -93,6 +96,8 @@ impl ZoneIndex {
     pub fn clear(&mut self) {
         for &g in &self.touched {
             self.top[g as usize] = NONE_ID;
+            // Every covered grid is touched: whole words may go.
+            self.covered[g as usize / 64] = 0;
         }
         self.touched.clear();
     }
@@ -101,18 +106,23 @@ impl ZoneIndex {
     pub fn insert(&mut self, zone: &ExclusionZone, key: PriorityKey, owner: u32) {
         self.key_of[owner as usize] = key;
         for g in zone.grids() {
-            let slot = &mut self.top[g as usize];
-            if *slot == NONE_ID {
+            let (word, bit) = (g as usize / 64, 1 << (g % 64));
+            if self.covered[word] & bit == 0 {
+                // First zone here: written without reading the slot.
                 debug_assert!(self.touched.len() < self.touched.capacity());
                 self.touched.push(g);
-                *slot = owner;
-            } else if key > self.key_of[*slot as usize] {
-                *slot = owner;
+                self.covered[word] |= bit;
+                self.top[g as usize] = owner;
+            } else if key > self.key_of[self.top[g as usize] as usize] {
+                self.top[g as usize] = owner;
             }
         }
     }
     /// Top (key, owner) at `g`, if any zone covers it.
     pub fn top(&self, g: GridId) -> Option<(PriorityKey, u32)> {
+        if self.covered[g as usize / 64] >> (g % 64) & 1 == 0 {
+            return None;
+        }
         let o = self.top[g as usize];
         (o != NONE_ID).then(|| (self.key_of[o as usize], o))
     }

@@ -3,19 +3,19 @@
 //! AGV, the occupied grids (static obstacles, operator blocks, off-map,
 //! claimed grids) in the (2r+1)^2 windows of [`RADII`] around it.
 //!
-//! Two exact ways to count, chosen once from the fleet and the map so the
-//! per-step cost is O(min(n * 121, map area)), never O(map area) alone:
-//! - a *summed-area table* rebuilt each HR-step (two passes over the map,
-//!   then O(1) per window), cheap when AGVs are dense;
-//! - a *direct scan* of each AGV's 11 x 11 window (121 reads, every radius
-//!   in one pass), when the map is large against the fleet (100 AGVs on a
-//!   2000 x 2000 site would otherwise rebuild 4 million entries per step).
+//! The occupancy grid is kept as one bit per grid, rows padded by the
+//! outer radius with set bits (off-map counts as occupied). Each HR-step
+//! sets the bits of the claimed grids and clears last step's, so the cost
+//! is O(claimed grids), never O(map area); a window is 11 unaligned word
+//! reads and table lookups, all five radii at once. The map's bits take
+//! 1/8 byte per grid and stay in cache where a byte grid would not.
 //!
-//! Both give the same counts (tested against each other and brute force).
+//! A *summed-area table* rebuilt from scratch every HR-step (O(map area))
+//! is kept as [`Counting::Table`]: the reference the bits are tested
+//! against, tests and decisions alike.
 
 use crate::claims::ClaimTable;
 use hr_model::map::{CoarseMap, GridId};
-use shm_types::NONE_ID;
 
 /// Half-widths of the windows the priority compares, outermost (the
 /// observation window, b = 11) first.
@@ -23,18 +23,18 @@ pub const RADII: [i32; 5] = [5, 4, 3, 2, 1];
 /// Grids in the outermost window (b = 11).
 pub const WINDOW_GRIDS: usize = 121;
 const OUTER: i32 = RADII[0];
+/// Bits of a window row.
+const SIDE: u32 = 2 * OUTER as u32 + 1;
 
-/// How the counts are made.
+/// How the counts are made (the same counts either way).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Counting {
-    /// Summed-area table when the map has fewer grids than the fleet's
-    /// windows, else direct scans.
+    /// Bit grid updated at the claimed grids: O(claims) per HR-step.
     #[default]
-    Auto,
-    /// Always the summed-area table.
+    Bits,
+    /// Summed-area table rebuilt every HR-step: O(map area), the
+    /// from-scratch reference.
     Table,
-    /// Always direct scans.
-    Scan,
 }
 
 /// Occupied-grid counts per radius of [`RADII`], outermost first.
@@ -42,62 +42,175 @@ pub type WindowCounts = [u32; RADII.len()];
 
 /// The counter of a controller, sized at start-up.
 pub struct Occupancy {
-    table: Option<SummedArea>,
+    way: Way,
+}
+
+enum Way {
+    Bits(BitGrid),
+    Table(SummedArea),
 }
 
 impl Occupancy {
-    /// Counting for `agents` AGVs on `map`.
-    pub fn new(map: &CoarseMap, agents: usize, counting: Counting) -> Occupancy {
-        let table = match counting {
-            Counting::Table => true,
-            Counting::Scan => false,
-            Counting::Auto => map.len() < agents.saturating_mul(WINDOW_GRIDS),
+    /// Counting on `map` for the claims of `claims` (its capacity sizes
+    /// the bookkeeping).
+    pub fn new(map: &CoarseMap, claims: &ClaimTable, counting: Counting) -> Occupancy {
+        let way = match counting {
+            Counting::Bits => Way::Bits(BitGrid::new(map, claims.capacity())),
+            Counting::Table => Way::Table(SummedArea::new(map)),
         };
-        Occupancy {
-            table: table.then(|| SummedArea::new(map)),
-        }
+        Occupancy { way }
     }
 
     /// Whether the summed-area table is in use.
     pub fn uses_table(&self) -> bool {
-        self.table.is_some()
+        matches!(self.way, Way::Table(_))
     }
 
-    /// Takes this HR-step's claims (rebuilds the table, if any).
+    /// Takes this HR-step's claims.
     pub fn prepare(&mut self, map: &CoarseMap, claims: &ClaimTable) {
-        if let Some(t) = &mut self.table {
-            t.build(map, claims.claimed());
+        match &mut self.way {
+            Way::Bits(b) => b.mark(map, claims.claimed()),
+            Way::Table(t) => t.build(map, claims.claimed()),
+        }
+    }
+
+    /// An operator blocked or freed `g` (between steps).
+    pub fn map_changed(&mut self, g: GridId, blocked: bool) {
+        if let Way::Bits(b) = &mut self.way {
+            b.set(g, blocked);
         }
     }
 
     /// Counts around (row, col), the center grid itself excluded.
-    pub fn counts(&self, map: &CoarseMap, claims: &ClaimTable, row: i32, col: i32) -> WindowCounts {
-        match &self.table {
-            Some(t) => RADII.map(|r| t.window_count(row, col, r)),
-            None => scan(map, claims, row, col),
+    pub fn counts(&self, row: i32, col: i32) -> WindowCounts {
+        match &self.way {
+            Way::Bits(b) => b.window(row, col),
+            Way::Table(t) => RADII.map(|r| t.window_count(row, col, r)),
         }
     }
 }
 
-/// One pass over the 11 x 11 window: occupied grids per Chebyshev ring,
-/// then the windows as sums of rings.
-fn scan(map: &CoarseMap, claims: &ClaimTable, row: i32, col: i32) -> WindowCounts {
-    let (w, h) = (map.width() as i32, map.height() as i32);
-    let mut ring = [0u32; OUTER as usize + 1];
-    for dr in -OUTER..=OUTER {
-        let rr = row + dr;
-        for dc in -OUTER..=OUTER {
-            let cc = col + dc;
-            let occupied = if rr < 0 || rr >= h || cc < 0 || cc >= w {
-                true
-            } else {
-                let g = (rr * w + cc) as GridId;
-                map.is_blocked(g) || claims.owner(g) != NONE_ID
-            };
-            ring[dr.unsigned_abs().max(dc.unsigned_abs()) as usize] += occupied as u32;
+/// One bit per grid, padded by [`OUTER`] set bits on every side.
+struct BitGrid {
+    w: usize,
+    /// Bytes per padded row.
+    stride: usize,
+    bits: Vec<u8>,
+    /// Grids whose bits this step's claims set (cleared at the next).
+    marked: Vec<GridId>,
+}
+
+impl BitGrid {
+    fn new(map: &CoarseMap, claims: usize) -> BitGrid {
+        let (w, h) = (map.width() as usize, map.height() as usize);
+        let pad = OUTER as usize;
+        let stride = (w + 2 * pad).div_ceil(8);
+        // 8 bytes of slack: a window row is read as one unaligned u64.
+        let mut bits = vec![0xff; stride * (h + 2 * pad) + 8];
+        for r in 0..h {
+            for c in 0..w {
+                let (byte, bit) = Self::at(stride, r, c);
+                if !map.is_blocked((r * w + c) as GridId) {
+                    bits[byte] &= !(1 << bit);
+                }
+            }
+        }
+        BitGrid {
+            w,
+            stride,
+            bits,
+            marked: Vec::with_capacity(claims),
         }
     }
-    RADII.map(|r| ring[1..=r as usize].iter().sum())
+
+    /// Byte and bit of map grid (r, c).
+    fn at(stride: usize, r: usize, c: usize) -> (usize, u32) {
+        let (pr, pc) = (r + OUTER as usize, c + OUTER as usize);
+        (pr * stride + pc / 8, (pc % 8) as u32)
+    }
+
+    fn set(&mut self, g: GridId, on: bool) {
+        let g = g as usize;
+        let (byte, bit) = Self::at(self.stride, g / self.w, g % self.w);
+        if on {
+            self.bits[byte] |= 1 << bit;
+        } else {
+            self.bits[byte] &= !(1 << bit);
+        }
+    }
+
+    fn mark(&mut self, map: &CoarseMap, claimed: &[GridId]) {
+        let mut marked = std::mem::take(&mut self.marked);
+        for &g in &marked {
+            self.set(g, map.is_blocked(g));
+        }
+        marked.clear();
+        for &g in claimed {
+            self.set(g, true);
+            // Claims are bounded by the table's capacity, which sized this.
+            if marked.len() < marked.capacity() {
+                marked.push(g);
+            }
+        }
+        self.marked = marked;
+    }
+
+    fn window(&self, row: i32, col: i32) -> WindowCounts {
+        // Padded row `row` is map row row - OUTER; padded column `col` is
+        // the window's first column.
+        let mut packed = 0u64;
+        for (k, keep) in ROW_KEEPS.iter().enumerate() {
+            let first = (row as usize + k) * self.stride * 8 + col as usize;
+            let word: [u8; 8] = self.bits[first / 8..first / 8 + 8]
+                .try_into()
+                .expect("8 bytes");
+            let mut line = (u64::from_le_bytes(word) >> (first % 8)) & ((1 << SIDE) - 1);
+            if k == OUTER as usize {
+                line &= !(1 << OUTER); // the center grid itself
+            }
+            packed += LINE_COUNTS[line as usize] & keep;
+        }
+        std::array::from_fn(|i| (packed >> (8 * i) & 0xff) as u32)
+    }
+}
+
+/// Per 11-bit window row: its occupied grids inside each radius's columns,
+/// one byte per radius of [`RADII`] (a sum of 11 rows stays below 256).
+const LINE_COUNTS: [u64; 1 << SIDE] = line_counts();
+/// Per window row: the bytes of the radii that reach it.
+const ROW_KEEPS: [u64; SIDE as usize] = row_keeps();
+
+const fn line_counts() -> [u64; 1 << SIDE] {
+    let mut t = [0u64; 1 << SIDE];
+    let mut line = 0;
+    while line < t.len() {
+        let mut i = 0;
+        while i < RADII.len() {
+            let r = RADII[i];
+            let mask = ((1u64 << (2 * r + 1)) - 1) << (OUTER - r);
+            t[line] |= ((line as u64 & mask).count_ones() as u64) << (8 * i);
+            i += 1;
+        }
+        line += 1;
+    }
+    t
+}
+
+const fn row_keeps() -> [u64; SIDE as usize] {
+    let mut t = [0u64; SIDE as usize];
+    let mut k = 0;
+    while k < t.len() {
+        let dr = (k as i32 - OUTER).unsigned_abs();
+        let mut i = 0;
+        while i < RADII.len() {
+            if dr <= RADII[i] as u32 {
+                t[k] |= 0xff << (8 * i);
+            }
+            i += 1;
+        }
+        k += 1;
+    }
+    t
 }
 
 /// Summed-area table of the occupancy grid.
@@ -120,8 +233,8 @@ impl SummedArea {
     }
 
     fn build(&mut self, map: &CoarseMap, claimed: &[GridId]) {
-        for (o, &b) in self.occ.iter_mut().zip(map.blocked_mask()) {
-            *o = b as u8;
+        for (g, o) in self.occ.iter_mut().enumerate() {
+            *o = map.is_blocked(g as GridId) as u8;
         }
         for &g in claimed {
             self.occ[g as usize] = 1;
@@ -155,6 +268,7 @@ impl SummedArea {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+    use shm_types::NONE_ID;
 
     fn brute(map: &CoarseMap, claims: &ClaimTable, row: i32, col: i32) -> WindowCounts {
         RADII.map(|r| {
@@ -174,19 +288,24 @@ mod tests {
         })
     }
 
-    /// Random maps and claim sets changing every "step": table, scan and
-    /// brute force agree at every grid.
+    /// Random maps (odd and byte-aligned widths), claim sets changing every
+    /// "step" and operator blocks between steps: bits, table and brute
+    /// force agree at every grid.
     #[test]
-    fn table_scan_and_brute_force_agree() {
+    fn bits_table_and_brute_force_agree() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        for seed in 0..3 {
-            let map = hr_model::map::random_map(23, 0.2, seed).unwrap();
+        for (seed, side) in [(0, 23), (1, 16), (2, 6), (3, 41)] {
+            let mut map = hr_model::map::random_map(side, 0.2, seed).unwrap();
             let agents = 40;
             let mut claims = ClaimTable::new(&map, agents);
-            let mut table = Occupancy::new(&map, agents, Counting::Table);
-            let scan = Occupancy::new(&map, agents, Counting::Scan);
-            assert!(table.uses_table() && !scan.uses_table());
+            let mut bits = Occupancy::new(&map, &claims, Counting::Bits);
+            let mut table = Occupancy::new(&map, &claims, Counting::Table);
+            assert!(table.uses_table() && !bits.uses_table());
             for _ in 0..20 {
+                let g = rng.random_range(0..map.len() as GridId);
+                let blocked = !map.is_blocked(g);
+                map.set_blocked(g, blocked);
+                bits.map_changed(g, blocked);
                 claims.clear();
                 for agv in 0..agents as u32 {
                     let g = rng.random_range(0..map.len() as GridId);
@@ -194,21 +313,15 @@ mod tests {
                         claims.claim(g, agv);
                     }
                 }
+                bits.prepare(&map, &claims);
                 table.prepare(&map, &claims);
                 for g in 0..map.len() as GridId {
                     let (r, c) = map.row_col(g);
                     let want = brute(&map, &claims, r, c);
-                    assert_eq!(table.counts(&map, &claims, r, c), want, "table at {g}");
-                    assert_eq!(scan.counts(&map, &claims, r, c), want, "scan at {g}");
+                    assert_eq!(table.counts(r, c), want, "table at {g}");
+                    assert_eq!(bits.counts(r, c), want, "bits at {g}");
                 }
             }
         }
-    }
-
-    #[test]
-    fn auto_scans_when_the_map_outgrows_the_fleet() {
-        let big = CoarseMap::new_free("t", 200, 200).unwrap();
-        assert!(!Occupancy::new(&big, 100, Counting::Auto).uses_table());
-        assert!(Occupancy::new(&big, 1000, Counting::Auto).uses_table());
     }
 }

@@ -49,12 +49,9 @@ mod tests {
         for (i, &g) in agvs.iter().enumerate() {
             claims.claim(g, i as u32);
         }
-        let mut occ = Occupancy::new(map, 1, Counting::Table);
+        let mut occ = Occupancy::new(map, &claims, Counting::Bits);
         occ.prepare(map, &claims);
-        let map = map.clone();
-        move |v, waited, row, col, id| {
-            priority_key(occ.counts(&map, &claims, row, col), v, waited, id)
-        }
+        move |v, waited, row, col, id| priority_key(occ.counts(row, col), v, waited, id)
     }
 
     #[test]

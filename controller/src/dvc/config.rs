@@ -107,7 +107,7 @@ impl Default for ControllerConfig {
             stop_and_go: false,
             command_latency_steps: 1,
             clearance_grids: 0,
-            counting: Counting::Auto,
+            counting: Counting::Bits,
             guidance_off_thread: false,
         }
     }
@@ -230,12 +230,13 @@ impl ControllerBuilder {
                 .with_worker(&map)
                 .map_err(BuildError::GuidanceWorker)?;
         }
+        let claims = ClaimTable::with_extra(&map, n, grants.grids_per_agv())
+            .with_clearance(self.config.clearance_grids);
         Ok(Controller {
             guidance,
-            claims: ClaimTable::with_extra(&map, n, grants.grids_per_agv())
-                .with_clearance(self.config.clearance_grids),
+            occupancy: Occupancy::new(&map, &claims, self.config.counting),
+            claims,
             grants,
-            occupancy: Occupancy::new(&map, n, self.config.counting),
             zone_index: ZoneIndex::new(&map, n),
             waits: WaitTracker::new(n),
             goal: vec![NONE_ID; n],

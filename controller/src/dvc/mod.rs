@@ -471,7 +471,7 @@ impl Controller {
             };
             let cur = v.current(&self.map);
             let (r, c) = self.map.row_col(cur);
-            let counts = self.occupancy.counts(&self.map, &self.claims, r, c);
+            let counts = self.occupancy.counts(r, c);
             self.keys[i] = priority_key(counts, v.motion.velocity, self.waits.waited(i), i as u32);
             if v.motion.velocity > 0 {
                 self.zones[i] = self.zone(cur, v.heading);

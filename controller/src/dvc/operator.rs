@@ -22,6 +22,7 @@ impl Controller {
         }
         if self.map.is_blocked(g) != blocked {
             self.map.set_blocked(g, blocked);
+            self.occupancy.map_changed(g, blocked);
             // O(fields); affected fields are recomputed over the next steps.
             self.guidance.map_changed(&self.map, g, blocked);
         }

@@ -48,7 +48,7 @@
 //! claims read the map itself.
 
 use hr_model::map::{CoarseMap, Dir, GridId};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 use worker::{Job, Worker};
 
 mod decode;
@@ -95,7 +95,7 @@ pub struct GuidanceFields {
     /// Version of each slot's current computation (unique, never 0).
     slot_version: Vec<u32>,
     next_version: u32,
-    goal_slot: HashMap<GridId, u32>,
+    goal_slot: FxHashMap<GridId, u32>,
     /// Slots whose field predates a map change that affects it.
     stale: Vec<bool>,
     stale_count: usize,
@@ -148,7 +148,7 @@ impl GuidanceFields {
         // the table at most half full, so the tombstones of evictions are
         // cleaned by rehashing in place, never by growing (no allocation
         // in the step). A grid-indexed table would cost 4 bytes per grid.
-        let mut goal_slot = HashMap::new();
+        let mut goal_slot = FxHashMap::default();
         goal_slot.reserve(2 * capacity);
         GuidanceFields {
             grids,

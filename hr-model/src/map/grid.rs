@@ -88,7 +88,11 @@ pub enum MapError {
 pub struct CoarseMap {
     width: u32,
     height: u32,
-    blocked: Vec<bool>,
+    /// Grids.
+    len: usize,
+    /// One bit per grid, set for an obstacle: 1/8 byte per grid keeps a
+    /// big site's mask in cache (every per-AGV check reads it at random).
+    blocked: Vec<u64>,
     name: String,
 }
 
@@ -109,7 +113,8 @@ impl CoarseMap {
         Ok(CoarseMap {
             width,
             height,
-            blocked: vec![false; cells as usize],
+            len: cells as usize,
+            blocked: vec![0; (cells as usize).div_ceil(64)],
             name: name.to_string(),
         })
     }
@@ -122,14 +127,16 @@ impl CoarseMap {
         blocked: Vec<bool>,
     ) -> Result<CoarseMap, MapError> {
         let mut m = CoarseMap::new_free(name, width, height)?;
-        if blocked.len() != m.blocked.len() {
+        if blocked.len() != m.len {
             return Err(MapError::Invalid(format!(
                 "map {name}: mask has {} entries, expected {}",
                 blocked.len(),
-                m.blocked.len()
+                m.len
             )));
         }
-        m.blocked = blocked;
+        for (g, &b) in blocked.iter().enumerate() {
+            m.set_blocked(g as GridId, b);
+        }
         Ok(m)
     }
 
@@ -138,22 +145,26 @@ impl CoarseMap {
         &self.name
     }
     /// Number of columns k.
+    #[inline]
     pub fn width(&self) -> u32 {
         self.width
     }
     /// Number of rows m.
+    #[inline]
     pub fn height(&self) -> u32 {
         self.height
     }
     /// Number of grids.
+    #[inline]
     pub fn len(&self) -> usize {
-        self.blocked.len()
+        self.len
     }
     /// Never true: a map has at least one grid.
     pub fn is_empty(&self) -> bool {
-        self.blocked.is_empty()
+        self.len == 0
     }
     /// Grid id of (row, col), or None off the map.
+    #[inline]
     pub fn id(&self, row: i32, col: i32) -> Option<GridId> {
         if row < 0 || col < 0 || row >= self.height as i32 || col >= self.width as i32 {
             None
@@ -162,44 +173,67 @@ impl CoarseMap {
         }
     }
     /// (row, col) of a grid id.
+    #[inline]
     pub fn row_col(&self, g: GridId) -> (i32, i32) {
         ((g / self.width) as i32, (g % self.width) as i32)
     }
     /// True for a static obstacle.
+    #[inline]
     pub fn is_blocked(&self, g: GridId) -> bool {
-        self.blocked[g as usize]
+        let g = g as usize;
+        assert!(g < self.len, "grid {g} is off a map of {} grids", self.len);
+        self.blocked[g / 64] >> (g % 64) & 1 != 0
     }
     /// True for an on-map, obstacle-free grid.
+    #[inline]
     pub fn is_free(&self, row: i32, col: i32) -> bool {
         self.id(row, col).is_some_and(|g| !self.is_blocked(g))
     }
     /// Marks or clears a static obstacle.
     pub fn set_blocked(&mut self, g: GridId, blocked: bool) {
-        self.blocked[g as usize] = blocked;
+        let g = g as usize;
+        assert!(g < self.len, "grid {g} is off a map of {} grids", self.len);
+        let bit = 1 << (g % 64);
+        if blocked {
+            self.blocked[g / 64] |= bit;
+        } else {
+            self.blocked[g / 64] &= !bit;
+        }
     }
     /// Neighbour of `g` in direction `d`, if on the map.
+    #[inline]
     pub fn neighbor(&self, g: GridId, d: Dir) -> Option<GridId> {
         let (r, c) = self.row_col(g);
         let (dr, dc) = d.delta();
         self.id(r + dr, c + dc)
     }
     /// The grid `k` steps from `g` along `d` (obstacles ignored), if on the map.
+    #[inline]
     pub fn grid_ahead(&self, g: GridId, d: Dir, k: u32) -> Option<GridId> {
         let (r, c) = self.row_col(g);
         let (dr, dc) = d.delta();
         self.id(r + dr * k as i32, c + dc * k as i32)
     }
     /// Free (on-map, non-obstacle) neighbour of `g` in direction `d`.
+    #[inline]
     pub fn free_neighbor(&self, g: GridId, d: Dir) -> Option<GridId> {
         self.neighbor(g, d).filter(|&n| !self.is_blocked(n))
     }
     /// Count of free grids.
     pub fn free_count(&self) -> usize {
-        self.blocked.iter().filter(|b| !**b).count()
+        self.len
+            - self
+                .blocked
+                .iter()
+                .map(|w| w.count_ones() as usize)
+                .sum::<usize>()
     }
-    /// Row-major obstacle mask.
-    pub fn blocked_mask(&self) -> &[bool] {
-        &self.blocked
+    /// Row-major obstacle mask, one entry per grid (a copy: for start-up
+    /// and file headers).
+    pub fn blocked_mask(&self) -> Vec<bool> {
+        (0..self.len as GridId)
+            .map(|g| self.is_blocked(g))
+            .collect()
     }
     /// The HR view with resolution c = [`HR_RESOLUTION`].
     pub fn hr(&self) -> HrView<'_> {
