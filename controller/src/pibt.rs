@@ -106,6 +106,9 @@ pub struct Inheritance {
     occupant: Vec<u32>,
     /// Participant that reserved each grid.
     reserved: Vec<u32>,
+    /// Grids with an occupant or a reservation (listed in `touched`); one
+    /// bit per grid, so the common answer (neither) is read from cache.
+    touched_bits: Vec<u64>,
     touched: Vec<GridId>,
     members: Vec<u32>,
     stack: Vec<Frame>,
@@ -123,10 +126,35 @@ impl Inheritance {
             waits: vec![false; agents],
             occupant: vec![NONE_ID; grids],
             reserved: vec![NONE_ID; grids],
+            touched_bits: vec![0; grids.div_ceil(64)],
             touched: Vec::with_capacity(2 * agents),
             members: Vec::with_capacity(agents),
             stack: Vec::with_capacity(agents),
             cornered: Vec::with_capacity(agents),
+        }
+    }
+
+    fn is_touched(&self, g: GridId) -> bool {
+        self.touched_bits[g as usize / 64] >> (g % 64) & 1 != 0
+    }
+    fn touch(&mut self, g: GridId) {
+        self.touched_bits[g as usize / 64] |= 1 << (g % 64);
+        self.touched.push(g);
+    }
+    /// Occupant of `g` or [`NONE_ID`], read under its bit.
+    fn occ(&self, g: GridId) -> u32 {
+        if self.is_touched(g) {
+            self.occupant[g as usize]
+        } else {
+            NONE_ID
+        }
+    }
+    /// Reserver of `g` or [`NONE_ID`], read under its bit.
+    fn res(&self, g: GridId) -> u32 {
+        if self.is_touched(g) {
+            self.reserved[g as usize]
+        } else {
+            NONE_ID
         }
     }
 
@@ -135,6 +163,7 @@ impl Inheritance {
         for &g in &self.touched {
             self.occupant[g as usize] = NONE_ID;
             self.reserved[g as usize] = NONE_ID;
+            self.touched_bits[g as usize / 64] = 0;
         }
         self.touched.clear();
         for &i in &self.members {
@@ -150,16 +179,16 @@ impl Inheritance {
 
     /// Adds AGV `agv`, at rest on `at`, as a participant.
     pub fn join(&mut self, agv: u32, at: GridId) {
-        debug_assert_eq!(self.occupant[at as usize], NONE_ID, "two AGVs rest on {at}");
+        debug_assert_eq!(self.occ(at), NONE_ID, "two AGVs rest on {at}");
         self.pos[agv as usize] = at;
         self.occupant[at as usize] = agv;
-        self.touched.push(at);
+        self.touch(at);
         self.members.push(agv);
     }
 
     /// The participant resting on `g`, if any.
     pub fn occupant(&self, g: GridId) -> Option<u32> {
-        let o = self.occupant[g as usize];
+        let o = self.occ(g);
         (o != NONE_ID).then_some(o)
     }
 
@@ -186,7 +215,7 @@ impl Inheritance {
 
     /// The participant that reserved `g` this step, if any.
     pub fn reserved_by(&self, g: GridId) -> Option<u32> {
-        let r = self.reserved[g as usize];
+        let r = self.res(g);
         (r != NONE_ID).then_some(r)
     }
 
@@ -216,10 +245,10 @@ impl Inheritance {
                     }
                     // Backtrack: the pushed AGV could not leave.
                     let v = self.next[i];
-                    if self.reserved[v as usize] == top.agv {
+                    if self.res(v) == top.agv {
                         self.reserved[v as usize] = NONE_ID;
                     }
-                    let o = self.occupant[v as usize];
+                    let o = self.occ(v);
                     if o != NONE_ID && self.pushed_by[o as usize] == top.agv {
                         self.pushed_by[o as usize] = NONE_ID;
                     }
@@ -231,7 +260,7 @@ impl Inheritance {
                         // Undecided again: it may follow its pusher out
                         // on its own turn.
                         self.next[o as usize] = NONE_ID;
-                        if self.reserved[v as usize] == o {
+                        if self.res(v) == o {
                             self.reserved[v as usize] = NONE_ID;
                         }
                     }
@@ -254,11 +283,11 @@ impl Inheritance {
                 if v == NONE_ID || v == parent_pos || (own && top.no_stay) {
                     continue;
                 }
-                if self.reserved[v as usize] != NONE_ID {
+                if self.res(v) != NONE_ID {
                     top.escape |= !own;
                     continue;
                 }
-                let o = self.occupant[v as usize];
+                let o = self.occ(v);
                 let decided = !own && o != NONE_ID && self.next[o as usize] != NONE_ID;
                 // Following is only behind an AGV whose own move does not
                 // wait: no swap, rotation or other cycle of waits.
@@ -321,8 +350,8 @@ impl Inheritance {
     }
 
     fn reserve(&mut self, g: GridId, agv: u32) {
-        if self.occupant[g as usize] == NONE_ID && self.reserved[g as usize] == NONE_ID {
-            self.touched.push(g);
+        if self.occ(g) == NONE_ID && self.res(g) == NONE_ID {
+            self.touch(g);
         }
         self.reserved[g as usize] = agv;
     }
