@@ -21,6 +21,7 @@ pub mod dvc;
 pub mod exclusion;
 pub mod grants;
 pub mod guidance;
+pub mod huge;
 pub mod micro;
 pub mod observe;
 pub mod occupancy;

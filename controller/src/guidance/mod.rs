@@ -47,6 +47,7 @@
 //! back to Manhattan distance. Safety never depends on a field: masks and
 //! claims read the map itself.
 
+use crate::huge::HugeVec;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use rustc_hash::FxHashMap;
 use worker::{Job, Worker};
@@ -87,7 +88,7 @@ impl Anchor {
 pub struct GuidanceFields {
     grids: usize,
     words: usize,
-    fields: Vec<u64>,
+    fields: HugeVec<u64>,
     slot_goal: Vec<GridId>,
     slot_refs: Vec<u32>,
     /// Slots ever taken (the first `used`; the rest are empty).
@@ -153,7 +154,7 @@ impl GuidanceFields {
         GuidanceFields {
             grids,
             words,
-            fields: vec![u64::MAX; words * capacity],
+            fields: HugeVec::new(words * capacity, u64::MAX),
             slot_goal: vec![GridId::MAX; capacity],
             slot_refs: vec![0; capacity],
             used: 0,
