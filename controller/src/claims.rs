@@ -18,6 +18,7 @@
 //! rejoined) may move apart but are never granted a grid that brings them
 //! closer.
 
+use fixedbitset::FixedBitSet;
 use hr_model::map::{CoarseMap, GridId};
 use hr_model::view::AgvView;
 use shm_types::{AgvState, HR_RESOLUTION, NONE_ID};
@@ -27,7 +28,7 @@ pub struct ClaimTable {
     owner: Vec<u32>,
     /// One bit per grid, set when claimed: most lookups find a grid
     /// unclaimed, and the bits stay in cache where `owner` would not.
-    taken: Vec<u64>,
+    taken: FixedBitSet,
     claimed: Vec<GridId>,
     width: i32,
     height: i32,
@@ -48,7 +49,7 @@ impl ClaimTable {
     pub fn with_extra(map: &CoarseMap, agents: usize, extra: usize) -> ClaimTable {
         ClaimTable {
             owner: vec![NONE_ID; map.len()],
-            taken: vec![0; map.len().div_ceil(64)],
+            taken: FixedBitSet::with_capacity(map.len()),
             claimed: Vec::with_capacity(agents * (PER_AGV + extra)),
             width: map.width() as i32,
             height: map.height() as i32,
@@ -88,18 +89,17 @@ impl ClaimTable {
     pub fn clear(&mut self) {
         for &g in &self.claimed {
             self.owner[g as usize] = NONE_ID;
-            self.taken[g as usize / 64] = 0;
+            self.taken.remove(g as usize);
         }
         self.claimed.clear();
     }
 
     /// Owner of `g`, or [`NONE_ID`].
     pub fn owner(&self, g: GridId) -> u32 {
-        let g = g as usize;
-        if self.taken[g / 64] >> (g % 64) & 1 == 0 {
+        if !self.taken.contains(g as usize) {
             return NONE_ID;
         }
-        self.owner[g]
+        self.owner[g as usize]
     }
 
     /// True when `g` is unclaimed or claimed by `me`.
@@ -123,7 +123,7 @@ impl ClaimTable {
         if self.owner(g) == NONE_ID {
             debug_assert!(self.claimed.len() < self.claimed.capacity());
             self.claimed.push(g);
-            self.taken[g as usize / 64] |= 1 << (g % 64);
+            self.taken.insert(g as usize);
         }
         self.owner[g as usize] = agv;
     }

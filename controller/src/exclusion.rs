@@ -17,6 +17,7 @@
 //! higher-priority AGVs" from it.
 
 use crate::priority::PriorityKey;
+use fixedbitset::FixedBitSet;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use shm_types::NONE_ID;
 
@@ -77,7 +78,7 @@ impl ExclusionZone {
 /// common answer (none) is read from 1/32 of that memory.
 pub struct ZoneIndex {
     top: Vec<u32>,
-    covered: Vec<u64>,
+    covered: FixedBitSet,
     key_of: Vec<PriorityKey>,
     touched: Vec<GridId>,
 }
@@ -87,7 +88,7 @@ impl ZoneIndex {
     pub fn new(map: &CoarseMap, agents: usize) -> ZoneIndex {
         ZoneIndex {
             top: vec![NONE_ID; map.len()],
-            covered: vec![0; map.len().div_ceil(64)],
+            covered: FixedBitSet::with_capacity(map.len()),
             key_of: vec![0; agents],
             touched: Vec::with_capacity(agents * 5),
         }
@@ -96,8 +97,7 @@ impl ZoneIndex {
     pub fn clear(&mut self) {
         for &g in &self.touched {
             self.top[g as usize] = NONE_ID;
-            // Every covered grid is touched: whole words may go.
-            self.covered[g as usize / 64] = 0;
+            self.covered.remove(g as usize);
         }
         self.touched.clear();
     }
@@ -106,12 +106,11 @@ impl ZoneIndex {
     pub fn insert(&mut self, zone: &ExclusionZone, key: PriorityKey, owner: u32) {
         self.key_of[owner as usize] = key;
         for g in zone.grids() {
-            let (word, bit) = (g as usize / 64, 1 << (g % 64));
-            if self.covered[word] & bit == 0 {
+            if !self.covered.contains(g as usize) {
                 // First zone here: written without reading the slot.
                 debug_assert!(self.touched.len() < self.touched.capacity());
                 self.touched.push(g);
-                self.covered[word] |= bit;
+                self.covered.insert(g as usize);
                 self.top[g as usize] = owner;
             } else if key > self.key_of[self.top[g as usize] as usize] {
                 self.top[g as usize] = owner;
@@ -120,7 +119,7 @@ impl ZoneIndex {
     }
     /// Top (key, owner) at `g`, if any zone covers it.
     pub fn top(&self, g: GridId) -> Option<(PriorityKey, u32)> {
-        if self.covered[g as usize / 64] >> (g % 64) & 1 == 0 {
+        if !self.covered.contains(g as usize) {
             return None;
         }
         let o = self.top[g as usize];

@@ -37,6 +37,7 @@
 //! the paper runs on an explicit stack sized at start-up: chains of pushes
 //! as long as the fleet need no thread stack and allocate nothing.
 
+use fixedbitset::FixedBitSet;
 use hr_model::map::GridId;
 use shm_types::NONE_ID;
 
@@ -108,7 +109,7 @@ pub struct Inheritance {
     reserved: Vec<u32>,
     /// Grids with an occupant or a reservation (listed in `touched`); one
     /// bit per grid, so the common answer (neither) is read from cache.
-    touched_bits: Vec<u64>,
+    touched_bits: FixedBitSet,
     touched: Vec<GridId>,
     members: Vec<u32>,
     stack: Vec<Frame>,
@@ -126,7 +127,7 @@ impl Inheritance {
             waits: vec![false; agents],
             occupant: vec![NONE_ID; grids],
             reserved: vec![NONE_ID; grids],
-            touched_bits: vec![0; grids.div_ceil(64)],
+            touched_bits: FixedBitSet::with_capacity(grids),
             touched: Vec::with_capacity(2 * agents),
             members: Vec::with_capacity(agents),
             stack: Vec::with_capacity(agents),
@@ -134,16 +135,13 @@ impl Inheritance {
         }
     }
 
-    fn is_touched(&self, g: GridId) -> bool {
-        self.touched_bits[g as usize / 64] >> (g % 64) & 1 != 0
-    }
     fn touch(&mut self, g: GridId) {
-        self.touched_bits[g as usize / 64] |= 1 << (g % 64);
+        self.touched_bits.insert(g as usize);
         self.touched.push(g);
     }
     /// Occupant of `g` or [`NONE_ID`], read under its bit.
     fn occ(&self, g: GridId) -> u32 {
-        if self.is_touched(g) {
+        if self.touched_bits.contains(g as usize) {
             self.occupant[g as usize]
         } else {
             NONE_ID
@@ -151,7 +149,7 @@ impl Inheritance {
     }
     /// Reserver of `g` or [`NONE_ID`], read under its bit.
     fn res(&self, g: GridId) -> u32 {
-        if self.is_touched(g) {
+        if self.touched_bits.contains(g as usize) {
             self.reserved[g as usize]
         } else {
             NONE_ID
@@ -163,7 +161,7 @@ impl Inheritance {
         for &g in &self.touched {
             self.occupant[g as usize] = NONE_ID;
             self.reserved[g as usize] = NONE_ID;
-            self.touched_bits[g as usize / 64] = 0;
+            self.touched_bits.remove(g as usize);
         }
         self.touched.clear();
         for &i in &self.members {

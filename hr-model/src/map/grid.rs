@@ -3,6 +3,7 @@
 //! Flat storage indexed by grid id (`row * width + col`), as in pibt2/lacam3,
 //! so every occupancy test is one array read.
 
+use fixedbitset::FixedBitSet;
 use shm_types::{HR_RESOLUTION, heading};
 
 /// Index of a coarse grid: `row * width + col`.
@@ -88,11 +89,9 @@ pub enum MapError {
 pub struct CoarseMap {
     width: u32,
     height: u32,
-    /// Grids.
-    len: usize,
     /// One bit per grid, set for an obstacle: 1/8 byte per grid keeps a
     /// big site's mask in cache (every per-AGV check reads it at random).
-    blocked: Vec<u64>,
+    blocked: FixedBitSet,
     name: String,
 }
 
@@ -113,8 +112,7 @@ impl CoarseMap {
         Ok(CoarseMap {
             width,
             height,
-            len: cells as usize,
-            blocked: vec![0; (cells as usize).div_ceil(64)],
+            blocked: FixedBitSet::with_capacity(cells as usize),
             name: name.to_string(),
         })
     }
@@ -127,11 +125,11 @@ impl CoarseMap {
         blocked: Vec<bool>,
     ) -> Result<CoarseMap, MapError> {
         let mut m = CoarseMap::new_free(name, width, height)?;
-        if blocked.len() != m.len {
+        if blocked.len() != m.len() {
             return Err(MapError::Invalid(format!(
                 "map {name}: mask has {} entries, expected {}",
                 blocked.len(),
-                m.len
+                m.len()
             )));
         }
         for (g, &b) in blocked.iter().enumerate() {
@@ -157,11 +155,11 @@ impl CoarseMap {
     /// Number of grids.
     #[inline]
     pub fn len(&self) -> usize {
-        self.len
+        self.blocked.len()
     }
     /// Never true: a map has at least one grid.
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.blocked.is_empty()
     }
     /// Grid id of (row, col), or None off the map.
     #[inline]
@@ -181,8 +179,12 @@ impl CoarseMap {
     #[inline]
     pub fn is_blocked(&self, g: GridId) -> bool {
         let g = g as usize;
-        assert!(g < self.len, "grid {g} is off a map of {} grids", self.len);
-        self.blocked[g / 64] >> (g % 64) & 1 != 0
+        assert!(
+            g < self.len(),
+            "grid {g} is off a map of {} grids",
+            self.len()
+        );
+        self.blocked.contains(g)
     }
     /// True for an on-map, obstacle-free grid.
     #[inline]
@@ -191,14 +193,7 @@ impl CoarseMap {
     }
     /// Marks or clears a static obstacle.
     pub fn set_blocked(&mut self, g: GridId, blocked: bool) {
-        let g = g as usize;
-        assert!(g < self.len, "grid {g} is off a map of {} grids", self.len);
-        let bit = 1 << (g % 64);
-        if blocked {
-            self.blocked[g / 64] |= bit;
-        } else {
-            self.blocked[g / 64] &= !bit;
-        }
+        self.blocked.set(g as usize, blocked);
     }
     /// Neighbour of `g` in direction `d`, if on the map.
     #[inline]
@@ -221,17 +216,12 @@ impl CoarseMap {
     }
     /// Count of free grids.
     pub fn free_count(&self) -> usize {
-        self.len
-            - self
-                .blocked
-                .iter()
-                .map(|w| w.count_ones() as usize)
-                .sum::<usize>()
+        self.len() - self.blocked.count_ones(..)
     }
     /// Row-major obstacle mask, one entry per grid (a copy: for start-up
     /// and file headers).
     pub fn blocked_mask(&self) -> Vec<bool> {
-        (0..self.len as GridId)
+        (0..self.len() as GridId)
             .map(|g| self.is_blocked(g))
             .collect()
     }
