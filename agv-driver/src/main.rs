@@ -13,7 +13,14 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    match drive_main(&Cli::parse().args) {
+    let cli = match hirad_config::parse::<Cli>() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match drive_main(&cli.args) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");

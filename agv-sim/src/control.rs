@@ -26,18 +26,16 @@ pub use hook::SimHook;
 
 use crate::checkpoint::MonitorTotals;
 use crate::journal::{JournalError, JournalHeader};
-use crate::policy::PolicyName;
 use crate::scenario;
 use clap::{Args, FromArgMatches};
-use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::policy::learned::PolicyLoadError;
-use hirad_runtime::{Clock, RuntimeConfig};
+use controller::dvc::Controller;
+use hirad_runtime::cli::{ControllerArgs, ControllerArgsError};
 use hr_model::fleet_args::FleetArgs;
 use shm_types::link::LinkArgs;
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// The defaults `agv-sim control` and `agv-sim demo` (which starts it)
 /// share over the generic ones of the fleet and link options: the
@@ -63,27 +61,19 @@ pub struct ControlArgs {
     /// Map, scenario, fleet size and seed (the drivers use the same).
     #[command(flatten)]
     pub fleet: FleetArgs,
+    /// Clock, deadline, scheduler, policy, vehicle latency, clearance,
+    /// live view and metrics.
+    #[command(flatten)]
+    pub controller: ControllerArgs,
     /// HR-steps to run (one-shot runs stop when every AGV arrived).
     #[arg(long, default_value_t = 3_000)]
     pub steps: u64,
     /// Lifelong tasks in the stream.
     #[arg(long, default_value_t = 1_000_000)]
     pub tasks: u32,
-    /// lockstep, wall (100 ms) or wall:<ms>.
-    #[arg(long, default_value = "lockstep")]
-    pub clock: Clock,
-    /// asy (Asy-DVC) or alt (Alt-DVC).
-    #[arg(long, alias = "mode", default_value = "asy")]
-    pub scheduler: Scheduler,
-    /// Seconds a silent driver is waited for before it is held as lost.
-    #[arg(long, default_value_t = 2.0)]
-    pub driver_timeout: f64,
     /// Print `progress <steps>` every this many steps (0: never).
     #[arg(long, default_value_t = 0)]
     pub progress_every: u64,
-    /// Macro policy: learned (default), learned-only or greedy.
-    #[arg(long, default_value = "learned")]
-    pub policy: PolicyName,
     /// Task journal: replayed on start if it exists (the run continues
     /// where the journal ends), appended to while running.
     #[arg(long)]
@@ -92,15 +82,11 @@ pub struct ControlArgs {
     /// snapshot replace the file; 0: never). Small values are for tests.
     #[arg(long, default_value_t = crate::journal::COMPACT_EVERY)]
     pub journal_compact_every: u64,
-    /// HR-steps a vehicle may execute a command late
-    /// (`ControllerConfig::command_latency_steps`).
-    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps)]
-    pub command_latency: u32,
-    /// Site clearance margin in grids: AGVs are granted no grid within
-    /// this many grids of another's claims; the monitor counts pairs that
-    /// come closer than `(1 + K) * 10` cells.
-    #[arg(long, default_value_t = 0, value_name = "K")]
-    pub clearance: u32,
+    /// Record the run to FILE (view it with `agv-sim view FILE`): states
+    /// go to a writer thread over a ring; a frame the writer cannot take
+    /// in time is dropped and counted, never waited for.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
 }
 
 impl ControlArgs {
@@ -118,16 +104,11 @@ impl ControlArgs {
     pub fn to_args(&self) -> Vec<String> {
         let mut a = self.link.to_args();
         a.extend(self.fleet.to_args());
+        a.extend(self.controller.to_args());
         for (flag, value) in [
             ("--steps", self.steps.to_string()),
             ("--tasks", self.tasks.to_string()),
-            ("--clock", self.clock.label()),
-            ("--scheduler", self.scheduler.to_string()),
-            ("--driver-timeout", self.driver_timeout.to_string()),
             ("--progress-every", self.progress_every.to_string()),
-            ("--policy", self.policy.label().to_string()),
-            ("--command-latency", self.command_latency.to_string()),
-            ("--clearance", self.clearance.to_string()),
             (
                 "--journal-compact-every",
                 self.journal_compact_every.to_string(),
@@ -135,8 +116,10 @@ impl ControlArgs {
         ] {
             a.extend([flag.to_string(), value]);
         }
-        if let Some(p) = &self.ledger {
-            a.extend(["--ledger".to_string(), p.display().to_string()]);
+        for (flag, p) in [("--ledger", &self.ledger), ("--record", &self.record)] {
+            if let Some(p) = p {
+                a.extend([flag.to_string(), p.display().to_string()]);
+            }
         }
         a
     }
@@ -154,9 +137,9 @@ pub enum ControlError {
     /// Scenario.
     #[error("scenario: {0}")]
     Scenario(#[from] scenario::ScenarioError),
-    /// Run configuration.
+    /// Options.
     #[error(transparent)]
-    Config(#[from] hirad_runtime::RuntimeConfigError),
+    Options(#[from] ControllerArgsError),
     /// Controller construction.
     #[error(transparent)]
     Build(#[from] controller::dvc::BuildError),
@@ -165,10 +148,7 @@ pub enum ControlError {
     Run(#[from] hirad_runtime::RunError),
     /// The macro policy could not be loaded.
     #[error("macro policy: {0}")]
-    Policy(#[from] PolicyLoadError),
-    /// Bad timing value.
-    #[error("--driver-timeout {0} is not a positive number of seconds")]
-    Timeout(f64),
+    Policy(#[from] controller::policy::learned::PolicyLoadError),
     /// The task journal is unusable.
     #[error(transparent)]
     Journal(#[from] JournalError),
@@ -176,27 +156,13 @@ pub enum ControlError {
 
 /// Runs the controller process and prints its report (JSON last line).
 pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
-    if !(a.driver_timeout.is_finite() && a.driver_timeout > 0.0) {
-        return Err(ControlError::Timeout(a.driver_timeout));
-    }
     let f = &a.fleet;
+    let c = &a.controller;
     let sc = scenario::build(&f.map, f.scen.as_deref(), f.agents, f.seed, a.tasks)?;
-    let cfg = RuntimeConfig::builder(f.agents, a.link.drivers)
-        .prefix(&a.link.prefix)
-        .clock(a.clock)
-        .max_steps(a.steps)
-        .driver_timeout(Duration::from_secs_f64(a.driver_timeout))
-        .build()?;
+    let cfg = c.runtime_config(f.agents, &a.link, a.steps)?;
     let mut ctl = Controller::builder(sc.map.clone(), f.agents)
-        .config(ControllerConfig {
-            scheduler: a.scheduler,
-            command_latency_steps: a.command_latency,
-            clearance_grids: a.clearance,
-            // The loop never runs a BFS: new goals wait for their field.
-            guidance_off_thread: true,
-            ..ControllerConfig::default()
-        })
-        .policy(a.policy.make(f.agents)?)
+        .config(c.controller_config())
+        .policy(c.policy(f.agents)?)
         .build()?;
     let header = JournalHeader {
         agents: f.agents,
@@ -211,7 +177,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         map: f.map.to_string(),
     };
     let mut hook = SimHook::new(&sc.map, sc.workload, f.agents, a.progress_every)
-        .with_clearance(a.clearance * shm_types::HR_RESOLUTION as u32);
+        .with_clearance(c.clearance * shm_types::HR_RESOLUTION as u32);
     if let Some(path) = &a.ledger {
         hook = hook.with_journal(path, &header, a.journal_compact_every)?;
     }
@@ -236,7 +202,20 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "map": f.map.to_string(),
         "agents": f.agents,
         "drivers": a.link.drivers,
-        "clock": a.clock.label(),
+        "clock": c.clock.label(),
+        "options": {
+            "seed": f.seed,
+            "scen": f.scen.as_ref().map(|p| p.display().to_string()),
+            "scheduler": c.scheduler.to_string(),
+            "policy": c.policy.label(),
+            "weights": c.weights.as_ref().map(|p| p.display().to_string()),
+            "deadline_us": cfg.deadline.as_micros() as u64,
+            "driver_timeout_s": c.driver_timeout,
+            "command_latency": c.command_latency,
+            "clearance": c.clearance,
+            "web": c.web.map(|a| a.to_string()),
+            "metrics": c.metrics.map(|a| a.to_string()),
+        },
         "steps": r.steps,
         "start_step": hook.start_step(),
         "end_step": hook.start_step() + r.steps,
@@ -323,6 +302,8 @@ pub fn merge(j: &mut serde_json::Value, extra: serde_json::Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::policy::PolicyName;
+    use controller::dvc::Scheduler;
 
     #[test]
     fn defaults_are_the_demos() {
@@ -345,17 +326,25 @@ mod tests {
                 agents: 12,
                 seed: 7,
             },
+            controller: ControllerArgs {
+                config: Some("/site/hirad.toml".into()),
+                clock: "wall:20".parse().unwrap(),
+                deadline_ms: Some(12.5),
+                scheduler: Scheduler::Alt,
+                policy: PolicyName::LearnedOnly,
+                weights: Some("/site/w.bpk".into()),
+                driver_timeout: 0.25,
+                command_latency: 3,
+                clearance: 1,
+                web: Some("127.0.0.1:8080".parse().unwrap()),
+                metrics: Some("127.0.0.1:9464".parse().unwrap()),
+            },
             steps: 500,
             tasks: 40,
-            clock: "wall:20".parse().unwrap(),
-            scheduler: Scheduler::Alt,
-            driver_timeout: 0.25,
             progress_every: 10,
-            policy: PolicyName::LearnedOnly,
             ledger: Some("/tmp/x.journal".into()),
             journal_compact_every: 16,
-            command_latency: 3,
-            clearance: 1,
+            record: Some("/tmp/x.replay".into()),
         };
         assert_eq!(ControlArgs::parse_args(a.to_args()).unwrap(), a);
         assert_eq!(
@@ -367,6 +356,6 @@ mod tests {
     #[test]
     fn mode_is_an_alias_of_scheduler() {
         let a = ControlArgs::parse_args(["--mode", "alt"]).unwrap();
-        assert_eq!(a.scheduler, Scheduler::Alt);
+        assert_eq!(a.controller.scheduler, Scheduler::Alt);
     }
 }

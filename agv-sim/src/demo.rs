@@ -23,10 +23,9 @@ mod timeline;
 
 use crate::checkpoint::MonitorTotals;
 use crate::control::{self, ControlArgs};
-use crate::policy::PolicyName;
 use clap::Args;
-use controller::dvc::{ControllerConfig, Scheduler};
-use hirad_runtime::{Clock, RuntimeConfig};
+use hirad_runtime::RuntimeConfig;
+use hirad_runtime::cli::ControllerArgs;
 use hr_model::fleet_args::FleetArgs;
 use iceoryx2::prelude::{Node, ipc};
 use procs::{Children, DemoFiles, FileError, SpawnError};
@@ -52,15 +51,13 @@ pub struct DemoArgs {
     /// HR-steps (in total, across controller restarts).
     #[arg(long, default_value_t = 3_000)]
     pub steps: u64,
-    /// lockstep, wall (100 ms) or wall:<ms>.
-    #[arg(long, default_value = "lockstep")]
-    pub clock: Clock,
-    /// asy (Asy-DVC) or alt (Alt-DVC).
-    #[arg(long, alias = "mode", default_value = "asy")]
-    pub scheduler: Scheduler,
-    /// Macro policy: learned (default), learned-only or greedy.
-    #[arg(long, default_value = "learned")]
-    pub policy: PolicyName,
+    /// Clock, deadline, scheduler, policy, vehicle latency, clearance,
+    /// live view and metrics of the controller process.
+    #[command(flatten)]
+    pub controller: ControllerArgs,
+    /// Record the run to FILE (view it with `agv-sim view FILE`).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
     /// iceoryx2 prefix (default: unique per run).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -94,18 +91,10 @@ pub struct DemoArgs {
     /// Probability that a driver discards a command frame as lost.
     #[arg(long, default_value_t = 0.0, value_parser = probability)]
     pub drop_commands: f64,
-    /// HR-steps a vehicle may execute a command late (to the controller).
-    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps, value_name = "K")]
-    pub command_latency: u32,
     /// Every N HR-steps an operator request (block a grid, pause an AGV,
     /// pause all; undone N steps later) goes to the controller (0: never).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub operator_every: u64,
-    /// Site clearance margin in grids: AGVs are granted no grid within
-    /// this many grids of another's claims; the monitor counts pairs that
-    /// come closer than `(1 + K) * 10` cells.
-    #[arg(long, default_value_t = 0, value_name = "K")]
-    pub clearance: u32,
 }
 
 /// Parses a probability in 0..=1.
@@ -183,7 +172,7 @@ pub fn remove_run_files(prefix: &str) -> usize {
 
 /// Runs the multi-process demo.
 pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
-    agv_driver::faults::check_tolerated(a.late, a.command_latency)?;
+    agv_driver::faults::check_tolerated(a.late, a.controller.command_latency)?;
     let link = LinkArgs {
         prefix: a
             .prefix
@@ -297,6 +286,9 @@ impl Processes<'_> {
 /// The options every driver of the demo gets.
 fn drive_args(a: &DemoArgs, link: &LinkArgs) -> Vec<String> {
     let mut v = link.to_args();
+    if let Some(c) = &a.controller.config {
+        v.extend(["--config".to_string(), c.display().to_string()]);
+    }
     v.extend(a.fleet.to_args());
     if let Some(f) = a.faults {
         v.extend(["--faults".to_string(), f.to_string()]);
@@ -342,14 +334,11 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
         control: ControlArgs {
             link,
             fleet: a.fleet.clone(),
+            controller: a.controller.clone(),
             steps: a.steps,
-            clock: a.clock,
-            scheduler: a.scheduler,
             progress_every: progress_every(a),
-            policy: a.policy,
             ledger: Some(files.ledger.clone()),
-            command_latency: a.command_latency,
-            clearance: a.clearance,
+            record: a.record.clone(),
             ..ControlArgs::default()
         },
         resumable: a.kill_driver_every > 0,
@@ -541,6 +530,7 @@ mod tests {
     use super::*;
     use agv_driver::driver::DriveArgs;
     use clap::FromArgMatches;
+    use controller::dvc::Scheduler;
 
     fn parse<A: Args + FromArgMatches>(args: &[String]) -> A {
         let cmd = A::augment_args(clap::Command::new("t").no_binary_name(true));
@@ -556,7 +546,7 @@ mod tests {
         let a: DemoArgs = parse(&[]);
         assert_eq!(a.fleet.map.to_string(), "warehouse-a:g1");
         assert_eq!((a.fleet.agents, a.drivers, a.steps), (200, 4, 3_000));
-        assert_eq!((a.prefix, a.scheduler), (None, Scheduler::Asy));
+        assert_eq!((a.prefix, a.controller.scheduler), (None, Scheduler::Asy));
     }
 
     #[test]

@@ -34,7 +34,7 @@ pub mod fleet;
 pub mod journal;
 pub mod monitor;
 pub mod plot;
-pub mod policy;
+pub use hirad_runtime::policy;
 pub mod policy_eval;
 pub mod replay;
 pub mod results;

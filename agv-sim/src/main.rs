@@ -48,7 +48,14 @@ struct EvalCmd {
 }
 
 fn main() -> ExitCode {
-    let result = match Cli::parse().command {
+    let cli = match hirad_config::parse::<Cli>() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = match cli.command {
         Command::Eval(a) if a.suite.suite.is_some() => suite::run_suite(&a.args, &a.suite),
         Command::Eval(a) => eval::eval_main(&a.args, a.record.as_deref()),
         Command::Plot(a) => plot::plot_main(&a),

@@ -6,13 +6,170 @@
 //! `agv-sim control` (or `agv-sim demo`) for those. Drivers are started
 //! separately (`agv-sim drive`) with the same map, seed, fleet and prefix.
 
+use super::policy::PolicyName;
 use super::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView, run};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::policy::MacroPolicy;
+use controller::policy::learned::PolicyLoadError;
 use hr_model::fleet_args::FleetArgs;
 use hr_model::map::{CoarseMap, GridId};
 use hr_model::placement::{Fleet, Placement};
 use shm_types::link::{LinkArgs, LinkConfig};
+use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::time::Duration;
+
+/// The options of a controller process (`hirad run`, `agv-sim control`,
+/// and the demo, which passes them on): clock and deadline, scheduler,
+/// policy, vehicle latency, clearance, and where it serves its live view
+/// and metrics. Every one is also a key of the site file (`--config`).
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct ControllerArgs {
+    /// Site config file (hirad.toml): its keys are taken as if written
+    /// first on the command line, so flags override single keys.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// lockstep, wall (100 ms) or wall:MS.
+    #[arg(long, default_value = "lockstep")]
+    pub clock: Clock,
+    /// Latency above which a step counts as a deadline miss, in ms
+    /// (default: the clock's period).
+    #[arg(long, value_name = "MS")]
+    pub deadline_ms: Option<f64>,
+    /// asy (Asy-DVC) or alt (Alt-DVC).
+    #[arg(long, alias = "mode", default_value = "asy")]
+    pub scheduler: Scheduler,
+    /// Macro policy: learned (default), learned-only or greedy.
+    #[arg(long, default_value = "learned")]
+    pub policy: PolicyName,
+    /// Weights of the learned policy (burnpack; default: the shipped ones).
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Seconds a silent driver is waited for before it is held as lost.
+    #[arg(long, default_value_t = 2.0)]
+    pub driver_timeout: f64,
+    /// HR-steps a vehicle may execute a command late
+    /// (`ControllerConfig::command_latency_steps`).
+    #[arg(long, default_value_t = ControllerConfig::default().command_latency_steps, value_name = "K")]
+    pub command_latency: u32,
+    /// Site clearance margin in grids: AGVs are granted no grid within
+    /// this many grids of another's claims; the monitor counts pairs that
+    /// come closer than `(1 + K) * 10` cells.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    pub clearance: u32,
+    /// Serve the live view (fleet, latency, operator buttons) on ADDR,
+    /// e.g. 127.0.0.1:8080.
+    #[arg(long, value_name = "ADDR")]
+    pub web: Option<SocketAddr>,
+    /// Serve Prometheus metrics on ADDR (`/metrics`), e.g. 127.0.0.1:9464.
+    #[arg(long, value_name = "ADDR")]
+    pub metrics: Option<SocketAddr>,
+}
+
+/// Errors of [`ControllerArgs`]' checks.
+#[derive(Debug, thiserror::Error)]
+pub enum ControllerArgsError {
+    /// Bad timing value.
+    #[error("--{flag} {value} is not a positive number")]
+    Timing {
+        /// The option.
+        flag: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// Run configuration.
+    #[error(transparent)]
+    Config(#[from] super::RuntimeConfigError),
+    /// The macro policy could not be loaded.
+    #[error("macro policy: {0}")]
+    Policy(#[from] PolicyLoadError),
+}
+
+impl Default for ControllerArgs {
+    fn default() -> ControllerArgs {
+        use clap::{Args, FromArgMatches};
+        let cmd = ControllerArgs::augment_args(clap::Command::new("c").no_binary_name(true));
+        let m = cmd
+            .try_get_matches_from::<_, &str>([])
+            .expect("the defaults of the controller options parse");
+        ControllerArgs::from_arg_matches(&m).expect("the defaults of the controller options parse")
+    }
+}
+
+impl ControllerArgs {
+    /// The run configuration for `agents` AGVs over `link`, capped at
+    /// `steps` HR-steps.
+    pub fn runtime_config(
+        &self,
+        agents: usize,
+        link: &LinkArgs,
+        steps: u64,
+    ) -> Result<RuntimeConfig, ControllerArgsError> {
+        let positive = |flag, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(Duration::from_secs_f64(value))
+            } else {
+                Err(ControllerArgsError::Timing { flag, value })
+            }
+        };
+        let mut b = RuntimeConfig::builder(agents, link.drivers)
+            .prefix(&link.prefix)
+            .clock(self.clock)
+            .max_steps(steps)
+            .driver_timeout(positive("driver-timeout", self.driver_timeout)?)
+            .web(self.web)
+            .metrics(self.metrics);
+        if let Some(ms) = self.deadline_ms {
+            b = b.deadline(positive("deadline-ms", ms / 1000.0)?);
+        }
+        Ok(b.build()?)
+    }
+
+    /// The decision core's configuration (guidance always off the loop's
+    /// thread: new goals wait for their field instead of stalling a step).
+    pub fn controller_config(&self) -> ControllerConfig {
+        ControllerConfig {
+            scheduler: self.scheduler,
+            command_latency_steps: self.command_latency,
+            clearance_grids: self.clearance,
+            guidance_off_thread: true,
+            ..ControllerConfig::default()
+        }
+    }
+
+    /// The macro policy for `agents` AGVs.
+    pub fn policy(&self, agents: usize) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
+        self.policy.make_with(agents, self.weights.as_deref())
+    }
+
+    /// The same options as command-line arguments, for a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        let mut put = |flag: &str, v: String| a.extend([flag.to_string(), v]);
+        if let Some(c) = &self.config {
+            put("--config", c.display().to_string());
+        }
+        put("--clock", self.clock.label());
+        if let Some(d) = self.deadline_ms {
+            put("--deadline-ms", d.to_string());
+        }
+        put("--scheduler", self.scheduler.to_string());
+        put("--policy", self.policy.label().to_string());
+        if let Some(w) = &self.weights {
+            put("--weights", w.display().to_string());
+        }
+        put("--driver-timeout", self.driver_timeout.to_string());
+        put("--command-latency", self.command_latency.to_string());
+        put("--clearance", self.clearance.to_string());
+        if let Some(w) = self.web {
+            put("--web", w.to_string());
+        }
+        if let Some(m) = self.metrics {
+            put("--metrics", m.to_string());
+        }
+        a
+    }
+}
 
 /// Options of `hirad run`.
 #[derive(clap::Args, Debug, Clone)]
@@ -23,18 +180,12 @@ pub struct RunArgs {
     /// Map (random:SIZE:DENSITY or a .map file with --scen), fleet, seed.
     #[command(flatten)]
     pub fleet: FleetArgs,
-    /// lockstep, wall (100 ms) or wall:MS.
-    #[arg(long, default_value = "lockstep")]
-    pub clock: Clock,
-    /// asy (Asy-DVC) or alt (Alt-DVC).
-    #[arg(long, default_value = "asy")]
-    pub mode: Scheduler,
+    /// Clock, scheduler, policy, latency, clearance, web and metrics.
+    #[command(flatten)]
+    pub controller: ControllerArgs,
     /// Hard cap on HR-steps.
     #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
-    /// Seconds a silent driver is waited for before it is held as lost.
-    #[arg(long, default_value_t = 2.0)]
-    pub driver_timeout: f64,
     /// Print one JSON object as the last line.
     #[arg(long)]
     pub json: bool,
@@ -51,12 +202,12 @@ pub enum RunCliError {
         "warehouse maps run lifelong tasks, which `hirad run` does not serve: use `agv-sim control` or `agv-sim demo`"
     )]
     Lifelong,
-    /// Bad timing value.
-    #[error("--driver-timeout {0} is not a positive number of seconds")]
-    Timeout(f64),
-    /// Configuration.
+    /// Options.
     #[error(transparent)]
-    Config(#[from] super::RuntimeConfigError),
+    Options(#[from] ControllerArgsError),
+    /// The macro policy could not be loaded.
+    #[error("macro policy: {0}")]
+    Policy(#[from] PolicyLoadError),
     /// Controller construction.
     #[error(transparent)]
     Build(#[from] controller::dvc::BuildError),
@@ -116,29 +267,23 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     let Fleet::OneShot(pairs) = fleet else {
         return Err(RunCliError::Lifelong);
     };
-    if !(a.driver_timeout.is_finite() && a.driver_timeout > 0.0) {
-        return Err(RunCliError::Timeout(a.driver_timeout));
-    }
-    let cfg = RuntimeConfig::builder(a.fleet.agents, a.link.drivers)
-        .prefix(&a.link.prefix)
-        .clock(a.clock)
-        .max_steps(a.steps)
-        .driver_timeout(Duration::from_secs_f64(a.driver_timeout))
-        .build()?;
+    let c = &a.controller;
+    let cfg = c.runtime_config(a.fleet.agents, &a.link, a.steps)?;
     let mut ctl = Controller::builder(map.clone(), a.fleet.agents)
-        .config(ControllerConfig {
-            scheduler: a.mode,
-            guidance_off_thread: true,
-            ..ControllerConfig::default()
-        })
+        .config(c.controller_config())
+        .policy(c.policy(a.fleet.agents)?)
         .build()?;
     let goals = pairs.iter().map(|p| p.goal).collect();
     let mut hook = OneShotGoals::new(map, goals);
     let r = run(&cfg, &mut ctl, &mut hook)?;
     let t = &r.telemetry;
     println!(
-        "steps {}  end {:?}  all arrived {:?}  lost drivers {:?}",
-        r.steps, r.end, hook.all_arrived_at, r.lost_drivers
+        "policy {}  steps {}  end {:?}  all arrived {:?}  lost drivers {:?}",
+        ctl.policy_name(),
+        r.steps,
+        r.end,
+        hook.all_arrived_at,
+        r.lost_drivers
     );
     println!(
         "step latency p50/p99/max {}/{}/{} us  deadline misses {}  frame faults {}  state faults {}",
@@ -151,7 +296,8 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     );
     if a.json {
         println!(
-            "{{\"agents\":{},\"steps\":{},\"all_arrived_at\":{},\"step_p50_us\":{},\"step_p99_us\":{},\"step_max_us\":{},\"deadline_misses\":{},\"frame_faults\":{},\"state_faults\":{},\"drivers_lost\":{}}}",
+            "{{\"policy\":\"{}\",\"agents\":{},\"steps\":{},\"all_arrived_at\":{},\"step_p50_us\":{},\"step_p99_us\":{},\"step_max_us\":{},\"deadline_misses\":{},\"frame_faults\":{},\"state_faults\":{},\"drivers_lost\":{}}}",
+            c.policy.label(),
             a.fleet.agents,
             r.steps,
             hook.all_arrived_at

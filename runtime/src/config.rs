@@ -4,6 +4,7 @@
 
 use super::clock::Clock;
 use shm_types::link::{LinkConfig, LinkConfigBuilder, LinkConfigError};
+use std::net::SocketAddr;
 use std::time::Duration;
 
 /// Errors of [`RuntimeConfigBuilder::build`].
@@ -45,6 +46,10 @@ pub struct RuntimeConfig {
     pub telemetry_capacity: usize,
     /// Print faults and driver events as they happen (telemetry thread).
     pub log_events: bool,
+    /// Serve the live view and its operator buttons here ([`crate::site`]).
+    pub web: Option<SocketAddr>,
+    /// Serve Prometheus metrics here ([`crate::site`]).
+    pub metrics: Option<SocketAddr>,
 }
 
 impl RuntimeConfig {
@@ -70,6 +75,8 @@ impl RuntimeConfig {
                 step_window: 1_000,
                 telemetry_capacity: 1 << 14,
                 log_events: true,
+                web: None,
+                metrics: None,
             },
         }
     }
@@ -125,6 +132,10 @@ impl RuntimeConfigBuilder {
         step_window: u64,
         /// Print events as they happen.
         log_events: bool,
+        /// Address of the live view (none: not served).
+        web: Option<SocketAddr>,
+        /// Address of the metrics endpoint (none: not served).
+        metrics: Option<SocketAddr>,
     }
     /// Telemetry ring capacity.
     pub fn telemetry_capacity(mut self, n: usize) -> Self {

@@ -49,6 +49,7 @@ pub mod control_loop;
 pub mod counters;
 pub mod events;
 pub mod operator;
+pub mod policy;
 pub mod telemetry;
 
 pub use clock::Clock;

@@ -24,7 +24,7 @@ enum Command {
     Score(ScoreArgs),
     /// Real-time controller process over iceoryx2 with one-shot goals
     /// (drivers: `agv-sim drive`).
-    Run(hirad_runtime::cli::RunArgs),
+    Run(Box<hirad_runtime::cli::RunArgs>),
     /// Operator controls of a running controller: pause/resume one AGV or
     /// all, block/unblock grids, take AGVs out of service.
     Operator(hirad_runtime::cli::OperatorArgs),
@@ -50,7 +50,13 @@ struct ScoreArgs {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match hirad_config::parse::<Cli>() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("hirad: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let result = match cli.command {
         Command::Score(a) => score(a),
         Command::Run(a) => hirad_runtime::cli::run_cli(&a).map_err(|e| e.to_string()),

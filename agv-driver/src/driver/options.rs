@@ -20,6 +20,10 @@ pub struct DriveArgs {
     /// This driver's id (0..drivers).
     #[arg(long)]
     pub driver: u32,
+    /// Site config file (hirad.toml): its keys are taken as if written
+    /// first on the command line, so flags override single keys.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Exit after this many seconds without a command frame.
     #[arg(long, default_value_t = 10.0)]
     pub idle_exit: f64,

@@ -1,0 +1,61 @@
+//! The macro policies a run can select (`--policy`, `--weights`): every
+//! program that builds a controller (`hirad run`, `agv-sim control`,
+//! `eval`, the suites) picks from the same list.
+
+use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::learned::PolicyLoadError;
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
+use std::path::Path;
+
+/// Selectable macro policies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyName {
+    /// Greedy descent of the shortest-path field (heuristic baseline).
+    Greedy,
+    /// The shipped burn-trained policy; an AGV stalled for 150 HR-steps is
+    /// routed by the greedy heuristic for the rest of its task (default).
+    Learned,
+    /// The shipped burn-trained policy alone, no fallback.
+    LearnedOnly,
+}
+
+impl PolicyName {
+    /// Builds the policy for a fleet of `agents` with the shipped weights.
+    pub fn make(self, agents: usize) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
+        self.make_with(agents, None)
+    }
+    /// Builds the policy for a fleet of `agents`; the learned ones read
+    /// `weights` (a burnpack file) when given, else the shipped weights.
+    /// Greedy has no weights: asking it for some is refused.
+    pub fn make_with(
+        self,
+        agents: usize,
+        weights: Option<&Path>,
+    ) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
+        let net = || match weights {
+            Some(p) => LearnedPolicy::load_file(p, agents),
+            None => LearnedPolicy::load_default(agents),
+        };
+        Ok(match self {
+            PolicyName::Greedy => match weights {
+                Some(p) => {
+                    return Err(PolicyLoadError::Io {
+                        path: p.display().to_string(),
+                        reason: "--weights is for the learned policies; greedy has none".into(),
+                    });
+                }
+                None => Box::new(GreedyGuidancePolicy::new()),
+            },
+            PolicyName::Learned => Box::new(LearnedWithFallback::new(net()?, FALLBACK_AFTER)),
+            PolicyName::LearnedOnly => Box::new(net()?),
+        })
+    }
+    /// Lower-case name.
+    pub fn label(self) -> &'static str {
+        match self {
+            PolicyName::Greedy => "greedy",
+            PolicyName::Learned => "learned",
+            PolicyName::LearnedOnly => "learned-only",
+        }
+    }
+}
