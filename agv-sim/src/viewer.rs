@@ -12,7 +12,7 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-const TEMPLATE: &str = include_str!("viewer/viewer.html");
+const TEMPLATE: &str = hirad_runtime::site::VIEWER_PAGE;
 const META_TOKEN: &str = "__HIRAD_META__";
 const DATA_TOKEN: &str = "__HIRAD_DATA__";
 /// Bytes of one AGV in one shown frame (x i16, y i16, meta u8).

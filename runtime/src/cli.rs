@@ -222,6 +222,8 @@ pub struct OneShotGoals {
     goals: Vec<GridId>,
     /// HR-step at which every AGV was first at rest on its goal.
     pub all_arrived_at: Option<u64>,
+    /// AGVs at rest on their goal after the last step.
+    arrived_now: u64,
 }
 
 impl OneShotGoals {
@@ -231,6 +233,7 @@ impl OneShotGoals {
             map,
             goals,
             all_arrived_at: None,
+            arrived_now: 0,
         }
     }
     /// AGVs at rest on their goal in `view`.
@@ -253,11 +256,15 @@ impl StepHook for OneShotGoals {
         Ok(Flow::Continue)
     }
     fn after_step(&mut self, view: &StepView<'_>, _: &mut Controller) -> Result<Flow, HookError> {
-        if self.arrived(view) == self.goals.len() {
+        self.arrived_now = self.arrived(view) as u64;
+        if self.arrived_now == self.goals.len() as u64 {
             self.all_arrived_at = Some(view.step);
             return Ok(Flow::Stop);
         }
         Ok(Flow::Continue)
+    }
+    fn tasks_completed(&self) -> u64 {
+        self.arrived_now
     }
 }
 

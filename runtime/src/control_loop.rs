@@ -11,6 +11,7 @@
 use super::clock::Clock;
 use super::collect::{Collector, DriverStatus};
 use super::config::RuntimeConfig;
+use super::site::{self, LiveTx, Site, SiteError, SiteInputs};
 use super::telemetry::{self, Event, TelemetryReport, TelemetryTx};
 use controller::dvc::{Controller, StepError};
 use iceoryx2::prelude::*;
@@ -52,6 +53,11 @@ pub trait StepHook {
     fn on_start(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
     /// After the commands for `view.step + 1` were published.
     fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
+    /// Tasks completed so far (goals reached), for the live view and
+    /// `hirad_tasks_completed_total`; read after every `after_step`.
+    fn tasks_completed(&self) -> u64 {
+        0
+    }
 }
 
 /// Why a run ended.
@@ -111,6 +117,9 @@ pub enum RunError {
     /// The hook failed.
     #[error("step hook: {0}")]
     Hook(HookError),
+    /// The live view or metrics address could not be served.
+    #[error(transparent)]
+    Site(#[from] SiteError),
 }
 
 /// Outcome of one wait.
@@ -133,12 +142,38 @@ pub fn run(
         });
     }
     let ports = ControllerPorts::open(&cfg.link)?;
-    let (mut tel, telemetry_thread) =
-        telemetry::start(cfg.telemetry_capacity, cfg.link.drivers, cfg.log_events);
-    let result = run_with(cfg, &ports, ctl, hook, &mut tel);
+    let served = cfg.web.is_some() || cfg.metrics.is_some();
+    let latency = served.then(site::latency_histogram);
+    let (mut tel, telemetry_thread) = telemetry::start_with(
+        cfg.telemetry_capacity,
+        cfg.link.drivers,
+        cfg.log_events,
+        latency.clone(),
+    );
+    let mut site = None;
+    if let Some(latency) = latency {
+        let inputs = SiteInputs {
+            link: cfg.link.clone(),
+            map: ctl.base_map().clone(),
+            deadline_us: cfg.deadline.as_micros() as u64,
+            counters: tel.counters(),
+            latency,
+        };
+        match Site::start(cfg.web, cfg.metrics, inputs) {
+            Ok(s) => site = Some(s),
+            Err(e) => {
+                tel.finish();
+                let _ = telemetry_thread.join();
+                return Err(e.into());
+            }
+        }
+    }
+    let (server, mut live) = site.map_or((None, None), |(s, l)| (Some(s), Some(l)));
+    let result = run_with(cfg, &ports, ctl, hook, &mut tel, live.as_mut());
     for link in &ports.links {
         let _ = link.send_end();
     }
+    drop(server);
     tel.finish();
     let telemetry = telemetry_thread.join().unwrap_or_default();
     let (steps, end, lost_drivers) = result?;
@@ -160,6 +195,7 @@ fn run_with(
     ctl: &mut Controller,
     hook: &mut dyn StepHook,
     tel: &mut TelemetryTx,
+    mut live: Option<&mut LiveTx>,
 ) -> Result<(u64, EndReason, Vec<u32>), RunError> {
     let ws = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -316,6 +352,7 @@ fn run_with(
             control_ns,
             round_trip_ns,
             moving: stats.moving,
+            inferences: stats.inferences,
         });
         if latency_ns > cfg.deadline.as_nanos() as u64 {
             tel.send(Event::DeadlineMiss {
@@ -344,9 +381,13 @@ fn run_with(
             states: &fleet.states,
             held: &fleet.held,
         };
+        if let Some(l) = live.as_deref_mut() {
+            l.offer(t, latency_ns / 1000, &fleet.states, &fleet.held);
+        }
         if hook.after_step(&view, ctl).map_err(RunError::Hook)? == Flow::Stop {
             stop = true;
         }
+        tel.set_tasks_completed(hook.tasks_completed());
         if stop {
             return Ok((steps, EndReason::Hook, fleet.lost_drivers()));
         }

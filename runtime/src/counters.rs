@@ -10,7 +10,7 @@
 use super::events::Event;
 use hr_model::validate::StateFault;
 use shm_types::link::FrameFault;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Fields a rejection can name: a frame's header or element fields
 /// ([`FrameFault::KIND_NAMES`]) followed by the state fields the decision
@@ -47,8 +47,15 @@ pub struct Counters {
     pub retransmit_failures: AtomicU64,
     /// Events that did not fit the ring (their counts are still here).
     pub dropped_events: AtomicU64,
+    /// Forward passes of the macro policy.
+    pub inferences: AtomicU64,
+    /// Tasks completed, as the step hook counts them
+    /// ([`StepHook::tasks_completed`](crate::StepHook::tasks_completed)).
+    pub tasks_completed: AtomicU64,
     /// `drivers x REJECTION_KINDS` rejections.
     rejected: Vec<AtomicU64>,
+    /// Per driver: live now (set on join, cleared on loss).
+    up: Vec<AtomicBool>,
 }
 
 /// One non-zero rejection total.
@@ -82,7 +89,10 @@ impl Counters {
             retransmits: zero(),
             retransmit_failures: zero(),
             dropped_events: zero(),
+            inferences: zero(),
+            tasks_completed: zero(),
             rejected: (0..drivers * REJECTION_KINDS).map(|_| zero()).collect(),
+            up: (0..drivers).map(|_| AtomicBool::new(false)).collect(),
         }
     }
 
@@ -90,14 +100,24 @@ impl Counters {
     #[inline]
     pub fn count(&self, e: &Event) {
         match *e {
-            Event::Step { .. } => bump(&self.steps),
+            Event::Step { inferences, .. } => {
+                bump(&self.steps);
+                self.inferences
+                    .fetch_add(inferences as u64, Ordering::Relaxed);
+            }
             Event::DeadlineMiss { .. } => bump(&self.deadline_misses),
             Event::Frame { driver, fault, .. } => self.reject(driver, fault.kind()),
             Event::State { driver, error, .. } => {
                 self.reject(driver, FrameFault::KINDS + error.fault.kind())
             }
-            Event::DriverLost { .. } => bump(&self.drivers_lost),
-            Event::DriverJoined { .. } => bump(&self.drivers_joined),
+            Event::DriverLost { driver, .. } => {
+                bump(&self.drivers_lost);
+                self.set_up(driver, false);
+            }
+            Event::DriverJoined { driver, .. } => {
+                bump(&self.drivers_joined);
+                self.set_up(driver, true);
+            }
             Event::Repeat { .. } => bump(&self.repeated_frames),
             Event::Retransmit { sent, .. } => {
                 bump(&self.retransmits);
@@ -119,6 +139,19 @@ impl Counters {
         }
     }
 
+    fn set_up(&self, driver: u32, up: bool) {
+        if let Some(u) = self.up.get(driver as usize) {
+            u.store(up, Ordering::Relaxed);
+        }
+    }
+
+    /// Whether `driver` is live now.
+    pub fn driver_up(&self, driver: u32) -> bool {
+        self.up
+            .get(driver as usize)
+            .is_some_and(|u| u.load(Ordering::Relaxed))
+    }
+
     /// Every frame or element rejected, and every state rejected.
     pub fn rejected_total(&self) -> (u64, u64) {
         let (mut frames, mut states) = (0, 0);
@@ -135,16 +168,21 @@ impl Counters {
 
     /// Non-zero rejection totals by driver and field.
     pub fn rejections(&self) -> Vec<Rejections> {
+        let mut all = self.all_rejections();
+        all.retain(|r| r.count > 0);
+        all
+    }
+
+    /// Every driver's total for every field, zeros included (a metrics
+    /// endpoint shows each series from the start).
+    pub fn all_rejections(&self) -> Vec<Rejections> {
         self.rejected
             .iter()
             .enumerate()
-            .filter_map(|(i, c)| {
-                let count = c.load(Ordering::Relaxed);
-                (count > 0).then(|| Rejections {
-                    driver: (i / REJECTION_KINDS) as u32,
-                    field: rejection_name(i % REJECTION_KINDS),
-                    count,
-                })
+            .map(|(i, c)| Rejections {
+                driver: (i / REJECTION_KINDS) as u32,
+                field: rejection_name(i % REJECTION_KINDS),
+                count: c.load(Ordering::Relaxed),
             })
             .collect()
     }

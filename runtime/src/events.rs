@@ -33,6 +33,8 @@ pub enum Event {
         round_trip_ns: u64,
         /// AGVs moving after the step.
         moving: u32,
+        /// Forward passes of the macro policy in the step.
+        inferences: u32,
     },
     /// A step's latency exceeded the deadline.
     DeadlineMiss {

@@ -10,7 +10,8 @@
 //! totals from there; the ring carries details (latencies, messages).
 
 use super::counters::{Counters, Rejections};
-use hdrhistogram::Histogram;
+use hdrhistogram::Histogram as Hdr;
+use prometheus_client::metrics::histogram::Histogram;
 use shm_types::NONE_ID;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -34,6 +35,12 @@ impl TelemetryTx {
         if self.tx.push(e).is_err() {
             self.counters.dropped_events.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Stores the step hook's count of completed tasks.
+    #[inline]
+    pub fn set_tasks_completed(&self, n: u64) {
+        self.counters.tasks_completed.store(n, Ordering::Relaxed);
     }
 
     /// The exact totals, readable from any thread while the run goes on.
@@ -114,13 +121,24 @@ pub fn start(
     drivers: u32,
     log: bool,
 ) -> (TelemetryTx, JoinHandle<TelemetryReport>) {
+    start_with(capacity, drivers, log, None)
+}
+
+/// [`start`], also observing every step's latency (seconds) into
+/// `latency`, the histogram `/metrics` serves.
+pub fn start_with(
+    capacity: usize,
+    drivers: u32,
+    log: bool,
+    latency: Option<Histogram>,
+) -> (TelemetryTx, JoinHandle<TelemetryReport>) {
     let (tx, rx) = rtrb::RingBuffer::new(capacity.max(16));
     let counters = Arc::new(Counters::new(drivers));
     let totals = counters.clone();
     let handle = std::thread::Builder::new()
         .name("hirad-telemetry".into())
         .spawn(move || {
-            let mut r = consume(rx, log);
+            let mut r = consume(rx, log, latency.as_ref());
             r.take_totals(&totals);
             r
         })
@@ -147,11 +165,15 @@ impl TelemetryReport {
     }
 }
 
-fn histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("static histogram bounds")
+fn histogram() -> Hdr<u64> {
+    Hdr::new_with_bounds(1, 3_600_000_000, 3).expect("static histogram bounds")
 }
 
-fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
+fn consume(
+    mut rx: rtrb::Consumer<Event>,
+    log: bool,
+    seconds: Option<&Histogram>,
+) -> TelemetryReport {
     let mut r = TelemetryReport::default();
     let (mut lat, mut ctl, mut rt) = (histogram(), histogram(), histogram());
     let note = |r: &mut TelemetryReport, msg: String| {
@@ -179,6 +201,9 @@ fn consume(mut rx: rtrb::Consumer<Event>, log: bool) -> TelemetryReport {
                 ..
             } => {
                 lat.saturating_record((latency_ns / 1000).max(1));
+                if let Some(h) = seconds {
+                    h.observe(latency_ns as f64 * 1e-9);
+                }
                 ctl.saturating_record((control_ns / 1000).max(1));
                 if round_trip_ns > 0 {
                     rt.saturating_record((round_trip_ns / 1000).max(1));
@@ -273,6 +298,7 @@ mod tests {
                 control_ns: us * 500,
                 round_trip_ns: 0,
                 moving: 1,
+                inferences: 2,
             });
         }
         tx.send(Event::DeadlineMiss {

@@ -294,3 +294,29 @@ impl<'a> Run<'a> {
         Run::piped(&format!("driver {d}"), "agv-driver", &args)
     }
 }
+
+/// The headless browser of the browser tests (`HIRAD_CHROMIUM`, else
+/// `chromium` or `chromium-browser` on PATH), or None: the test `test`
+/// skips with a message, except in CI (`CI` set), where a missing browser
+/// is a failure.
+pub fn chromium(test: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("HIRAD_CHROMIUM")
+        .map(PathBuf::from)
+        .or_else(|| which("chromium"))
+        .or_else(|| which("chromium-browser"));
+    if found.is_none() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "chromium is required in CI (apt-get install -y chromium)"
+        );
+        eprintln!("SKIP {test}: chromium not found (set HIRAD_CHROMIUM or install it)");
+    }
+    found
+}
+
+fn which(name: &str) -> Option<PathBuf> {
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .map(|d| d.join(name))
+        .find(|p| p.is_file())
+}

@@ -61,29 +61,6 @@ fn record_episode(path: &Path) -> u64 {
     summary.frames
 }
 
-/// The browser, or None (skip) outside CI.
-fn chromium() -> Option<PathBuf> {
-    let found = std::env::var_os("HIRAD_CHROMIUM")
-        .map(PathBuf::from)
-        .or_else(|| which("chromium"))
-        .or_else(|| which("chromium-browser"));
-    if found.is_none() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "chromium is required in CI (apt-get install -y chromium)"
-        );
-        eprintln!("SKIP viewer_browser: chromium not found (set HIRAD_CHROMIUM or install it)");
-    }
-    found
-}
-
-fn which(name: &str) -> Option<PathBuf> {
-    let path = std::env::var_os("PATH")?;
-    std::env::split_paths(&path)
-        .map(|d| d.join(name))
-        .find(|p| p.is_file())
-}
-
 /// Runs headless Chromium on `url` with extra args; returns stdout.
 fn run_browser(browser: &Path, profile: &Path, extra: &[String], url: &str) -> String {
     let mut cmd = Command::new(browser);
@@ -169,7 +146,7 @@ fn viewer_plays_a_recorded_episode_in_chromium() {
     let html = dir.join("run.html");
     let s = write_viewer(&replay, &html, None, 28_000_000).unwrap();
     assert_eq!((s.stride, s.shown as u64), (1, frames));
-    let Some(browser) = chromium() else {
+    let Some(browser) = hirad_tests::chromium("viewer_browser") else {
         return;
     };
     let url = format!("file://{}#step=20", html.display());

@@ -302,4 +302,8 @@ impl StepHook for SimHook {
         }
         Ok(Flow::Continue)
     }
+
+    fn tasks_completed(&self) -> u64 {
+        self.ledger().completed
+    }
 }
