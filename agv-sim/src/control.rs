@@ -26,6 +26,7 @@ pub use hook::SimHook;
 
 use crate::checkpoint::MonitorTotals;
 use crate::journal::{JournalError, JournalHeader};
+use crate::replay::ReplaySink;
 use crate::scenario;
 use clap::{Args, FromArgMatches};
 use controller::dvc::Controller;
@@ -149,6 +150,9 @@ pub enum ControlError {
     /// The macro policy could not be loaded.
     #[error("macro policy: {0}")]
     Policy(#[from] controller::policy::learned::PolicyLoadError),
+    /// The replay file could not be written.
+    #[error(transparent)]
+    Record(#[from] crate::replay::ReplayError),
     /// The task journal is unusable.
     #[error(transparent)]
     Journal(#[from] JournalError),
@@ -181,10 +185,20 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
     if let Some(path) = &a.ledger {
         hook = hook.with_journal(path, &header, a.journal_compact_every)?;
     }
+    if let Some(path) = &a.record {
+        let deadline_us = cfg.deadline.as_micros().min(u32::MAX as u128) as u32;
+        hook = hook.with_recorder(ReplaySink::create_realtime(
+            path,
+            &sc.map,
+            f.agents,
+            deadline_us,
+        )?);
+    }
     let t0 = Instant::now();
     let run = hirad_runtime::run(&cfg, &mut ctl, &mut hook);
     // Drained and fsynced even if the run failed.
     let journal = hook.finish_journal();
+    let record = hook.finish_recorder().transpose()?;
     let r = run?;
     let runtime_s = t0.elapsed().as_secs_f64();
     let tel = &r.telemetry;
@@ -281,6 +295,13 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "guidance_pending_at_end": hook.guidance_pending_last,
         "guidance_all_in_at_step": hook.guidance_all_in_at,
         "runtime_s": runtime_s,
+        "record": record.map(|r| serde_json::json!({
+            "file": a.record.as_ref().map(|p| p.display().to_string()),
+            "frames": r.frames,
+            "dropped_frames": r.dropped.frames,
+            "dropped_events": r.dropped.events,
+            "bytes": r.bytes,
+        })),
     });
     let totals = MonitorTotals::from(hook.monitor().totals());
     for part in [base, ledger_j, serde_json::json!(totals)] {

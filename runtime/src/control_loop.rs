@@ -43,6 +43,9 @@ pub struct StepView<'a> {
     /// True for AGVs held as obstacles this step: their driver is lost or
     /// their element of the frame was rejected (states are the last known).
     pub held: &'a [bool],
+    /// The step's latency, last state in -> last command out, ns (0 for
+    /// the start view).
+    pub latency_ns: u64,
 }
 
 /// Called by [`run`] around the control steps, in the controller process.
@@ -304,6 +307,7 @@ fn run_with(
         step: t0,
         states: &fleet.states,
         held: &fleet.held,
+        latency_ns: 0,
     };
     let mut stop = hook.on_start(&view, ctl).map_err(RunError::Hook)? == Flow::Stop;
 
@@ -380,6 +384,7 @@ fn run_with(
             step: t,
             states: &fleet.states,
             held: &fleet.held,
+            latency_ns,
         };
         if let Some(l) = live.as_deref_mut() {
             l.offer(t, latency_ns / 1000, &fleet.states, &fleet.held);

@@ -160,3 +160,40 @@ fn bad_files_exit_non_zero_naming_file_line_and_key() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn demo_records_a_replay_the_viewer_reads() {
+    use agv_sim::replay::{Replay, event_kind};
+    let dir = std::env::temp_dir().join(format!("hirad-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("demo.replay");
+    let f = file.to_str().unwrap();
+    let r = json_report(&[
+        "demo", "--agents", "40", "--steps", "300", "--record", f, "--json",
+    ]);
+    let rec = &r["record"];
+    assert_eq!(rec["file"], f, "{r}");
+    let replay = Replay::read(&file).unwrap();
+    assert_eq!(replay.header.agents, 40);
+    let dropped = rec["dropped_frames"].as_u64().unwrap();
+    assert_eq!(
+        replay.frames.len() as u64 + dropped,
+        300,
+        "one frame per step"
+    );
+    assert_eq!(rec["frames"].as_u64(), Some(replay.frames.len() as u64));
+    let done = replay
+        .events
+        .iter()
+        .filter(|e| e.kind == event_kind::TASK_DONE)
+        .count() as u64;
+    assert!(done > 0, "tasks were completed");
+    assert_eq!(
+        done,
+        r["tasks_completed"].as_u64().unwrap(),
+        "every completion recorded"
+    );
+    let (ok, text) = output_text(Command::new(bin("agv-sim")).args(["view", f]));
+    assert!(ok, "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

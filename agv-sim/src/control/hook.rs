@@ -2,8 +2,10 @@
 
 use crate::checkpoint::{Checkpoint, MonitorTotals, Progress};
 use crate::dispatch::{Dispatcher, steer};
+use crate::journal::JournalEvent;
 use crate::journal::{self, JournalError, JournalHeader, JournalWriter, Recovered};
 use crate::monitor::SafetyMonitor;
+use crate::replay::{ReplayError, ReplayEvent, ReplaySink, ReplaySummary, event_kind};
 use crate::scenario::Workload;
 use crate::tasks::{Ledger, TaskSource};
 use controller::dvc::Controller;
@@ -33,6 +35,8 @@ pub struct SimHook {
     pub rejoins: u64,
     progress_every: u64,
     journal: Option<JournalWriter>,
+    /// `--record`: the replay sink (frames go to its writer thread).
+    recorder: Option<ReplaySink>,
     recovered: Recovered,
     /// Step the run started at (the drivers' step after a restart).
     start_step: u64,
@@ -72,6 +76,7 @@ impl SimHook {
             workload,
             progress_every,
             journal: None,
+            recorder: None,
             recovered: Recovered::default(),
             start_step: 0,
             last_checkpoint: MonitorTotals::default(),
@@ -103,6 +108,18 @@ impl SimHook {
         self.journal = Some(w);
         self.recovered = r;
         Ok(self)
+    }
+
+    /// Records every step (states, task completions, faults, deadline
+    /// misses) into `sink`.
+    pub fn with_recorder(mut self, sink: ReplaySink) -> SimHook {
+        self.recorder = Some(sink);
+        self
+    }
+
+    /// Ends the recording: the writer drains and closes the file.
+    pub fn finish_recorder(&mut self) -> Option<Result<ReplaySummary, ReplayError>> {
+        self.recorder.take().map(ReplaySink::finish)
     }
 
     /// What the journal replay rebuilt (all zero without a journal).
@@ -173,7 +190,7 @@ impl SimHook {
     /// The shared dispatch, skipping AGVs held as obstacles; journals
     /// every change of the task source.
     fn dispatch(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<(), HookError> {
-        let journal = &mut self.journal;
+        let (journal, recorder) = (&mut self.journal, &mut self.recorder);
         self.dispatcher.dispatch(
             view.step,
             view.states,
@@ -181,6 +198,14 @@ impl SimHook {
             self.workload.source(),
             ctl,
             |ev| {
+                if let (Some(rec), JournalEvent::Completed(r)) = (recorder.as_mut(), &ev) {
+                    rec.push_event(ReplayEvent {
+                        step: view.step,
+                        kind: event_kind::TASK_DONE,
+                        agv: r.agv,
+                        value: r.task,
+                    });
+                }
                 if let Some(w) = journal.as_mut() {
                     w.push(ev);
                 }
@@ -284,6 +309,10 @@ impl StepHook for SimHook {
             }
         }
         self.dispatch(view, ctl)?;
+        if let Some(rec) = self.recorder.as_mut() {
+            // Drops are counted inside the sink, never waited for.
+            let _ = rec.push_states(view.step, view.latency_ns / 1000, view.states);
+        }
         let done = view.step + 1;
         let progress = self.progress_every > 0 && done.is_multiple_of(self.progress_every);
         self.checkpoint(done, progress);
