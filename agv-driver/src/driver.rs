@@ -187,7 +187,7 @@ pub fn run_drive(a: &DriveArgs) -> Result<DriveReport, DriveError> {
         }
         drv.heartbeat(&ports)?;
         if drv.last_any.elapsed() > idle {
-            eprintln!(
+            tracing::warn!(
                 "driver {d}: no command for {:.1} s, exiting",
                 idle.as_secs_f64()
             );
@@ -247,7 +247,7 @@ impl<'a> Driver<'a> {
                 .load(&map, &range)
                 .map_err(|source| DriveError::StateFile { driver: d, source })?;
             if let Some(saved) = saved {
-                eprintln!(
+                tracing::info!(
                     "driver {d}: resuming {} vehicles from {} at step {}",
                     saved.states.len(),
                     f.path().display(),
@@ -334,7 +334,7 @@ impl<'a> Driver<'a> {
                 Ok(Some(s)) => s,
                 Ok(None) => return Ok(None),
                 Err(e) => {
-                    eprintln!("driver {d}: receiving commands failed: {e:?}");
+                    tracing::error!("driver {d}: receiving commands failed: {e:?}");
                     return Ok(None);
                 }
             };
@@ -349,7 +349,7 @@ impl<'a> Driver<'a> {
             let cmds: &[AgvCommand] = sample.payload();
             if let Err(fault) = check_header(&h, cmds.len(), d, &self.range) {
                 self.report.rejected += 1;
-                eprintln!(
+                tracing::warn!(
                     "driver {d}: command frame for step {} rejected: {fault}",
                     h.step
                 );
@@ -367,7 +367,7 @@ impl<'a> Driver<'a> {
         let cur = match self.own {
             None => s.saturating_sub(1),
             Some(c) if s < c => {
-                eprintln!(
+                tracing::warn!(
                     "driver {}: controller at step {s}, vehicles at {c}: adopting the controller's step",
                     self.a.driver
                 );
@@ -487,7 +487,7 @@ impl<'a> Driver<'a> {
             && let Some(f) = &self.file
             && let Err(e) = f.remove()
         {
-            eprintln!("driver {}: {e}", self.a.driver);
+            tracing::error!("driver {}: {e}", self.a.driver);
         }
         self.report
     }
@@ -532,7 +532,7 @@ fn inject(a: &DriveArgs, range: &std::ops::Range<usize>, step: u64, out: &mut [A
 pub fn drive_main(a: &DriveArgs) -> Result<std::process::ExitCode, DriveError> {
     let r = run_drive(a)?;
     let end = r.end.unwrap_or(DriveEnd::Idle);
-    eprintln!(
+    tracing::info!(
         "driver {}: {:?} at step {}, {} command frames, {} rejected, {} watchdog vehicle-steps; \
          link: {} states dropped, {} duplicated, {} commands dropped, {} heartbeats",
         a.driver,

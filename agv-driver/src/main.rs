@@ -10,6 +10,8 @@ use clap::Parser;
 struct Cli {
     #[command(flatten)]
     args: DriveArgs,
+    #[command(flatten)]
+    log: hirad_config::log::LogArgs,
 }
 
 fn main() -> std::process::ExitCode {
@@ -20,6 +22,7 @@ fn main() -> std::process::ExitCode {
             return std::process::ExitCode::FAILURE;
         }
     };
+    hirad_config::log::init(cli.log.log_format);
     match drive_main(&cli.args) {
         Ok(code) => code,
         Err(e) => {

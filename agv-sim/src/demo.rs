@@ -24,6 +24,7 @@ mod timeline;
 use crate::checkpoint::MonitorTotals;
 use crate::control::{self, ControlArgs};
 use clap::Args;
+use hirad_config::log::LogArgs;
 use hirad_runtime::RuntimeConfig;
 use hirad_runtime::cli::ControllerArgs;
 use hr_model::fleet_args::FleetArgs;
@@ -170,8 +171,8 @@ pub fn remove_run_files(prefix: &str) -> usize {
     files.len()
 }
 
-/// Runs the multi-process demo.
-pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
+/// Runs the multi-process demo; its processes log as `log` says.
+pub fn demo_main(a: &DemoArgs, log: LogArgs) -> Result<ExitCode, DemoError> {
     agv_driver::faults::check_tolerated(a.late, a.controller.command_latency)?;
     let link = LinkArgs {
         prefix: a
@@ -184,13 +185,10 @@ pub fn demo_main(a: &DemoArgs) -> Result<ExitCode, DemoError> {
     let cfg = RuntimeConfig::builder(a.fleet.agents, link.drivers)
         .prefix(&link.prefix)
         .build()?;
-    let result = demo_run(a, &cfg, link.clone());
+    let result = demo_run(a, &cfg, link.clone(), log);
     let removed = remove_run_files(&link.prefix);
-    if removed > 0 && !a.json {
-        eprintln!(
-            "demo: removed {removed} iceoryx2 files of prefix {}",
-            link.prefix
-        );
+    if removed > 0 {
+        tracing::debug!(removed, prefix = %link.prefix, "demo: removed the run's iceoryx2 files");
     }
     result
 }
@@ -201,6 +199,8 @@ struct Processes<'a> {
     control: ControlArgs,
     /// Options of every driver (their `--driver` and state file aside).
     drive: Vec<String>,
+    /// Log format of every child.
+    log: LogArgs,
     /// Drivers keep a vehicle-state file (only needed when they are
     /// killed: it costs a write per HR-step).
     resumable: bool,
@@ -216,6 +216,8 @@ impl Processes<'_> {
         let mut c = Command::new(&self.exe);
         c.arg("control")
             .args(self.control.to_args())
+            .arg("--log-format")
+            .arg(self.log.log_format.label())
             .stdout(Stdio::piped());
         c
     }
@@ -224,6 +226,8 @@ impl Processes<'_> {
         let mut c = Command::new(&self.exe);
         c.arg("drive")
             .args(&self.drive)
+            .arg("--log-format")
+            .arg(self.log.log_format.label())
             .arg("--driver")
             .arg(d.to_string());
         if self.resumable {
@@ -319,7 +323,12 @@ fn progress_every(a: &DemoArgs) -> u64 {
     every.max(1)
 }
 
-fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCode, DemoError> {
+fn demo_run(
+    a: &DemoArgs,
+    cfg: &RuntimeConfig,
+    link: LinkArgs,
+    log: LogArgs,
+) -> Result<ExitCode, DemoError> {
     let exe = std::env::current_exe().map_err(|source| SpawnError {
         what: "locating the agv-sim executable".into(),
         source,
@@ -341,6 +350,7 @@ fn demo_run(a: &DemoArgs, cfg: &RuntimeConfig, link: LinkArgs) -> Result<ExitCod
             record: a.record.clone(),
             ..ControlArgs::default()
         },
+        log,
         resumable: a.kill_driver_every > 0,
         files: &files,
         lines: tx,

@@ -142,7 +142,7 @@ pub fn run_eval_recorded(
     if let Some(sink) = sink {
         let path = sink.path().to_path_buf();
         let s = sink.finish()?;
-        eprintln!(
+        tracing::info!(
             "replay {}: {} frames, {:.1} MB",
             path.display(),
             s.frames,

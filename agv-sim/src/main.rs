@@ -13,6 +13,8 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    log: hirad_config::log::LogArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -55,6 +57,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    hirad_config::log::init(cli.log.log_format);
     let result = match cli.command {
         Command::Eval(a) if a.suite.suite.is_some() => suite::run_suite(&a.args, &a.suite),
         Command::Eval(a) => eval::eval_main(&a.args, a.record.as_deref()),
@@ -62,7 +65,7 @@ fn main() -> ExitCode {
         Command::View(a) => viewer::view_main(&a),
         Command::Drive(a) => agv_driver::driver::drive_main(&a).map_err(Into::into),
         Command::Control(a) => control::control_main(&a).map_err(Into::into),
-        Command::Demo(a) => demo::demo_main(&a).map_err(Into::into),
+        Command::Demo(a) => demo::demo_main(&a, cli.log).map_err(Into::into),
         Command::EvalPolicy(a) => policy_eval::eval_policy_main(&a),
     };
     match result {

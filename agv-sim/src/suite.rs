@@ -294,7 +294,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
     let cells = cells(name, eval, a)?;
     let mut out = SuiteOutput::new(name.label(), fault, &a.out)?;
     let started = Instant::now();
-    eprintln!(
+    tracing::info!(
         "suite {}: {} runs -> {}",
         name.label(),
         cells.len(),
@@ -315,7 +315,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
                     fault,
                     &r,
                 );
-                eprintln!(
+                tracing::info!(
                     "[{}/{}] {label}: MS {} SN {}/{} CA {} done in {:.1} s",
                     k + 1,
                     cells.len(),
@@ -328,7 +328,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
                 out.push(row);
             }
             Err(e) => {
-                eprintln!("[{}/{}] {label}: FAILED: {e}", k + 1, cells.len());
+                tracing::error!("[{}/{}] {label}: FAILED: {e}", k + 1, cells.len());
                 out.fail(label, e.to_string());
             }
         }
@@ -336,7 +336,7 @@ pub fn run_suite(eval: &EvalArgs, a: &SuiteArgs) -> Result<ExitCode, BoxError> {
     }
     let elapsed = started.elapsed().as_secs_f64();
     out.write(elapsed)?;
-    eprintln!(
+    tracing::info!(
         "suite {} took {elapsed:.1} s; wrote {}",
         name.label(),
         out.stem().display()

@@ -16,6 +16,8 @@ use controller::policy::learned::eval::single_agent_success;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    log: hirad_config::log::LogArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    hirad_config::log::init(cli.log.log_format);
     let result = match cli.command {
         Command::Score(a) => score(a),
         Command::Run(a) => hirad_runtime::cli::run_cli(&a).map_err(|e| e.to_string()),

@@ -179,7 +179,7 @@ fn consume(
     let note = |r: &mut TelemetryReport, msg: String| {
         if r.first_faults.len() < MAX_KEPT {
             if log {
-                eprintln!("hirad runtime: {msg}");
+                tracing::warn!(target: "hirad_runtime", "{msg}");
             }
             r.first_faults.push(msg);
         }
@@ -247,14 +247,16 @@ fn consume(
                     LossReason::StepWindow => "its step is far from the fleet's",
                 };
                 if log {
-                    eprintln!(
-                        "hirad runtime: step {step}: driver {driver} lost ({why}); its AGVs are held as obstacles"
+                    tracing::warn!(
+                        target: "hirad_runtime",
+                        step, driver, reason = why,
+                        "driver lost; its AGVs are held as obstacles"
                     );
                 }
             }
             Event::DriverJoined { step, driver } => {
                 if log && step > 0 {
-                    eprintln!("hirad runtime: step {step}: driver {driver} joined");
+                    tracing::info!(target: "hirad_runtime", step, driver, "driver joined");
                 }
             }
             Event::Retransmit { step, driver, sent } => {

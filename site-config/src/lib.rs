@@ -26,6 +26,8 @@
 //! assert_eq!(e.to_string(), "hirad.toml:2: `fleet.agents` must be > 0 (got 0)");
 //! ```
 
+pub mod log;
+
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 
@@ -406,7 +408,13 @@ pub fn expand(root: &clap::Command, argv: Vec<OsString>) -> Result<Vec<OsString>
         Some((sub, i)) => (sub, i),
         None => (root, 1.min(argv.len())),
     };
-    let extra = site.args_for(cmd)?;
+    let mut extra = site.args_for(cmd)?;
+    // Options of root that hold for every subcommand (`global`).
+    if !std::ptr::eq(cmd, root) {
+        let globals = root.get_arguments().filter(|a| a.is_global_set()).cloned();
+        let g = clap::Command::new("globals").args(globals);
+        extra.extend(site.args_for(&g)?);
+    }
     let mut out = argv;
     out.splice(insert_at..insert_at, extra.into_iter().map(OsString::from));
     Ok(out)

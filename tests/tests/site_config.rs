@@ -197,3 +197,41 @@ fn demo_records_a_replay_the_viewer_reads() {
     assert!(ok, "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn log_lines_are_json_when_asked_and_name_their_source() {
+    let out = Command::new(bin("agv-sim"))
+        .args([
+            "--log-format",
+            "json",
+            "demo",
+            "--agents",
+            "20",
+            "--drivers",
+            "2",
+            "--steps",
+            "60",
+        ])
+        .env("RUST_LOG", "info")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let logs: Vec<serde_json::Value> = err
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    // Every driver logs its end of run through the children's subscriber.
+    let ends = logs
+        .iter()
+        .filter(|j| j["target"] == "agv_driver::driver" && j["level"] == "INFO")
+        .filter(|j| {
+            j["fields"]["message"]
+                .as_str()
+                .unwrap_or("")
+                .contains("EndOfRun")
+        })
+        .count();
+    assert_eq!(ends, 2, "{err}");
+}

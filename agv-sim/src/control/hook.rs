@@ -284,12 +284,13 @@ impl StepHook for SimHook {
             // Rare by construction: each one is worth a line a soak run keeps
             // even when this process is killed before its report.
             for v in report.violations() {
-                eprintln!(
-                    "hirad monitor: step {}: {:?} AGV {} other {} (prev {:?} -> now {:?})",
-                    v.step,
-                    v.kind,
-                    v.agv,
-                    v.other,
+                tracing::error!(
+                    target: "hirad_monitor",
+                    step = v.step,
+                    kind = ?v.kind,
+                    agv = v.agv,
+                    other = v.other,
+                    "safety violation (prev {:?} -> now {:?})",
                     self.prev.get(v.agv as usize),
                     self.cur.get(v.agv as usize)
                 );

@@ -86,7 +86,7 @@ impl Children {
         }
         for (what, c) in &mut self.0 {
             if let Ok(None) = c.try_wait() {
-                eprintln!("demo: killing {what} (pid {})", c.id());
+                tracing::warn!(pid = c.id(), "demo: killing {what}");
                 let _ = c.kill();
             }
             let _ = c.wait();

@@ -171,7 +171,7 @@ fn write_loop(
         }
         if !warned && dropped.load(Ordering::Relaxed) > 0 {
             warned = true;
-            eprintln!("journal: event ring full, journaling stopped (journal is a prefix)");
+            tracing::error!("journal: event ring full, journaling stopped (journal is a prefix)");
         }
         if done {
             return o.s;
