@@ -15,13 +15,7 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = match hirad_config::parse::<Cli>() {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return std::process::ExitCode::FAILURE;
-        }
-    };
+    let cli: Cli = hirad_config::parse_or_exit("agv-driver");
     hirad_config::log::init(cli.log.log_format);
     match drive_main(&cli.args) {
         Ok(code) => code,

@@ -50,13 +50,7 @@ struct EvalCmd {
 }
 
 fn main() -> ExitCode {
-    let cli = match hirad_config::parse::<Cli>() {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
+    let cli: Cli = hirad_config::parse_or_exit("agv-sim");
     hirad_config::log::init(cli.log.log_format);
     let result = match cli.command {
         Command::Eval(a) if a.suite.suite.is_some() => suite::run_suite(&a.args, &a.suite),

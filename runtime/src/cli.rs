@@ -57,13 +57,25 @@ pub struct ControllerArgs {
     /// come closer than `(1 + K) * 10` cells.
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub clearance: u32,
-    /// Serve the live view (fleet, latency, operator buttons) on ADDR,
-    /// e.g. 127.0.0.1:8080.
-    #[arg(long, value_name = "ADDR")]
+    /// Serve the live view (fleet, latency, operator buttons) on ADDR:
+    /// IP:PORT, or PORT alone for 127.0.0.1:PORT (this host only).
+    #[arg(long, value_name = "ADDR", value_parser = listen_addr)]
     pub web: Option<SocketAddr>,
-    /// Serve Prometheus metrics on ADDR (`/metrics`), e.g. 127.0.0.1:9464.
-    #[arg(long, value_name = "ADDR")]
+    /// Serve Prometheus metrics on ADDR (`/metrics`): IP:PORT, or PORT
+    /// alone for 127.0.0.1:PORT.
+    #[arg(long, value_name = "ADDR", value_parser = listen_addr)]
     pub metrics: Option<SocketAddr>,
+}
+
+/// `IP:PORT`, or a bare `PORT` on the loopback address: nothing is served
+/// beyond this host unless an address says so.
+pub fn listen_addr(text: &str) -> Result<SocketAddr, String> {
+    let t = text.trim();
+    if let Ok(port) = t.parse::<u16>() {
+        return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
+    }
+    t.parse()
+        .map_err(|_| format!("`{t}` is neither IP:PORT (127.0.0.1:8080) nor a port"))
 }
 
 /// Errors of [`ControllerArgs`]' checks.
@@ -436,6 +448,20 @@ pub fn operator_cli(a: &OperatorArgs) -> Result<(), OperatorCliError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bare_port_listens_on_this_host_only() {
+        assert_eq!(listen_addr("8080"), Ok("127.0.0.1:8080".parse().unwrap()));
+        assert_eq!(
+            listen_addr("0.0.0.0:9464"),
+            Ok("0.0.0.0:9464".parse().unwrap())
+        );
+        assert!(
+            listen_addr("localhost")
+                .unwrap_err()
+                .contains("`localhost`")
+        );
+    }
 
     #[test]
     fn operator_cli_refuses_a_bad_timeout_before_connecting() {

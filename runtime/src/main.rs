@@ -52,13 +52,7 @@ struct ScoreArgs {
 }
 
 fn main() -> ExitCode {
-    let cli = match hirad_config::parse::<Cli>() {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("hirad: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
+    let cli: Cli = hirad_config::parse_or_exit("hirad");
     hirad_config::log::init(cli.log.log_format);
     let result = match cli.command {
         Command::Score(a) => score(a),

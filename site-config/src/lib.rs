@@ -430,6 +430,15 @@ pub fn parse<P: clap::Parser>() -> Result<P, ConfigError> {
     Ok(P::from_arg_matches(&m).unwrap_or_else(|e| e.exit()))
 }
 
+/// [`parse`], or exits with status 1 after printing `program: <error>`
+/// (a bad site file), as clap exits on a bad option.
+pub fn parse_or_exit<P: clap::Parser>(program: &str) -> P {
+    parse().unwrap_or_else(|e| {
+        eprintln!("{program}: {e}");
+        std::process::exit(1)
+    })
+}
+
 /// `root` with every option overriding itself (the last one written wins),
 /// which [`expand`] relies on.
 pub fn override_self(root: clap::Command) -> clap::Command {

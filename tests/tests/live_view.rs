@@ -22,6 +22,19 @@ fn free_port() -> u16 {
         .expect("a free local port")
 }
 
+/// POST -> status and JSON body (statuses like 409 are answers, not errors).
+fn post(url: &str) -> (u16, serde_json::Value) {
+    let mut r = ureq::post(url)
+        .config()
+        .http_status_as_error(false)
+        .build()
+        .send_empty()
+        .unwrap_or_else(|e| panic!("POST {url}: {e}"));
+    let body = r.body_mut().read_to_string().expect("a body");
+    let j = serde_json::from_str(&body).unwrap_or_else(|e| panic!("{e}: {body}"));
+    (r.status().as_u16(), j)
+}
+
 fn get(url: &str) -> Option<String> {
     let mut r = ureq::get(url).call().ok()?;
     r.body_mut().read_to_string().ok()
@@ -128,6 +141,39 @@ fn live_page_pauses_and_resumes_the_fleet_and_metrics_move() {
     moved("hirad_step_latency_seconds_count");
     moved("hirad_inferences_total");
     moved("hirad_tasks_completed_total");
+
+    // Operator requests through the page's route: the controller's answer
+    // or its refusal, never silence.
+    let map: serde_json::Value =
+        serde_json::from_str(&get(&format!("{base}/map.json")).unwrap()).unwrap();
+    let obstacles: Vec<u64> = map["blocked"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|g| g.as_u64())
+        .collect();
+    let free = (0..).find(|g| !obstacles.contains(g)).unwrap();
+    let (code, j) = post(&format!("{base}/operator?op=block&target={free}"));
+    assert_eq!((code, &j["ok"]), (200, &serde_json::json!(true)), "{j}");
+    let (code, j) = post(&format!("{base}/operator?op=unblock&target={free}"));
+    assert_eq!(code, 200, "{j}");
+    let (code, j) = post(&format!("{base}/operator?op=block&target={}", obstacles[0]));
+    assert_eq!(
+        (code, j["error"].as_str()),
+        (409, Some("the grid is a static obstacle")),
+        "{j}"
+    );
+    let (code, j) = post(&format!("{base}/operator?op=pause&target=16"));
+    assert_eq!(
+        (code, j["error"].as_str()),
+        (409, Some("no such AGV in the fleet")),
+        "{j}"
+    );
+    let (code, j) = post(&format!("{base}/operator?op=explode&target=1"));
+    assert!(
+        code == 400 && j["error"].as_str().unwrap().contains("pause_all"),
+        "{j}"
+    );
 
     // Browser: pause all, every AGV stops; resume all, they move again.
     let Some(chromium) = hirad_tests::chromium("live_view") else {
