@@ -162,7 +162,7 @@ pub enum ControlError {
 pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
     let f = &a.fleet;
     let c = &a.controller;
-    let sc = scenario::build(&f.map, f.scen.as_deref(), f.agents, f.seed, a.tasks)?;
+    let sc = scenario::build_fleet(f, a.tasks)?;
     let cfg = c.runtime_config(f.agents, &a.link, a.steps)?;
     let mut ctl = Controller::builder(sc.map.clone(), f.agents)
         .config(c.controller_config())
@@ -344,6 +344,7 @@ mod tests {
             fleet: FleetArgs {
                 map: "random:20:0.1".parse().unwrap(),
                 scen: None,
+                stations: None,
                 agents: 12,
                 seed: 7,
             },

@@ -98,7 +98,7 @@ pub fn run_eval_recorded(
     record: Option<&Path>,
 ) -> Result<EpisodeReport, Box<dyn std::error::Error>> {
     let f = &a.fleet;
-    let mut sc = scenario::build(&f.map, f.scen.as_deref(), f.agents, f.seed, a.tasks)?;
+    let mut sc = scenario::build_fleet(f, a.tasks)?;
     let config = ControllerConfig {
         scheduler: a.scheduler,
         command_latency_steps: a.command_latency,

@@ -60,6 +60,7 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         fleet: FleetArgs {
             map: a.sr2_map.clone(),
             scen: None,
+            stations: None,
             agents: a.sr2_agents,
             seed: a.seed,
         },

@@ -4,6 +4,7 @@
 //! MovingAI map with its scenario (the first N agents).
 
 use crate::tasks::{LifelongConfig, LifelongTasks, OneShotTasks, TaskError, TaskSource};
+use hr_model::fleet_args::FleetArgs;
 use hr_model::map::spec::MapSpec;
 use hr_model::map::{CoarseMap, GridId};
 use hr_model::placement::{Fleet, Placement, PlacementError, place};
@@ -62,7 +63,26 @@ pub fn build(
     seed: u64,
     lifelong_tasks: u32,
 ) -> Result<Scenario, ScenarioError> {
-    let Placement { map, fleet } = place(spec, scen, agents, seed)?;
+    scenario_of(
+        place(spec, scen, agents, seed)?,
+        agents,
+        seed,
+        lifelong_tasks,
+    )
+}
+
+/// Builds the scenario of the fleet options (map, scenario or stations,
+/// size, seed): the same fleet the drivers place from them.
+pub fn build_fleet(f: &FleetArgs, lifelong_tasks: u32) -> Result<Scenario, ScenarioError> {
+    scenario_of(f.place()?, f.agents, f.seed, lifelong_tasks)
+}
+
+fn scenario_of(
+    Placement { map, fleet }: Placement,
+    agents: usize,
+    seed: u64,
+    lifelong_tasks: u32,
+) -> Result<Scenario, ScenarioError> {
     match fleet {
         Fleet::OneShot(pairs) => {
             let tasks = OneShotTasks::new(&map, pairs.iter().map(|p| (p.start, p.goal)))?;

@@ -4,7 +4,7 @@
 //! them with `#[command(mut_arg("map", |a| a.default_value("...")))]`.
 
 use crate::map::spec::MapSpec;
-use crate::placement::{Placement, PlacementError, place};
+use crate::placement::{Placement, PlacementError, place_with};
 use std::path::PathBuf;
 
 /// Map, scenario, fleet size and seed of a run.
@@ -13,9 +13,13 @@ pub struct FleetArgs {
     /// random:SIZE:DENSITY, warehouse-a:g1, warehouse-a:g2, or a .map file.
     #[arg(long, default_value = "random:40:0.1")]
     pub map: MapSpec,
-    /// Scenario for a .map file.
+    /// Scenario for a .map file (one-shot goals).
     #[arg(long)]
     pub scen: Option<PathBuf>,
+    /// Station file for a .map file: lifelong tasks between its pick-up
+    /// and drop-off stations (lines `pickup X Y` / `dropoff X Y`).
+    #[arg(long, value_name = "FILE")]
+    pub stations: Option<PathBuf>,
     /// Fleet size.
     #[arg(long, default_value_t = 64)]
     pub agents: usize,
@@ -27,7 +31,13 @@ pub struct FleetArgs {
 impl FleetArgs {
     /// Places the fleet ([`place`]).
     pub fn place(&self) -> Result<Placement, PlacementError> {
-        place(&self.map, self.scen.as_deref(), self.agents, self.seed)
+        place_with(
+            &self.map,
+            self.scen.as_deref(),
+            self.stations.as_deref(),
+            self.agents,
+            self.seed,
+        )
     }
 
     /// The same options as command-line arguments, for a child process.
@@ -40,9 +50,11 @@ impl FleetArgs {
             "--seed".into(),
             self.seed.to_string(),
         ];
-        if let Some(s) = &self.scen {
-            a.push("--scen".into());
-            a.push(s.display().to_string());
+        for (flag, p) in [("--scen", &self.scen), ("--stations", &self.stations)] {
+            if let Some(p) = p {
+                a.push(flag.into());
+                a.push(p.display().to_string());
+            }
         }
         a
     }

@@ -8,7 +8,10 @@
 
 use crate::map::spec::MapSpec;
 use crate::map::warehouse::{WarehouseLayout, warehouse_a};
-use crate::map::{CoarseMap, GridId, MapError, StartGoal, load_scenario, random_start_goals};
+use crate::map::{
+    CoarseMap, GridId, MapError, StartGoal, Stations, load_scenario, load_stations,
+    random_start_goals,
+};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -54,7 +57,7 @@ pub enum PlacementError {
     #[error(transparent)]
     Map(#[from] MapError),
     /// A .map file needs its .scen.
-    #[error("map file {0} needs a scenario: pass --scen FILE")]
+    #[error("map file {0} needs a scenario (--scen FILE) or stations (--stations FILE)")]
     NoScenario(String),
     /// The scenario is too short.
     #[error("scenario {file} has {have} agents, {want} requested")]
@@ -66,8 +69,14 @@ pub enum PlacementError {
         /// Agents asked for.
         want: usize,
     },
-    /// The warehouse cannot hold the fleet.
-    #[error("warehouse {map} has {free} free start grids, {want} AGVs requested")]
+    /// Stations were given for a map that has its own (or none).
+    #[error("--stations is for .map files; {0} has its own tasks")]
+    StationsNeedFile(String),
+    /// One-shot goals and lifelong stations at once.
+    #[error("--scen (one-shot goals) and --stations (lifelong tasks) exclude each other")]
+    ScenAndStations,
+    /// The map cannot hold the fleet.
+    #[error("map {map} has {free} free start grids, {want} AGVs requested")]
     TooManyAgents {
         /// The map.
         map: String,
@@ -92,6 +101,39 @@ pub fn place(
     agents: usize,
     seed: u64,
 ) -> Result<Placement, PlacementError> {
+    place_with(spec, scen, None, agents, seed)
+}
+
+/// [`place`], where a `.map` file may instead come with a station file
+/// (`stations`, [`crate::map::stations`]): then the fleet runs lifelong
+/// tasks between those stations, from seeded free start grids off them.
+pub fn place_with(
+    spec: &MapSpec,
+    scen: Option<&Path>,
+    stations: Option<&Path>,
+    agents: usize,
+    seed: u64,
+) -> Result<Placement, PlacementError> {
+    if let Some(st) = stations {
+        let MapSpec::File(_) = spec else {
+            return Err(PlacementError::StationsNeedFile(spec.to_string()));
+        };
+        if scen.is_some() {
+            return Err(PlacementError::ScenAndStations);
+        }
+        let map = spec.build(seed)?;
+        let Stations { pickups, dropoffs } = load_stations(st, &map)?;
+        let is_station = |g: GridId| pickups.contains(&g) || dropoffs.contains(&g);
+        let starts = seeded_starts(&map, agents, seed, |g| !is_station(g))?;
+        return Ok(Placement {
+            map,
+            fleet: Fleet::Lifelong {
+                starts,
+                pickups,
+                dropoffs,
+            },
+        });
+    }
     match spec {
         MapSpec::Random { .. } => {
             let map = spec.build(seed)?;
@@ -145,8 +187,18 @@ fn warehouse_starts(
     seed: u64,
 ) -> Result<Vec<GridId>, PlacementError> {
     let rows = 1..map.height() as i32 - 1;
+    seeded_starts(map, agents, seed, |g| rows.contains(&map.row_col(g).0))
+}
+
+/// `agents` distinct free grids where `allowed` holds, seeded.
+fn seeded_starts(
+    map: &CoarseMap,
+    agents: usize,
+    seed: u64,
+    allowed: impl Fn(GridId) -> bool,
+) -> Result<Vec<GridId>, PlacementError> {
     let mut free: Vec<GridId> = (0..map.len() as GridId)
-        .filter(|&g| !map.is_blocked(g) && rows.contains(&map.row_col(g).0))
+        .filter(|&g| !map.is_blocked(g) && allowed(g))
         .collect();
     if free.len() < agents {
         return Err(PlacementError::TooManyAgents {

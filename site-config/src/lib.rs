@@ -77,6 +77,7 @@ const NAT: Kind = Kind::Int { min: 0 };
 pub const KEYS: &[Key] = &[
     key("site.map", "map", Kind::Map),
     key("site.scen", "scen", Kind::Path),
+    key("site.stations", "stations", Kind::Path),
     key("site.seed", "seed", NAT),
     key("fleet.agents", "agents", POS),
     key("fleet.drivers", "drivers", POS),

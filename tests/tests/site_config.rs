@@ -26,7 +26,7 @@ fn json_report(args: &[&str]) -> serde_json::Value {
 
 #[test]
 fn every_example_is_accepted_by_every_program_that_reads_it() {
-    for name in ["g1.toml", "g2.toml", "movingai.toml"] {
+    for name in ["g1.toml", "g2.toml", "movingai.toml", "lifelong.toml"] {
         let file = example(name);
         let f = file.to_str().unwrap();
         // `--help` after the file: the file is read and checked with each
@@ -90,6 +90,57 @@ fn movingai_example_brings_every_agv_to_its_goal() {
         "map taken from the config's folder: {}",
         r["map"]
     );
+}
+
+#[test]
+fn a_sites_own_map_and_stations_run_lifelong_tasks() {
+    let f = example("lifelong.toml");
+    let r = json_report(&[
+        "demo",
+        "--config",
+        f.to_str().unwrap(),
+        "--steps",
+        "600",
+        "--json",
+    ]);
+    assert!(r["tasks_completed"].as_u64().unwrap() > 0, "{r}");
+    assert_eq!(r["collisions_all_runs"], 0);
+    assert_eq!(r["tasks_lost"], 0);
+    // A bad station line is named with its file and line, by every program.
+    let dir = std::env::temp_dir().join(format!("hirad-stations-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let st = dir.join("bad.stations");
+    std::fs::write(&st, "pickup 5 2\npickup 3 3\ndropoff 0 1\n").unwrap();
+    let map = example("maps/aisles.map");
+    for (program, sub) in [
+        ("agv-sim", &["demo"][..]),
+        ("agv-driver", &["--driver", "0"]),
+    ] {
+        let out = Command::new(bin(program))
+            .args(sub)
+            .args([
+                "--map",
+                map.to_str().unwrap(),
+                "--stations",
+                st.to_str().unwrap(),
+            ])
+            .args(["--agents", "4", "--drivers", "1"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{program} accepted a station on a shelf"
+        );
+        assert!(
+            err.contains(&format!(
+                "{}:2: station (3, 3) is an obstacle",
+                st.display()
+            )),
+            "{program}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

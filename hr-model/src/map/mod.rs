@@ -9,6 +9,7 @@ mod grid;
 pub mod movingai;
 pub mod random;
 pub mod spec;
+pub mod stations;
 pub mod warehouse;
 
 pub use diameter::{MAX_DISTANCE, check_distances};
@@ -16,4 +17,5 @@ pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
 pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
 pub use random::{random_map, random_start_goals};
 pub use spec::{MapSpec, MapSpecError};
+pub use stations::{Stations, load_stations};
 pub use warehouse::{WarehouseLayout, WarehouseSize, warehouse_a};
