@@ -385,7 +385,8 @@ fn clap_message(err: &clap::Error) -> String {
 /// line: the file's keys for the subcommand that follows the program name
 /// (or for `root` itself when it has no subcommands) are inserted before
 /// the other options, so those override single keys. `--config` itself
-/// stays, for the program's own record. Parse the result with
+/// stays when the program has that option (to pass the file on), else it
+/// is taken out. Parse the result with
 /// [`override_self`]`(root)`.
 pub fn expand(root: &clap::Command, argv: Vec<OsString>) -> Result<Vec<OsString>, ConfigError> {
     let Some(at) = argv
@@ -417,6 +418,12 @@ pub fn expand(root: &clap::Command, argv: Vec<OsString>) -> Result<Vec<OsString>
         extra.extend(site.args_for(&g)?);
     }
     let mut out = argv;
+    // A program without a `--config` option of its own (it does not pass
+    // the file on) gets the keys only.
+    if !cmd.get_arguments().any(|a| a.get_long() == Some("config")) && at >= insert_at {
+        let inline = out[at].to_str().is_some_and(|s| s.starts_with("--config="));
+        out.drain(at..at + if inline { 1 } else { 2 });
+    }
     out.splice(insert_at..insert_at, extra.into_iter().map(OsString::from));
     Ok(out)
 }

@@ -155,3 +155,29 @@ fn every_key_is_in_one_section_and_named_once() {
         assert!(KEYS[..i].iter().all(|o| o.name != k.name), "{}", k.name);
     }
 }
+
+#[test]
+fn a_program_without_its_own_config_option_gets_the_keys_only() {
+    let dir = std::env::temp_dir().join(format!("hirad-config-b-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("hirad.toml");
+    std::fs::write(&file, "[fleet]\nagents = 20\n").unwrap();
+    let eval = clap::Command::new("eval").arg(
+        clap::Arg::new("agents")
+            .long("agents")
+            .value_parser(clap::value_parser!(u32)),
+    );
+    let root = override_self(clap::Command::new("agv-sim").subcommand(eval));
+    for argv in [
+        vec!["agv-sim", "eval", "--config", file.to_str().unwrap()],
+        vec!["agv-sim", "eval", &format!("--config={}", file.display())],
+    ] {
+        let argv = expand(&root, argv.into_iter().map(OsString::from).collect()).unwrap();
+        let m = root.clone().try_get_matches_from(argv).unwrap();
+        assert_eq!(
+            m.subcommand().unwrap().1.get_one::<u32>("agents"),
+            Some(&20)
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -35,6 +35,8 @@ fn every_example_is_accepted_by_every_program_that_reads_it() {
             ("agv-sim", &["demo"][..]),
             ("agv-sim", &["control"]),
             ("agv-sim", &["drive"]),
+            ("agv-sim", &["eval"]),
+            ("hirad", &["operator"]),
             ("agv-driver", &[]),
             ("hirad", &["run"]),
         ] {
