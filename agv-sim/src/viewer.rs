@@ -195,7 +195,7 @@ fn clamp16(v: i32) -> i16 {
 /// heading | mode << 2 | fault << 5.
 fn meta_byte(s: &AgvSample) -> u8 {
     let fault = s.flags & shm_types::state_flags::FAULT != 0;
-    (s.heading & 3) | (s.mode & 7) << 2 | (fault as u8) << 5
+    hirad_runtime::site::viewer_meta(s.heading, s.mode, fault)
 }
 
 /// Standard base64 with padding.

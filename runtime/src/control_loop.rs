@@ -57,7 +57,8 @@ pub trait StepHook {
     /// After the commands for `view.step + 1` were published.
     fn after_step(&mut self, view: &StepView<'_>, ctl: &mut Controller) -> Result<Flow, HookError>;
     /// Tasks completed so far (goals reached), for the live view and
-    /// `hirad_tasks_completed_total`; read after every `after_step`.
+    /// `hirad_tasks_completed_total`; read after every `after_step` while
+    /// either is served.
     fn tasks_completed(&self) -> u64 {
         0
     }
@@ -392,7 +393,11 @@ fn run_with(
         if hook.after_step(&view, ctl).map_err(RunError::Hook)? == Flow::Stop {
             stop = true;
         }
-        tel.set_tasks_completed(hook.tasks_completed());
+        // Only the live view and the metrics read it (a hook may count in
+        // O(fleet)).
+        if live.is_some() {
+            tel.set_tasks_completed(hook.tasks_completed());
+        }
         if stop {
             return Ok((steps, EndReason::Hook, fleet.lost_drivers()));
         }

@@ -40,33 +40,26 @@ pub fn render(frame: &LiveFrame, inputs: &SiteInputs) -> String {
         "Step latency: last state frame in to last command frame out",
         inputs.latency.clone(),
     );
-    let counter = |r: &mut Registry, name: &str, help: &str, v: u64| {
-        r.register(name, help, ConstCounter::new(v));
-    };
-    counter(
-        &mut r,
-        "hirad_deadline_misses",
-        "Steps whose latency exceeded the deadline",
-        get(&c.deadline_misses),
-    );
-    counter(
-        &mut r,
-        "hirad_tasks_completed",
-        "Tasks completed (goals reached)",
-        get(&c.tasks_completed),
-    );
-    counter(
-        &mut r,
-        "hirad_inferences",
-        "Forward passes of the macro policy",
-        get(&c.inferences),
-    );
-    counter(
-        &mut r,
-        "hirad_steps",
-        "Control steps published",
-        get(&c.steps),
-    );
+    for (name, help, v) in [
+        (
+            "hirad_deadline_misses",
+            "Steps whose latency exceeded the deadline",
+            &c.deadline_misses,
+        ),
+        (
+            "hirad_tasks_completed",
+            "Tasks completed (goals reached)",
+            &c.tasks_completed,
+        ),
+        (
+            "hirad_inferences",
+            "Forward passes of the macro policy",
+            &c.inferences,
+        ),
+        ("hirad_steps", "Control steps published", &c.steps),
+    ] {
+        r.register(name, help, ConstCounter::new(get(v)));
+    }
     let agvs = Family::<Labels, Gauge>::default();
     for (state, n) in agv_states(frame) {
         agvs.get_or_create(&vec![("state".into(), state.into())])

@@ -34,6 +34,13 @@ use std::time::Duration;
 /// live view (served with META `{"live": true}`).
 pub const VIEWER_PAGE: &str = include_str!("viewer.html");
 
+/// The viewer page's byte per AGV: heading | velocity mode << 2 | fault
+/// << 5 (replays and live frames alike).
+#[inline]
+pub fn viewer_meta(heading: u8, velocity_mode: u8, fault: bool) -> u8 {
+    (heading & 3) | (velocity_mode & 7) << 2 | (fault as u8) << 5
+}
+
 /// An empty step-latency histogram with the buckets `/metrics` serves.
 pub fn latency_histogram() -> Histogram {
     Histogram::new(metrics::latency_buckets())

@@ -2,7 +2,7 @@
 //! newest frame, and operator requests through the operator service.
 
 use super::metrics::{agv_states, header};
-use super::{LiveFrame, SiteInputs, VIEWER_PAGE};
+use super::{LiveFrame, SiteInputs, VIEWER_PAGE, viewer_meta};
 use shm_types::link::operator::{OperatorClient, OperatorRequestError};
 use shm_types::{operator_op, state_flags};
 use std::sync::atomic::Ordering;
@@ -140,8 +140,11 @@ fn live_json(frame: &LiveFrame, inputs: &SiteInputs) -> String {
     let c = &inputs.counters;
     let get = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
     let meta = |s: &shm_types::AgvState, held: bool| {
-        let fault = held || s.flags & state_flags::FAULT != 0;
-        (s.heading & 3) | (s.velocity_mode & 7) << 2 | (fault as u8) << 5
+        viewer_meta(
+            s.heading,
+            s.velocity_mode,
+            held || s.flags & state_flags::FAULT != 0,
+        )
     };
     let states: serde_json::Map<String, serde_json::Value> = agv_states(frame)
         .iter()
