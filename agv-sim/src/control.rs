@@ -358,6 +358,7 @@ mod tests {
                 driver_timeout: 0.25,
                 command_latency: 3,
                 clearance: 1,
+                workers: 2,
                 web: Some("127.0.0.1:8080".parse().unwrap()),
                 metrics: Some("127.0.0.1:9464".parse().unwrap()),
             },

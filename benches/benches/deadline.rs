@@ -3,7 +3,12 @@
 //! table printed, and a non-zero exit when a budget is missed.
 //!
 //! `cargo bench -p benches --bench deadline`
-//! (`HIRAD_BUDGET_SCALE=0.01` tightens every budget, to see it fail.)
+//! (`HIRAD_BUDGET_SCALE` below 1 tightens every budget, the Asy/Alt cut
+//! included, to see it fail; above 1 loosens them.)
+//!
+//! Each fleet runs twice: on the loop thread alone (threads 1) and with
+//! one helper thread for the per-AGV phases (threads 2,
+//! `ControllerConfig::workers`, `--workers 1`), which decides the same.
 //!
 //! Why these budgets: an HR-step lasts 100 ms (a 1 m grid at 0.5 m/s top
 //! speed is crossed in 2 HR-steps, c = 10); the decision must be done well
@@ -17,11 +22,14 @@ use benches::{Policy, scenario};
 use controller::dvc::{Controller, Scheduler};
 use std::process::ExitCode;
 
-/// (map, AGVs, scheduler, p99 budget in microseconds).
-const BUDGETS: [(&str, usize, Scheduler, u64); 3] = [
-    ("random:160:0.1", 1024, Scheduler::Asy, 2_000),
-    ("random:160:0.1", 2048, Scheduler::Asy, 4_000),
-    ("random:400:0.1", 10_000, Scheduler::Asy, 20_000),
+/// (map, AGVs, scheduler, helper threads, p99 budget in microseconds).
+const BUDGETS: [(&str, usize, Scheduler, usize, u64); 6] = [
+    ("random:160:0.1", 1024, Scheduler::Asy, 0, 2_000),
+    ("random:160:0.1", 2048, Scheduler::Asy, 0, 4_000),
+    ("random:400:0.1", 10_000, Scheduler::Asy, 0, 20_000),
+    ("random:160:0.1", 1024, Scheduler::Asy, 1, 2_000),
+    ("random:160:0.1", 2048, Scheduler::Asy, 1, 4_000),
+    ("random:400:0.1", 10_000, Scheduler::Asy, 1, 20_000),
 ];
 /// The paper's headline: Asy-DVC at least 71% below Alt-DVC at 2,048 AGVs.
 const ASY_VS_ALT: (&str, usize, f64) = ("random:160:0.1", 2048, 0.71);
@@ -32,10 +40,11 @@ const STEPS: u64 = 300;
 
 /// (p50, p99, max) step latency in microseconds, and the mean macro
 /// inferences per measured step.
-fn p99_us(spec: &str, agents: usize, scheduler: Scheduler) -> (u64, u64, u64, f64) {
+fn p99_us(spec: &str, agents: usize, scheduler: Scheduler, workers: usize) -> (u64, u64, u64, f64) {
     let mut sc = scenario(spec, agents, 1);
     let ctl = Controller::builder(sc.map.clone(), agents)
         .scheduler(scheduler)
+        .workers(workers)
         .policy(Policy::Learned.make(agents))
         .build()
         .unwrap();
@@ -64,31 +73,35 @@ fn main() -> ExitCode {
         .unwrap_or(1.0);
     let mut failed = false;
     println!(
-        "{:<16} {:>6} {:>5} {:>9} {:>9} {:>9} {:>10} {:>9}  result",
-        "map", "AGVs", "mode", "p50 us", "p99 us", "max us", "budget us", "inf/step"
+        "{:<16} {:>6} {:>5} {:>7} {:>9} {:>9} {:>9} {:>10} {:>9}  result",
+        "map", "AGVs", "mode", "threads", "p50 us", "p99 us", "max us", "budget us", "inf/step"
     );
-    for (spec, n, s, budget) in BUDGETS {
+    for (spec, n, s, workers, budget) in BUDGETS {
         let budget = (budget as f64 * scale) as u64;
-        let (p50, p99, max, inf) = p99_us(spec, n, s);
+        let (p50, p99, max, inf) = p99_us(spec, n, s, workers);
         let ok = p99 <= budget;
         failed |= !ok;
         println!(
-            "{spec:<16} {n:>6} {:>5} {p50:>9} {p99:>9} {max:>9} {budget:>10} {inf:>9.0}  {}",
+            "{spec:<16} {n:>6} {:>5} {:>7} {p50:>9} {p99:>9} {max:>9} {budget:>10} {inf:>9.0}  {}",
             format!("{s:?}").to_lowercase(),
+            workers + 1,
             if ok { "ok" } else { "MISSED" }
         );
     }
+    // Both on the loop thread alone, as in the paper's comparison.
     let (spec, n, cut) = ASY_VS_ALT;
-    let (_, asy, _, _) = p99_us(spec, n, Scheduler::Asy);
-    let (_, alt, _, _) = p99_us(spec, n, Scheduler::Alt);
+    let (_, asy, _, _) = p99_us(spec, n, Scheduler::Asy, 0);
+    let (_, alt, _, _) = p99_us(spec, n, Scheduler::Alt, 0);
     let got = 1.0 - asy as f64 / alt as f64;
-    let want = (cut * scale).min(cut);
+    // The scale applies to Asy's allowed share of Alt's p99, as to every
+    // budget: below 1 demands a deeper cut.
+    let want = (1.0 - (1.0 - cut) * scale).clamp(0.0, 1.0);
     let ok = got >= want;
     failed |= !ok;
     println!(
         "Asy-DVC vs Alt-DVC at {n} AGVs: p99 {asy} us vs {alt} us, {:.0}% below (budget >= {:.0}%)  {}",
         got * 100.0,
-        cut * 100.0,
+        want * 100.0,
         if ok { "ok" } else { "MISSED" }
     );
     if failed {

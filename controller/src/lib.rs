@@ -29,3 +29,4 @@ pub mod pibt;
 pub mod policy;
 pub mod priority;
 pub mod waiting;
+pub mod workers;

@@ -76,6 +76,7 @@ fn decide_does_not_allocate_in_the_steady_state() {
         rows: &rows,
         obs: &obs,
         step: 0,
+        workers: None,
     };
     let mut policy = LearnedPolicy::load_default(n).unwrap();
     let mut out = vec![MacroAction::Stay; n];

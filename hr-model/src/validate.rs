@@ -191,25 +191,32 @@ fn decode_motion(s: &AgvState) -> Result<Motion, StateFault> {
 fn locate(map: &CoarseMap, s: &AgvState, heading: Dir) -> Result<(GridId, u32), StateFault> {
     let (x, y) = (s.x_cells, s.y_cells);
     let pos_err = StateFault::Position { x, y };
-    let half = HR_RESOLUTION / 2;
+    // In i64: a garbled position near the i32 limits must be refused, not
+    // overflow.
+    let (xl, yl, res) = (i64::from(x), i64::from(y), i64::from(HR_RESOLUTION));
+    let half = res / 2;
     let (along, cross) = match heading {
-        Dir::Left | Dir::Right => (x - half, y - half),
-        Dir::Up | Dir::Down => (y - half, x - half),
+        Dir::Left | Dir::Right => (xl - half, yl - half),
+        Dir::Up | Dir::Down => (yl - half, xl - half),
     };
-    if cross.rem_euclid(HR_RESOLUTION) != 0 {
+    if cross.rem_euclid(res) != 0 {
         return Err(pos_err);
     }
-    let cross_idx = cross.div_euclid(HR_RESOLUTION);
+    let cross_idx = cross.div_euclid(res);
     let forward = matches!(heading, Dir::Right | Dir::Down);
     let rear_idx = if forward {
-        along.div_euclid(HR_RESOLUTION)
+        along.div_euclid(res)
     } else {
-        -((-along).div_euclid(HR_RESOLUTION))
+        -((-along).div_euclid(res))
     };
-    let offset = (along - rear_idx * HR_RESOLUTION).unsigned_abs();
+    // Below one grid, so it fits.
+    let offset = (along - rear_idx * res).unsigned_abs() as u32;
     let (row, col) = match heading {
         Dir::Left | Dir::Right => (cross_idx, rear_idx),
         Dir::Up | Dir::Down => (rear_idx, cross_idx),
+    };
+    let (Ok(row), Ok(col)) = (i32::try_from(row), i32::try_from(col)) else {
+        return Err(pos_err);
     };
     let rear = map.id(row, col).ok_or(pos_err)?;
     let body = [
@@ -264,6 +271,26 @@ mod tests {
         // Mvv phase 2 heading down: needs two grids ahead to stop.
         let v = decode(&m, &state(5, 8, 2, 2, vm::MVV, 2), 3, 7).unwrap();
         assert_eq!(v.span(), 2);
+    }
+
+    /// Garbled positions at the i32 limits are refused, never overflow.
+    #[test]
+    fn positions_at_the_integer_limits_are_refused() {
+        let m = map();
+        for x in [i32::MAX, i32::MIN, i32::MAX - 4, i32::MIN + 5] {
+            for y in [5, i32::MAX, i32::MIN] {
+                for heading in 0..4 {
+                    for (v, mode, phase) in [(0, vm::IDLE, 0), (2, vm::MVX, 2)] {
+                        let e = decode(&m, &state(x, y, heading, v, mode, phase), 3, 7);
+                        assert_eq!(
+                            e.unwrap_err().fault,
+                            StateFault::Position { x, y },
+                            "x {x} y {y} heading {heading}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

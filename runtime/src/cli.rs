@@ -57,6 +57,12 @@ pub struct ControllerArgs {
     /// come closer than `(1 + K) * 10` cells.
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub clearance: u32,
+    /// Helper threads for the step's per-AGV phases (observations, the
+    /// learned policy's forward pass, decoding, priority keys), besides
+    /// the loop's own: 0 keeps the step on one thread. Decisions are the
+    /// same for every count.
+    #[arg(long, default_value_t = 0, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=MAX_WORKERS))]
+    pub workers: u32,
     /// Serve the live view (fleet, latency, operator buttons) on ADDR:
     /// IP:PORT, or PORT alone for 127.0.0.1:PORT (this host only).
     #[arg(long, value_name = "ADDR", value_parser = listen_addr)]
@@ -66,6 +72,9 @@ pub struct ControllerArgs {
     #[arg(long, value_name = "ADDR", value_parser = listen_addr)]
     pub metrics: Option<SocketAddr>,
 }
+
+/// Most helper threads `--workers` takes.
+pub const MAX_WORKERS: i64 = 255;
 
 /// `IP:PORT`, or a bare `PORT` on the loopback address: nothing is served
 /// beyond this host unless an address says so.
@@ -145,6 +154,7 @@ impl ControllerArgs {
             command_latency_steps: self.command_latency,
             clearance_grids: self.clearance,
             guidance_off_thread: true,
+            workers: self.workers as usize,
             ..ControllerConfig::default()
         }
     }
@@ -173,6 +183,7 @@ impl ControllerArgs {
         put("--driver-timeout", self.driver_timeout.to_string());
         put("--command-latency", self.command_latency.to_string());
         put("--clearance", self.clearance.to_string());
+        put("--workers", self.workers.to_string());
         if let Some(w) = self.web {
             put("--web", w.to_string());
         }

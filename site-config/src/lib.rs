@@ -100,6 +100,7 @@ pub const KEYS: &[Key] = &[
     key("controller.weights", "weights", Kind::Path),
     key("controller.command_latency", "command-latency", NAT),
     key("controller.clearance", "clearance", NAT),
+    key("controller.workers", "workers", NAT),
     key("controller.journal", "ledger", Kind::Path),
     key("telemetry.record", "record", Kind::Path),
     key("telemetry.json", "json", Kind::Bool),

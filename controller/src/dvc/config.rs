@@ -15,6 +15,7 @@ use crate::occupancy::{Counting, Occupancy};
 use crate::pibt::Inheritance;
 use crate::policy::{ACTIONS, GreedyGuidancePolicy, MacroAction, MacroPolicy};
 use crate::waiting::WaitTracker;
+use crate::workers::Workers;
 use hr_model::map::{CoarseMap, GridId};
 use shm_types::NONE_ID;
 
@@ -96,6 +97,11 @@ pub struct ControllerConfig {
     /// until its field is in. Off (inline BFS at `set_goal`, every run
     /// reproducible): offline evaluation, tests, training.
     pub guidance_off_thread: bool,
+    /// Helper threads for the step's per-AGV phases (observations and the
+    /// learned policy's forward pass), besides the loop's own; 0: the loop
+    /// thread alone. Decisions are the same for every count
+    /// ([`crate::workers`]).
+    pub workers: usize,
 }
 
 impl Default for ControllerConfig {
@@ -109,6 +115,7 @@ impl Default for ControllerConfig {
             clearance_grids: 0,
             counting: Counting::Bits,
             guidance_off_thread: false,
+            workers: 0,
         }
     }
 }
@@ -128,6 +135,14 @@ pub enum BuildError {
     /// The guidance worker thread could not start.
     #[error("cannot start the guidance worker thread: {0}")]
     GuidanceWorker(std::io::Error),
+    /// A helper thread of [`ControllerConfig::workers`] could not start.
+    #[error("cannot start {count} step worker threads: {source}")]
+    Workers {
+        /// Helpers asked for.
+        count: usize,
+        /// The OS error.
+        source: std::io::Error,
+    },
 }
 
 /// Largest clearance margin, in grids.
@@ -197,6 +212,11 @@ impl ControllerBuilder {
         self.config = c;
         self
     }
+    /// Helper threads for the per-AGV phases ([`ControllerConfig::workers`]).
+    pub fn workers(mut self, helpers: usize) -> Self {
+        self.config.workers = helpers;
+        self
+    }
     /// The macro policy (default: [`GreedyGuidancePolicy`]).
     pub fn policy(mut self, p: Box<dyn MacroPolicy>) -> Self {
         self.policy = Some(p);
@@ -232,7 +252,12 @@ impl ControllerBuilder {
         }
         let claims = ClaimTable::with_extra(&map, n, grants.grids_per_agv())
             .with_clearance(self.config.clearance_grids);
+        let workers = Workers::new(self.config.workers).map_err(|source| BuildError::Workers {
+            count: self.config.workers,
+            source,
+        })?;
         Ok(Controller {
+            workers,
             guidance,
             occupancy: Occupancy::new(&map, &claims, self.config.counting),
             claims,
@@ -254,6 +279,8 @@ impl ControllerBuilder {
             actions: vec![MacroAction::Stay; n],
             requesters: Vec::with_capacity(n),
             faults: Vec::with_capacity(n),
+            decode_errors: vec![None; n],
+            goal_dist: vec![u32::MAX; n],
             last_valid: vec![None; n],
             inheritance: Inheritance::new(map.len(), n),
             prefs: vec![[0.0; ACTIONS]; n],

@@ -12,6 +12,7 @@ use crate::exclusion::ZoneIndex;
 use crate::observe::{self, OBS_LEN, Occupancy};
 use crate::policy::{BatchRow, MacroBatch};
 use crate::priority::PriorityKey;
+use crate::workers::Disjoint;
 use hr_model::map::GridId;
 use shm_types::NONE_ID;
 
@@ -37,16 +38,6 @@ impl Controller {
             }
             let pos = v.current(&self.map);
             let row = self.rows.len();
-            let view = ObsView {
-                claims: &self.claims,
-                zones: &self.zone_index,
-                me: i as u32,
-                key: self.keys[i],
-            };
-            if needs_obs {
-                let out = &mut self.obs[row * OBS_LEN..(row + 1) * OBS_LEN];
-                observe::write_observation(&self.map, &view, pos, goal, out);
-            }
             // Occupied grids stay candidates: their occupants may be pushed.
             let valid = observe::valid_actions(&self.map, &observe::Empty, pos);
             self.row_of[i] = row as u32;
@@ -68,17 +59,46 @@ impl Controller {
             return;
         }
         let obs_len = if needs_obs { rows * OBS_LEN } else { 0 };
+        if needs_obs {
+            self.observe_rows(rows);
+        }
         let batch = MacroBatch {
             map: &self.map,
             guidance: &self.guidance,
             rows: &self.rows,
             obs: &self.obs[..obs_len],
             step,
+            workers: Some(&self.workers),
         };
         self.policy
             .rank(&batch, &mut self.actions[..rows], &mut self.prefs[..rows]);
     }
+
+    /// Observations of the batch's rows, in chunks over the workers (each
+    /// row reads only this step's claims and zones).
+    fn observe_rows(&mut self, rows: usize) {
+        let (map, claims, zones, keys) = (&self.map, &self.claims, &self.zone_index, &self.keys);
+        let batch = &self.rows[..rows];
+        let parts = Disjoint::new(&mut self.obs[..rows * OBS_LEN]);
+        self.workers.run(parts.chunks(OBS_CHUNK * OBS_LEN), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let (lo, out) = unsafe { parts.chunk(k, OBS_CHUNK * OBS_LEN) };
+            let first = lo / OBS_LEN;
+            for (row, out) in batch[first..].iter().zip(out.chunks_exact_mut(OBS_LEN)) {
+                let view = ObsView {
+                    claims,
+                    zones,
+                    me: row.agv,
+                    key: keys[row.agv as usize],
+                };
+                observe::write_observation(map, &view, row.pos, row.goal, out);
+            }
+        });
+    }
 }
+
+/// Observations written per chunk of [`Controller::observe_rows`].
+const OBS_CHUNK: usize = 32;
 
 /// What an observing AGV sees of the others.
 struct ObsView<'a> {

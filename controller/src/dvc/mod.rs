@@ -68,6 +68,7 @@ use crate::pibt::Inheritance;
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{PriorityKey, priority_key};
 use crate::waiting::WaitTracker;
+use crate::workers::{Disjoint, Workers};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
@@ -170,6 +171,8 @@ pub struct Controller {
     n: usize,
     config: ControllerConfig,
     policy: Box<dyn MacroPolicy>,
+    /// Helper threads of the per-AGV phases.
+    workers: Workers,
     guidance: GuidanceFields,
     goal: Vec<GridId>,
     /// Each AGV's goal distance at its rear grid, this step.
@@ -197,6 +200,10 @@ pub struct Controller {
     actions: Vec<MacroAction>,
     /// This step's validation failures (capacity: one per AGV).
     faults: Vec<StateError>,
+    /// Each AGV's validation failure this step, if any.
+    decode_errors: Vec<Option<StateError>>,
+    /// Each AGV's goal distance at its current grid, this step.
+    goal_dist: Vec<u32>,
     /// Each AGV's last state that passed validation.
     last_valid: Vec<Option<AgvView>>,
     /// Coordination of the AGVs at rest ([`crate::pibt`]).
@@ -378,10 +385,25 @@ impl Controller {
 
     fn ingest(&mut self, t: u64, states: &[AgvState], stats: &mut StepStats) {
         self.faults.clear();
+        // Decoding is per AGV: in chunks over the workers.
+        let map = &self.base_map;
+        let views = Disjoint::new(&mut self.views);
+        let errors = Disjoint::new(&mut self.decode_errors);
+        self.workers.run(views.chunks(AGV_CHUNK), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let ((lo, views), (_, errors)) =
+                unsafe { (views.chunk(k, AGV_CHUNK), errors.chunk(k, AGV_CHUNK)) };
+            for (j, (v, e)) in views.iter_mut().zip(errors.iter_mut()).enumerate() {
+                let i = lo + j;
+                (*v, *e) = match validate::decode(map, &states[i], i as u32, t) {
+                    Ok(view) => (Some(view), None),
+                    Err(err) => (None, Some(err)),
+                };
+            }
+        });
         for (i, s) in states.iter().enumerate() {
-            match validate::decode(&self.base_map, s, i as u32, t) {
-                Ok(v) => {
-                    self.views[i] = Some(v);
+            match self.views[i] {
+                Some(v) => {
                     self.last_valid[i] = Some(v);
                     let held = is_held(s) || self.is_operator_held(i as u32) || t < self.hold_until;
                     self.status[i] = if held {
@@ -390,12 +412,13 @@ impl Controller {
                         AgvStatus::Active
                     };
                 }
-                Err(e) => {
-                    self.views[i] = None;
+                None => {
                     self.status[i] = AgvStatus::Invalid;
                     stats.invalid_states += 1;
                     // Within the capacity reserved at start-up: no allocation.
-                    if self.faults.len() < self.faults.capacity() {
+                    if let Some(e) = self.decode_errors[i]
+                        && self.faults.len() < self.faults.capacity()
+                    {
                         self.faults.push(e);
                     }
                 }
@@ -408,23 +431,36 @@ impl Controller {
     /// AGV is held (paused, faulted), so a fleet-wide pause does not age
     /// everyone at once.
     fn track_progress(&mut self) {
+        // Anchors and distances per AGV, in chunks over the workers.
+        let (guidance, map) = (&self.guidance, &self.map);
+        let (views, goals, status) = (&self.views, &self.goal, &self.status);
+        let anchors = Disjoint::new(&mut self.anchors);
+        let dists = Disjoint::new(&mut self.goal_dist);
+        self.workers.run(anchors.chunks(AGV_CHUNK), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let ((lo, anchors), (_, dists)) =
+                unsafe { (anchors.chunk(k, AGV_CHUNK), dists.chunk(k, AGV_CHUNK)) };
+            for (j, (a, d)) in anchors.iter_mut().zip(dists.iter_mut()).enumerate() {
+                let i = lo + j;
+                let (Some(v), goal) = (views[i], goals[i]) else {
+                    continue;
+                };
+                if goal != NONE_ID {
+                    *a = guidance.locate(goal, v.rear, *a);
+                }
+                if status[i] == AgvStatus::Active {
+                    *d = if goal == NONE_ID {
+                        u32::MAX
+                    } else {
+                        guidance.near(goal, *a, v.current(map))
+                    };
+                }
+            }
+        });
         for i in 0..self.n {
-            let (Some(v), goal) = (self.views[i], self.goal[i]) else {
-                continue;
-            };
-            if goal != NONE_ID {
-                self.anchors[i] = self.guidance.locate(goal, v.rear, self.anchors[i]);
+            if self.views[i].is_some() && self.status[i] == AgvStatus::Active {
+                self.waits.progress(i, self.goal_dist[i]);
             }
-            if self.status[i] != AgvStatus::Active {
-                continue;
-            }
-            let d = if goal == NONE_ID {
-                u32::MAX
-            } else {
-                self.guidance
-                    .near(goal, self.anchors[i], v.current(&self.map))
-            };
-            self.waits.progress(i, d);
         }
     }
 
@@ -462,21 +498,38 @@ impl Controller {
 
     /// Priority keys and the zones of moving AGVs.
     fn rank_and_zone(&mut self) {
-        for i in 0..self.n {
-            self.zones[i] = ExclusionZone::default();
-            self.requests[i] = Request::NONE;
-            let Some(v) = self.views[i] else {
-                self.keys[i] = 0;
-                continue;
-            };
-            let cur = v.current(&self.map);
-            let (r, c) = self.map.row_col(cur);
-            let counts = self.occupancy.counts(r, c);
-            self.keys[i] = priority_key(counts, v.motion.velocity, self.waits.waited(i), i as u32);
-            if v.motion.velocity > 0 {
-                self.zones[i] = self.zone(cur, v.heading);
-            }
+        for r in &mut self.requests {
+            *r = Request::NONE;
         }
+        // Keys and zones per AGV, in chunks over the workers.
+        let (map, occupancy, waits, views) = (&self.map, &self.occupancy, &self.waits, &self.views);
+        let passive = self.config.passive_zones;
+        let keys = Disjoint::new(&mut self.keys);
+        let zones = Disjoint::new(&mut self.zones);
+        self.workers.run(keys.chunks(AGV_CHUNK), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let ((lo, keys), (_, zones)) =
+                unsafe { (keys.chunk(k, AGV_CHUNK), zones.chunk(k, AGV_CHUNK)) };
+            for (j, (key, zone)) in keys.iter_mut().zip(zones.iter_mut()).enumerate() {
+                let i = lo + j;
+                *zone = ExclusionZone::default();
+                let Some(v) = views[i] else {
+                    *key = 0;
+                    continue;
+                };
+                let cur = v.current(map);
+                let (r, c) = map.row_col(cur);
+                *key = priority_key(
+                    occupancy.counts(r, c),
+                    v.motion.velocity,
+                    waits.waited(i),
+                    i as u32,
+                );
+                if v.motion.velocity > 0 {
+                    *zone = zone_of(map, passive, cur, v.heading);
+                }
+            }
+        });
         // Read by the observation channel "zones of higher-priority AGVs"
         // and by Asy-DVC's resolution.
         self.zone_index.clear();
@@ -487,12 +540,7 @@ impl Controller {
     }
 
     fn zone(&self, g: GridId, h: Dir) -> ExclusionZone {
-        let z = ExclusionZone::of(&self.map, g, h);
-        if self.config.passive_zones {
-            z
-        } else {
-            z.active_only()
-        }
+        zone_of(&self.map, self.config.passive_zones, g, h)
     }
 
     /// Whether AGV i is at rest, under control and has something to decide.
@@ -522,6 +570,15 @@ impl Controller {
             zone_index: &mut self.zone_index,
         })
     }
+}
+
+/// AGVs per chunk of the step's per-AGV phases over the workers.
+const AGV_CHUNK: usize = 256;
+
+/// The exclusion zone at `g` heading `h` (active only, unless `passive`).
+fn zone_of(map: &CoarseMap, passive: bool, g: GridId, h: Dir) -> ExclusionZone {
+    let z = ExclusionZone::of(map, g, h);
+    if passive { z } else { z.active_only() }
 }
 
 /// Whether the vehicle holds itself: paused, faulted, e-stopped, not

@@ -4,6 +4,7 @@
 
 use super::{Anchor, GuidanceFields, UNREACHED, adjacent};
 use hr_model::map::{GridId, MAX_DISTANCE};
+use std::sync::atomic::Ordering;
 
 impl GuidanceFields {
     /// Whether `goal` has a field (else its distances are Manhattan).
@@ -22,7 +23,7 @@ impl GuidanceFields {
     /// The anchor of `goal` at `grid`, reusing `prev` (the last anchor of
     /// the same AGV) when `grid` lies on a straight free run from it, else
     /// walking downhill. Without a field: Manhattan distance.
-    pub fn locate(&mut self, goal: GridId, grid: GridId, prev: Anchor) -> Anchor {
+    pub fn locate(&self, goal: GridId, grid: GridId, prev: Anchor) -> Anchor {
         let Some(s) = self.slot(goal) else {
             return Anchor {
                 grid,
@@ -41,7 +42,7 @@ impl GuidanceFields {
                 version,
             };
         }
-        self.walks += 1;
+        self.walks.fetch_add(1, Ordering::Relaxed);
         let dist = self
             .walk(s, goal, grid)
             .unwrap_or_else(|| self.manhattan(goal, grid));

@@ -50,6 +50,7 @@
 use crate::huge::HugeVec;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use rustc_hash::FxHashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use worker::{Job, Worker};
 
 mod decode;
@@ -104,8 +105,9 @@ pub struct GuidanceFields {
     cursor: usize,
     /// Full BFS runs so far (for the cost accounting of map changes).
     bfs_runs: u64,
-    /// Downhill walks so far (anchors recovered from scratch).
-    walks: u64,
+    /// Downhill walks so far (anchors recovered from scratch; counted from
+    /// the step's parallel phases).
+    walks: AtomicU64,
     queue: Vec<GridId>,
     scratch: Vec<u16>,
     width: u32,
@@ -165,7 +167,7 @@ impl GuidanceFields {
             stale_count: 0,
             cursor: 0,
             bfs_runs: 0,
-            walks: 0,
+            walks: AtomicU64::new(0),
             queue: vec![0; grids],
             scratch: vec![0; grids],
             width: map.width(),
@@ -483,7 +485,7 @@ impl GuidanceFields {
 
     /// Downhill walks so far (anchors found from scratch).
     pub fn walks(&self) -> u64 {
-        self.walks
+        self.walks.load(Ordering::Relaxed)
     }
 
     fn manhattan(&self, a: GridId, b: GridId) -> u32 {
@@ -500,3 +502,9 @@ fn adjacent(w: u32, a: GridId, n: GridId) -> bool {
 
 #[cfg(test)]
 mod tests;
+
+/// The step's parallel phases read fields from several threads.
+const _: () = {
+    const fn sync<T: Sync>() {}
+    sync::<GuidanceFields>();
+};

@@ -17,6 +17,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
+use sync_wrapper::SyncWrapper;
 
 /// A field to compute: for `goal`, into slot `slot`, as computation
 /// `ticket` (tickets tell a late answer from a slot's current job).
@@ -46,11 +47,17 @@ struct SharedMap {
 
 /// The loop's end of the preparer.
 pub(super) struct Worker {
+    /// Ring ends, used through `&mut` only: the step's parallel phases
+    /// share the fields (`&GuidanceFields`) across threads, never these.
+    rings: SyncWrapper<Rings>,
+    map: Arc<SharedMap>,
+    thread: Option<JoinHandle<()>>,
+}
+
+struct Rings {
     jobs: Producer<Job>,
     done: Consumer<Done>,
     spent: Producer<Box<[u64]>>,
-    map: Arc<SharedMap>,
-    thread: Option<JoinHandle<()>>,
 }
 
 /// How long an idle worker sleeps before it looks for jobs again.
@@ -78,9 +85,11 @@ impl Worker {
             .name("hirad-guidance".into())
             .spawn(move || run(for_thread, words, jobs_rx, done_tx, spent_rx))?;
         Ok(Worker {
-            jobs: jobs_tx,
-            done: done_rx,
-            spent: spent_tx,
+            rings: SyncWrapper::new(Rings {
+                jobs: jobs_tx,
+                done: done_rx,
+                spent: spent_tx,
+            }),
             map: shared,
             thread: Some(thread),
         })
@@ -89,18 +98,18 @@ impl Worker {
     /// Queues a job; false when the ring is full (never, with one job per
     /// slot in flight and a ring as large as the pool).
     pub fn submit(&mut self, job: Job) -> bool {
-        self.jobs.push(job).is_ok()
+        self.rings.get_mut().jobs.push(job).is_ok()
     }
 
     /// The next finished field, if any.
     pub fn poll(&mut self) -> Option<Done> {
-        self.done.pop().ok()
+        self.rings.get_mut().done.pop().ok()
     }
 
     /// Hands a field buffer back for reuse (dropped if the ring is full,
     /// which cannot happen: buffers in circulation never exceed its size).
     pub fn recycle(&mut self, buffer: Box<[u64]>) {
-        let _ = self.spent.push(buffer);
+        let _ = self.rings.get_mut().spent.push(buffer);
     }
 
     /// Mirrors an operator change of the routing map.
@@ -120,7 +129,7 @@ impl Drop for Worker {
         // Dropping the job producer abandons the ring; the worker sees it
         // and ends after its current job.
         let (tx, _) = RingBuffer::new(1);
-        drop(std::mem::replace(&mut self.jobs, tx));
+        drop(std::mem::replace(&mut self.rings.get_mut().jobs, tx));
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }

@@ -140,6 +140,7 @@ mod tests {
             rows: &rows,
             obs: &[],
             step: 0,
+            workers: None,
         };
         let mut out = [MacroAction::Stay];
         GreedyGuidancePolicy::new().decide(&batch, &mut out);

@@ -9,6 +9,7 @@
 
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
+use crate::workers::Workers;
 use hr_model::map::{CoarseMap, GridId};
 
 pub mod action;
@@ -54,6 +55,9 @@ pub struct MacroBatch<'a> {
     pub obs: &'a [f32],
     /// HR-step being decided (for deterministic tie-breaks).
     pub step: u64,
+    /// Helper threads the policy may split its rows over (decisions are
+    /// the same with or without).
+    pub workers: Option<&'a Workers>,
 }
 
 impl MacroBatch<'_> {

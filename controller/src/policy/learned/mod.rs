@@ -19,6 +19,7 @@ use burn::tensor::{Bytes, Device};
 use super::{MacroBatch, MacroPolicy, Preference};
 use crate::observe::OBS_LEN;
 use crate::policy::{ACTIONS, MacroAction};
+use crate::workers::Workers;
 use fast::{BatchError, FastError, FastNet, FastWeights, Kernels, StateTable, masked_argmax};
 use model::{PolicyConfig, PolicyNet};
 
@@ -146,10 +147,24 @@ impl LearnedPolicy {
         valid: &[[bool; ACTIONS]],
         out: &mut [MacroAction],
     ) -> Result<(), BatchError> {
+        self.decide_rows_on(None, agvs, obs, valid, out)
+    }
+
+    /// [`LearnedPolicy::decide_rows`] with the forward pass split over
+    /// `workers` (the same decisions).
+    pub fn decide_rows_on(
+        &mut self,
+        workers: Option<&Workers>,
+        agvs: &[u32],
+        obs: &[f32],
+        valid: &[[bool; ACTIONS]],
+        out: &mut [MacroAction],
+    ) -> Result<(), BatchError> {
         if out.len() < agvs.len() {
             return Err(BatchError::Lengths);
         }
-        self.net.forward(obs, valid, agvs, &mut self.table, true)?;
+        self.net
+            .forward_on(workers, obs, valid, agvs, &mut self.table, true)?;
         for (i, o) in out.iter_mut().enumerate().take(agvs.len()) {
             *o = masked_argmax(self.net.logits(i), &valid[i]);
         }
@@ -181,7 +196,7 @@ impl MacroPolicy for LearnedPolicy {
         let valid = std::mem::take(&mut self.valid);
         let ok = fits
             && self
-                .decide_rows(&agvs, &batch.obs[..n * OBS_LEN], &valid, out)
+                .decide_rows_on(batch.workers, &agvs, &batch.obs[..n * OBS_LEN], &valid, out)
                 .is_ok();
         if !ok {
             out[..n].fill(MacroAction::Stay);
@@ -420,6 +435,7 @@ mod tests {
             rows: &rows,
             obs: &obs,
             step: 0,
+            workers: None,
         };
         let mut p = LearnedPolicy::load_default(2).unwrap();
         let mut out = [MacroAction::Stay; 2];

@@ -23,6 +23,7 @@ pub use weights::{Dims, FastError, FastWeights};
 use super::model::MASK_LOGIT;
 use crate::observe::{OBS_LEN, WINDOW_LEN};
 use crate::policy::{ACTIONS, MacroAction};
+use crate::workers::{Disjoint, Workers};
 use kernels::{
     Mat, axpy, cell_update, gemm_acc, nonzeros, relu_in_place, simd_available, sparse_rows,
 };
@@ -180,13 +181,27 @@ impl FastNet {
         table: &mut StateTable,
         commit: bool,
     ) -> Result<(), BatchError> {
+        self.forward_on(None, obs, valid, agvs, table, commit)
+    }
+
+    /// [`FastNet::forward`] with the rows split over `workers` (identical
+    /// outputs; see [`crate::workers`]).
+    pub fn forward_on(
+        &mut self,
+        workers: Option<&Workers>,
+        obs: &[f32],
+        valid: &[[bool; ACTIONS]],
+        agvs: &[u32],
+        table: &mut StateTable,
+        commit: bool,
+    ) -> Result<(), BatchError> {
         let n = agvs.len();
         self.check(n, obs, valid)?;
         if let Some(&bad) = agvs.iter().find(|&&a| a as usize >= table.agents()) {
             return Err(BatchError::Agent(bad));
         }
         self.gather(agvs, table);
-        self.core(n, obs, valid);
+        self.core_on(workers, n, obs, valid);
         if commit {
             self.scatter(agvs, table);
         }
@@ -261,136 +276,221 @@ impl FastNet {
     }
 
     fn core(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
-        #[cfg(target_arch = "x86_64")]
-        if self.simd {
-            // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_available`).
-            unsafe { self.core_avx2(n, obs, valid) };
+        self.core_on(None, n, obs, valid);
+    }
+
+    /// The network over rows `0..n`, split into chunks of [`CHUNK_ROWS`]
+    /// over `workers` when there are enough rows. Every row's arithmetic is
+    /// the same either way (rows never mix), so are its outputs.
+    fn core_on(
+        &mut self,
+        workers: Option<&Workers>,
+        n: usize,
+        obs: &[f32],
+        valid: &[[bool; ACTIONS]],
+    ) {
+        let d = self.w.dims;
+        let (w, simd) = (&self.w, self.simd);
+        let workers = workers.filter(|w| w.helpers() > 0 && n >= 2 * CHUNK_ROWS);
+        let Some(workers) = workers else {
+            let rows = Rows {
+                enc1: &mut self.enc1[..n * d.w_hidden],
+                x: &mut self.x[..n * d.x()],
+                gates: &mut self.gates[..n * d.gates()],
+                h: &mut self.h[..n * d.hidden],
+                c: &mut self.c[..n * d.hidden],
+                logits: &mut self.logits[..n * ACTIONS],
+                value: &mut self.value[..n],
+                head: &mut self.head[..n * HEAD_COLS],
+            };
+            core(w, simd, &obs[..n * OBS_LEN], &valid[..n], rows);
             return;
-        }
-        self.core_body(n, obs, valid);
+        };
+        let parts = [
+            (Disjoint::new(&mut self.enc1[..n * d.w_hidden]), d.w_hidden),
+            (Disjoint::new(&mut self.x[..n * d.x()]), d.x()),
+            (Disjoint::new(&mut self.gates[..n * d.gates()]), d.gates()),
+            (Disjoint::new(&mut self.h[..n * d.hidden]), d.hidden),
+            (Disjoint::new(&mut self.c[..n * d.hidden]), d.hidden),
+            (Disjoint::new(&mut self.logits[..n * ACTIONS]), ACTIONS),
+            (Disjoint::new(&mut self.value[..n]), 1),
+            (Disjoint::new(&mut self.head[..n * HEAD_COLS]), HEAD_COLS),
+        ];
+        workers.run(n.div_ceil(CHUNK_ROWS), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            // Each buffer is cut once per chunk.
+            let part = |i: usize| unsafe { parts[i].0.chunk(k, CHUNK_ROWS * parts[i].1).1 };
+            let rows = Rows {
+                enc1: part(0),
+                x: part(1),
+                gates: part(2),
+                h: part(3),
+                c: part(4),
+                logits: part(5),
+                value: part(6),
+                head: part(7),
+            };
+            let lo = k * CHUNK_ROWS;
+            let hi = (lo + CHUNK_ROWS).min(n);
+            core(
+                w,
+                simd,
+                &obs[lo * OBS_LEN..hi * OBS_LEN],
+                &valid[lo..hi],
+                rows,
+            );
+        });
     }
+}
 
+/// Rows per chunk when the forward pass is split over workers.
+pub const CHUNK_ROWS: usize = 32;
+
+/// The evaluator's buffers for a run of rows (each `rows x width`).
+struct Rows<'a> {
+    enc1: &'a mut [f32],
+    x: &'a mut [f32],
+    gates: &'a mut [f32],
+    h: &'a mut [f32],
+    c: &'a mut [f32],
+    logits: &'a mut [f32],
+    value: &'a mut [f32],
+    head: &'a mut [f32],
+}
+
+fn core(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn core_avx2(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
-        self.core_body(n, obs, valid);
+    if simd {
+        // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_available`).
+        unsafe { core_avx2(w, obs, valid, b) };
+        return;
     }
+    core_body(w, simd, obs, valid, b);
+}
 
-    #[inline(always)]
-    fn core_body(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
-        self.encode_window(n, obs);
-        self.encode_rest(n, obs);
-        self.lstm(n);
-        self.heads(n, valid);
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn core_avx2(w: &FastWeights, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
+    core_body(w, true, obs, valid, b);
+}
+
+#[inline(always)]
+fn core_body(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
+    let n = valid.len();
+    encode_window(w, simd, n, obs, b.enc1);
+    encode_rest(w, simd, n, obs, b.enc1, b.x);
+    lstm(w, simd, n, b.x, b.gates, b.h, b.c);
+    heads(w, simd, n, valid, b.h, b.head, b.logits, b.value);
+}
+
+/// enc1 = relu(b1 + sum over non-zero inputs of x_i w1[i]).
+#[inline(always)]
+fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &mut [f32]) {
+    let wh = w.dims.w_hidden;
+    let mut nz = [(0u16, 0.0f32); WINDOW_LEN];
+    for (row, out) in obs
+        .chunks_exact(OBS_LEN)
+        .zip(enc1.chunks_exact_mut(wh))
+        .take(n)
+    {
+        let count = nonzeros(simd, &row[..WINDOW_LEN], &mut nz);
+        sparse_rows(simd, &nz[..count], &w.w1, &w.b1, out);
+        relu_in_place(out);
     }
+}
 
-    /// enc1 = relu(b1 + sum over non-zero inputs of x_i w1[i]).
-    #[inline(always)]
-    fn encode_window(&mut self, n: usize, obs: &[f32]) {
-        let wh = self.w.dims.w_hidden;
-        let mut nz = [(0u16, 0.0f32); WINDOW_LEN];
-        for (row, out) in obs
-            .chunks_exact(OBS_LEN)
-            .zip(self.enc1.chunks_exact_mut(wh))
-            .take(n)
-        {
-            let count = nonzeros(self.simd, &row[..WINDOW_LEN], &mut nz);
-            sparse_rows(self.simd, &nz[..count], &self.w.w1, &self.w.b1, out);
-            relu_in_place(out);
+/// x = [relu(enc1 w2 + b2), relu(u u1 + bu)].
+#[inline(always)]
+fn encode_rest(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &[f32], xs: &mut [f32]) {
+    let d = w.dims;
+    let xd = d.x();
+    for (row, x) in obs
+        .chunks_exact(OBS_LEN)
+        .zip(xs.chunks_exact_mut(xd))
+        .take(n)
+    {
+        x[..d.w_out].copy_from_slice(&w.b2);
+        let ue = &mut x[d.w_out..];
+        ue.copy_from_slice(&w.bu);
+        for (wrow, &v) in w.u1.chunks_exact(d.u_out).zip(&row[WINDOW_LEN..]) {
+            axpy(v, wrow, ue);
         }
+        relu_in_place(ue);
     }
-
-    /// x = [relu(enc1 w2 + b2), relu(u u1 + bu)].
-    #[inline(always)]
-    fn encode_rest(&mut self, n: usize, obs: &[f32]) {
-        let d = self.w.dims;
-        let xd = d.x();
-        for (row, x) in obs
-            .chunks_exact(OBS_LEN)
-            .zip(self.x.chunks_exact_mut(xd))
-            .take(n)
-        {
-            x[..d.w_out].copy_from_slice(&self.w.b2);
-            let ue = &mut x[d.w_out..];
-            ue.copy_from_slice(&self.w.bu);
-            for (wrow, &v) in self.w.u1.chunks_exact(d.u_out).zip(&row[WINDOW_LEN..]) {
-                axpy(v, wrow, ue);
-            }
-            relu_in_place(ue);
-        }
-        gemm_acc(
-            self.simd,
-            Mat::new(&self.enc1, n, d.w_hidden, d.w_hidden),
-            &self.w.w2,
-            d.w_out,
-            &mut self.x,
-            xd,
-        );
-        for x in self.x.chunks_exact_mut(xd).take(n) {
-            relu_in_place(&mut x[..d.w_out]);
-        }
+    gemm_acc(
+        simd,
+        Mat::new(enc1, n, d.w_hidden, d.w_hidden),
+        &w.w2,
+        d.w_out,
+        xs,
+        xd,
+    );
+    for x in xs.chunks_exact_mut(xd).take(n) {
+        relu_in_place(&mut x[..d.w_out]);
     }
+}
 
-    /// gates = x wx + bx + h wh; then the cell update in place.
-    #[inline(always)]
-    fn lstm(&mut self, n: usize) {
-        let d = self.w.dims;
-        let (g, hd) = (d.gates(), d.hidden);
-        for row in self.gates.chunks_exact_mut(g).take(n) {
-            row.copy_from_slice(&self.w.bx);
-        }
-        gemm_acc(
-            self.simd,
-            Mat::new(&self.x, n, d.x(), d.x()),
-            &self.w.wx,
-            g,
-            &mut self.gates,
-            g,
-        );
-        gemm_acc(
-            self.simd,
-            Mat::new(&self.h, n, hd, hd),
-            &self.w.wh,
-            g,
-            &mut self.gates,
-            g,
-        );
-        for ((gr, h), c) in self
-            .gates
-            .chunks_exact(g)
-            .zip(self.h.chunks_exact_mut(hd))
-            .zip(self.c.chunks_exact_mut(hd))
-            .take(n)
-        {
-            cell_update(gr, h, c);
-        }
+/// gates = x wx + bx + h wh; then the cell update in place.
+#[inline(always)]
+fn lstm(
+    w: &FastWeights,
+    simd: bool,
+    n: usize,
+    x: &[f32],
+    gates: &mut [f32],
+    h: &mut [f32],
+    c: &mut [f32],
+) {
+    let d = w.dims;
+    let (g, hd) = (d.gates(), d.hidden);
+    for row in gates.chunks_exact_mut(g).take(n) {
+        row.copy_from_slice(&w.bx);
     }
+    gemm_acc(simd, Mat::new(x, n, d.x(), d.x()), &w.wx, g, gates, g);
+    gemm_acc(simd, Mat::new(h, n, hd, hd), &w.wh, g, gates, g);
+    for ((gr, h), c) in gates
+        .chunks_exact(g)
+        .zip(h.chunks_exact_mut(hd))
+        .zip(c.chunks_exact_mut(hd))
+        .take(n)
+    {
+        cell_update(gr, h, c);
+    }
+}
 
-    #[inline(always)]
-    fn heads(&mut self, n: usize, valid: &[[bool; ACTIONS]]) {
-        let hd = self.hidden();
-        self.head[..n * HEAD_COLS].fill(0.0);
-        gemm_acc(
-            self.simd,
-            Mat::new(&self.h, n, hd, hd),
-            &self.w.whead,
-            HEAD_COLS,
-            &mut self.head,
-            HEAD_COLS,
-        );
-        for (((hrow, out), v), ok) in self
-            .head
-            .chunks_exact(HEAD_COLS)
-            .zip(self.logits.chunks_exact_mut(ACTIONS))
-            .zip(self.value.iter_mut())
-            .zip(valid)
-            .take(n)
-        {
-            for (((l, &x), &b), &ok) in out.iter_mut().zip(hrow).zip(&self.w.bp).zip(ok) {
-                *l = if ok { x + b } else { MASK_LOGIT };
-            }
-            *v = hrow[ACTIONS] + self.w.bv[0];
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn heads(
+    w: &FastWeights,
+    simd: bool,
+    n: usize,
+    valid: &[[bool; ACTIONS]],
+    h: &[f32],
+    head: &mut [f32],
+    logits: &mut [f32],
+    value: &mut [f32],
+) {
+    let hd = w.dims.hidden;
+    head[..n * HEAD_COLS].fill(0.0);
+    gemm_acc(
+        simd,
+        Mat::new(h, n, hd, hd),
+        &w.whead,
+        HEAD_COLS,
+        head,
+        HEAD_COLS,
+    );
+    for (((hrow, out), v), ok) in head
+        .chunks_exact(HEAD_COLS)
+        .zip(logits.chunks_exact_mut(ACTIONS))
+        .zip(value.iter_mut())
+        .zip(valid)
+        .take(n)
+    {
+        for (((l, &x), &b), &ok) in out.iter_mut().zip(hrow).zip(&w.bp).zip(ok) {
+            *l = if ok { x + b } else { MASK_LOGIT };
         }
+        *v = hrow[ACTIONS] + w.bv[0];
     }
 }
 
