@@ -1,10 +1,13 @@
 //! The steady-state control step allocates nothing: a counting global
 //! allocator watches every `Controller::step` of episodes on a random map and
-//! on Warehouse Layout-A, for both schedulers.
+//! on Warehouse Layout-A, for both schedulers, with the greedy and the
+//! learned policy, on the loop thread alone and with helper threads (whose
+//! allocations count too: the allocator is global).
 
 use agv_sim::runner::Episode;
 use agv_sim::scenario;
 use controller::dvc::{Controller, Scheduler};
+use controller::policy::LearnedPolicy;
 use hr_model::map::spec::MapSpec;
 use shm_types::AgvCommand;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -44,6 +47,17 @@ static GLOBAL: Counting = Counting;
 /// run once to record states, then the controller under test replays the
 /// decisions with counting on. Only `step` runs while counting.
 fn allocations_in_steps(spec: &str, agents: usize, scheduler: Scheduler, steps: u64) -> usize {
+    allocations_with(spec, agents, scheduler, steps, false, 0)
+}
+
+fn allocations_with(
+    spec: &str,
+    agents: usize,
+    scheduler: Scheduler,
+    steps: u64,
+    learned: bool,
+    workers: usize,
+) -> usize {
     let spec: MapSpec = spec.parse().unwrap();
     let mut sc = scenario::build(&spec, None, agents, 3, 500).unwrap();
     let ctl = Controller::builder(sc.map.clone(), agents)
@@ -60,10 +74,13 @@ fn allocations_in_steps(spec: &str, agents: usize, scheduler: Scheduler, steps: 
         ));
         ep.step().unwrap();
     }
-    let mut ctl = Controller::builder(sc.map.clone(), agents)
+    let mut b = Controller::builder(sc.map.clone(), agents)
         .scheduler(scheduler)
-        .build()
-        .unwrap();
+        .workers(workers);
+    if learned {
+        b = b.policy(Box::new(LearnedPolicy::load_default(agents).unwrap()));
+    }
+    let mut ctl = b.build().unwrap();
     let mut cmds = vec![AgvCommand::default(); agents];
     let mut total = 0;
     for (t, states, goals) in &recorded {
@@ -106,5 +123,14 @@ fn control_step_allocates_nothing() {
         assert_eq!(n, 0, "{scheduler:?} on random:40:0.1 allocated {n} times");
         let n = allocations_in_steps("warehouse-a:g1", 100, scheduler, 300);
         assert_eq!(n, 0, "{scheduler:?} on warehouse-a:g1 allocated {n} times");
+    }
+    // The learned policy inside the whole step; a fleet large enough that
+    // the phases split over the helpers (chunks of 256 AGVs, 32 rows).
+    for workers in [0, 1] {
+        let n = allocations_with("random:60:0.1", 700, Scheduler::Asy, 150, true, workers);
+        assert_eq!(
+            n, 0,
+            "learned, {workers} helpers, on random:60:0.1 allocated {n} times"
+        );
     }
 }
