@@ -145,6 +145,9 @@ struct Driver<'a> {
     last_beat: Instant,
     /// Last valid command frame of any step: idle timer.
     last_any: Instant,
+    /// Latency of the last command frame applied, reported in the next
+    /// state frame ([`shm_types::FrameHeader::peer_ns`]).
+    loop_ns: u64,
 }
 
 /// Runs one driver until the end of the run.
@@ -295,6 +298,7 @@ impl<'a> Driver<'a> {
             last_new: now,
             last_beat: now,
             last_any: now,
+            loop_ns: 0,
         })
     }
 
@@ -356,6 +360,11 @@ impl<'a> Driver<'a> {
                 continue;
             }
             self.last_any = Instant::now();
+            // The whole loop as this driver sees it: from the state frame
+            // that opened the controller's window to these commands here.
+            if h.peer_ns > 0 {
+                self.loop_ns = shm_types::monotonic_ns().saturating_sub(h.peer_ns);
+            }
             self.cmds.copy_from_slice(cmds);
             drop(sample);
             self.on_command(h.step);
@@ -454,10 +463,14 @@ impl<'a> Driver<'a> {
             self.report.dropped_states += 1;
             return Ok(());
         }
-        ports.states.send(self.out_step, &self.out)?;
+        ports
+            .states
+            .send_with(self.out_step, &self.out, self.loop_ns)?;
         self.report.published += 1;
         if self.link.roll(self.link.dup_states) {
-            ports.states.send(self.out_step, &self.out)?;
+            ports
+                .states
+                .send_with(self.out_step, &self.out, self.loop_ns)?;
             self.report.published += 1;
             self.report.duplicated_states += 1;
         }

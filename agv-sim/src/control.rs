@@ -304,7 +304,12 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         })),
     });
     let totals = MonitorTotals::from(hook.monitor().totals());
-    for part in [base, ledger_j, serde_json::json!(totals)] {
+    let whole_loop = serde_json::json!({
+        "loop_p50_us": tel.loop_p50_us,
+        "loop_p99_us": tel.loop_p99_us,
+        "loop_max_us": tel.loop_max_us,
+    });
+    for part in [base, ledger_j, serde_json::json!(totals), whole_loop] {
         merge(&mut j, part);
     }
     println!("{j}");

@@ -95,6 +95,12 @@ pub(crate) struct Collector {
     pub(crate) held: Vec<bool>,
     /// Instant the last needed frame of the current step arrived.
     pub(crate) complete_at: Instant,
+    /// Newest `sent_ns` among the current step's frames: when the last
+    /// state of the step was published (0: none yet).
+    pub(crate) newest_sent_ns: u64,
+    /// Largest `peer_ns` among them: the whole loop of the previous step
+    /// as the slowest driver saw it (0: unknown).
+    pub(crate) loop_ns: u64,
     /// Step of the last `intake` call, and when its collection began
     /// (just after its commands were published).
     collecting: Option<u64>,
@@ -129,6 +135,8 @@ impl Collector {
             cmds: vec![AgvCommand::default(); cfg.link.agents],
             held: vec![true; cfg.link.agents],
             complete_at: now,
+            newest_sent_ns: 0,
+            loop_ns: 0,
             collecting: None,
             collecting_since: now,
             running: false,
@@ -211,6 +219,8 @@ impl Collector {
         if self.collecting != Some(t) {
             self.collecting = Some(t);
             self.collecting_since = Instant::now();
+            self.newest_sent_ns = 0;
+            self.loop_ns = 0;
         }
         let link = &ports.links[d as usize];
         loop {
@@ -360,6 +370,8 @@ impl Collector {
         slot.fresh = true;
         slot.last_seen = Instant::now();
         self.complete_at = slot.last_seen;
+        self.newest_sent_ns = self.newest_sent_ns.max(header.sent_ns);
+        self.loop_ns = self.loop_ns.max(header.peer_ns);
         if joining {
             slot.status = DriverStatus::Live;
             tel.send(Event::DriverJoined { step: t, driver: d });

@@ -43,7 +43,7 @@ pub struct StepView<'a> {
     /// True for AGVs held as obstacles this step: their driver is lost or
     /// their element of the frame was rejected (states are the last known).
     pub held: &'a [bool],
-    /// The step's latency, last state in -> last command out, ns (0 for
+    /// The step's latency, last state published -> last command out, ns (0 for
     /// the start view).
     pub latency_ns: u64,
 }
@@ -323,9 +323,20 @@ fn run_with(
     let mut steps = 0u64;
     loop {
         // ---- real-time window: states of step t are in `fleet` ----
+        // The window opens when the last state of the step was published
+        // (lockstep: the drivers' clock, so time this loop spent before
+        // taking the frames in counts) or at the tick.
         let received = match cfg.clock {
             Clock::Lockstep => fleet.complete_at,
             Clock::WallClock { .. } => Instant::now(),
+        };
+        let now_ns = shm_types::monotonic_ns();
+        let opened_ns = match cfg.clock {
+            Clock::Lockstep if fleet.newest_sent_ns > 0 && fleet.newest_sent_ns <= now_ns => {
+                fleet.newest_sent_ns
+            }
+            Clock::Lockstep => now_ns.saturating_sub(received.elapsed().as_nanos() as u64),
+            Clock::WallClock { .. } => now_ns,
         };
         let round_trip_ns = match (cfg.clock, published_at) {
             (Clock::Lockstep, Some(p)) => received.saturating_duration_since(p).as_nanos() as u64,
@@ -337,7 +348,11 @@ fn run_with(
         // A driver whose port fails is lost; the others are served.
         for (d, link) in ports.links.iter().enumerate() {
             let range = fleet.slots[d].range.clone();
-            if link.commands.publish(t + 1, &fleet.cmds[range]).is_err() {
+            if link
+                .commands
+                .publish_with(t + 1, &fleet.cmds[range], opened_ns)
+                .is_err()
+            {
                 fleet.lose_publisher(d as u32, t, tel);
             }
         }
@@ -347,7 +362,7 @@ fn run_with(
             }
         }
         let done = Instant::now();
-        let latency_ns = done.duration_since(received).as_nanos() as u64;
+        let latency_ns = shm_types::monotonic_ns().saturating_sub(opened_ns);
         published_at = Some(done);
         // ---- end of the real-time window ----
         steps += 1;
@@ -356,6 +371,7 @@ fn run_with(
             latency_ns,
             control_ns,
             round_trip_ns,
+            loop_ns: fleet.loop_ns,
             moving: stats.moving,
             inferences: stats.inferences,
         });

@@ -24,13 +24,18 @@ pub enum Event {
     Step {
         /// HR-step.
         step: u64,
-        /// Last needed frame received (or tick) -> last command sent, ns.
+        /// The step's window, ns: from the newest state frame's publish
+        /// (lockstep; the tick on a wall clock) to the last command sent.
         latency_ns: u64,
         /// `Controller::step` alone, ns.
         control_ns: u64,
         /// Lockstep: commands of the previous step sent -> last state
         /// frame of this step received, ns (0 when not measured).
         round_trip_ns: u64,
+        /// The previous step's whole loop as the slowest driver saw it:
+        /// its window opened -> its commands received there, ns (0 when
+        /// unknown).
+        loop_ns: u64,
         /// AGVs moving after the step.
         moving: u32,
         /// Forward passes of the macro policy in the step.

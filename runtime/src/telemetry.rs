@@ -68,7 +68,8 @@ impl TelemetryTx {
 pub struct TelemetryReport {
     /// Steps recorded.
     pub steps: u64,
-    /// Latency (state received -> commands published) p50, us.
+    /// Latency (newest state published, or the tick -> commands
+    /// published) p50, us.
     pub step_p50_us: u64,
     /// p99, us.
     pub step_p99_us: u64,
@@ -84,6 +85,13 @@ pub struct TelemetryReport {
     pub round_trip_p99_us: u64,
     /// Max, us.
     pub round_trip_max_us: u64,
+    /// The whole loop measured by the drivers (the step's window opened
+    /// -> the last driver received its commands) p50, us.
+    pub loop_p50_us: u64,
+    /// p99, us.
+    pub loop_p99_us: u64,
+    /// Max, us.
+    pub loop_max_us: u64,
     /// Steps over the deadline.
     pub deadline_misses: u64,
     /// Rejected frames or frame elements.
@@ -176,6 +184,7 @@ fn consume(
 ) -> TelemetryReport {
     let mut r = TelemetryReport::default();
     let (mut lat, mut ctl, mut rt) = (histogram(), histogram(), histogram());
+    let mut lp = histogram();
     let note = |r: &mut TelemetryReport, msg: String| {
         if r.first_faults.len() < MAX_KEPT {
             if log {
@@ -198,8 +207,12 @@ fn consume(
                 latency_ns,
                 control_ns,
                 round_trip_ns,
+                loop_ns,
                 ..
             } => {
+                if loop_ns > 0 {
+                    lp.saturating_record((loop_ns / 1000).max(1));
+                }
                 lat.saturating_record((latency_ns / 1000).max(1));
                 if let Some(h) = seconds {
                     h.observe(latency_ns as f64 * 1e-9);
@@ -280,6 +293,9 @@ fn consume(
     r.round_trip_p50_us = rt.value_at_quantile(0.5);
     r.round_trip_p99_us = rt.value_at_quantile(0.99);
     r.round_trip_max_us = rt.max();
+    r.loop_p50_us = lp.value_at_quantile(0.5);
+    r.loop_p99_us = lp.value_at_quantile(0.99);
+    r.loop_max_us = lp.max();
     r
 }
 
@@ -299,6 +315,7 @@ mod tests {
                 latency_ns: us * 1000,
                 control_ns: us * 500,
                 round_trip_ns: 0,
+                loop_ns: 0,
                 moving: 1,
                 inferences: 2,
             });

@@ -25,7 +25,7 @@ use iceoryx2::prelude::*;
 pub mod link;
 
 /// Bumped whenever a type below changes layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// HR-Map resolution c: each coarse grid is c x c cells, each decision
 /// interval c HR-steps (paper, "High-Resolution Spatiotemporal Modeling").
@@ -175,6 +175,24 @@ pub struct FrameHeader {
     pub count: u32,
     /// Keeps the layout free of implicit padding.
     pub reserved: u32,
+    /// The publisher's [`monotonic_ns`] when it published the frame (both
+    /// ends of a link share the host's clock).
+    pub sent_ns: u64,
+    /// State frames: the driver's latency for the last command frame it
+    /// applied, its receipt's [`monotonic_ns`] minus that frame's
+    /// `peer_ns` (0: unknown). Command frames: the [`monotonic_ns`] at
+    /// which the step's window opened, the newest state frame's `sent_ns`
+    /// in lockstep, the tick on a wall clock (0: a resend). So the
+    /// drivers measure the whole loop: states published to commands in.
+    pub peer_ns: u64,
+}
+
+/// The host's monotonic clock (`CLOCK_MONOTONIC`, what
+/// [`std::time::Instant`] reads on Linux) in nanoseconds, comparable
+/// across the processes of one host. Read from the vDSO: no system call.
+pub fn monotonic_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
 }
 
 /// An operator's request to the controller (service
@@ -255,7 +273,7 @@ const _: () = {
     assert!(std::mem::align_of::<AgvState>() == 8);
     assert!(std::mem::size_of::<AgvCommand>() == 24);
     assert!(std::mem::align_of::<AgvCommand>() == 8);
-    assert!(std::mem::size_of::<FrameHeader>() == 24);
+    assert!(std::mem::size_of::<FrameHeader>() == 40);
     assert!(std::mem::align_of::<FrameHeader>() == 8);
 };
 

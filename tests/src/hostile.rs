@@ -196,6 +196,8 @@ impl Hostile<'_> {
             step,
             count,
             reserved: 0,
+            sent_ns: 0,
+            peer_ns: 0,
         }
     }
 

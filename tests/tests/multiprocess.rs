@@ -40,6 +40,13 @@ fn demo_lockstep_one_shot_two_drivers_no_collisions() {
         "latency percentiles in order: {r}"
     );
     assert!(u(&r, "deadline_misses") <= u(&r, "steps"), "{r}");
+    // The drivers timed the whole loop (state frame published -> commands
+    // received there) and reported it back in their frames.
+    let [l50, l99, lmax] = ["loop_p50_us", "loop_p99_us", "loop_max_us"].map(|k| u(&r, k));
+    assert!(
+        0 < l50 && l50 <= l99 && l99 <= lmax && lmax < 60_000_000,
+        "whole-loop percentiles reported and in order: {r}"
+    );
     assert_clean(&prefix);
 }
 

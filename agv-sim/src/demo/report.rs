@@ -34,13 +34,19 @@ pub fn print(r: &serde_json::Value, json: bool) {
         u("monitored_steps")
     );
     println!(
-        "per-step latency (last state in -> last command out) p50/p99/max {}/{}/{} us; control step alone p50/p99 {}/{} us; deadline misses {}",
+        "per-step latency (last state published -> last command out) p50/p99/max {}/{}/{} us; control step alone p50/p99 {}/{} us; deadline misses {}",
         u("step_p50_us"),
         u("step_p99_us"),
         u("step_max_us"),
         u("control_p50_us"),
         u("control_p99_us"),
         u("deadline_misses")
+    );
+    println!(
+        "whole loop at the drivers (last state published -> last driver has its commands) p50/p99/max {}/{}/{} us",
+        u("loop_p50_us"),
+        u("loop_p99_us"),
+        u("loop_max_us")
     );
     if r["clock"] == "lockstep" {
         println!(

@@ -10,6 +10,8 @@ fn frame(step: u64) -> (FrameHeader, Vec<AgvState>) {
         step,
         count: 2,
         reserved: 0,
+        sent_ns: 0,
+        peer_ns: 0,
     };
     let states = (0..2)
         .map(|i| AgvState {

@@ -5,7 +5,7 @@
 //!
 //! | metric | from |
 //! |---|---|
-//! | `hirad_step_latency_seconds` (histogram) | every step's latency, last state in -> last command out |
+//! | `hirad_step_latency_seconds` (histogram) | every step's latency, last state published (lockstep; the tick on a wall clock) -> last command out |
 //! | `hirad_deadline_misses_total` | steps over the deadline |
 //! | `hirad_tasks_completed_total` | the step hook's count |
 //! | `hirad_agvs{state}` | newest frame: `moving`, `resting`, `held`, `fault` |

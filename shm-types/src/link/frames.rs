@@ -206,6 +206,8 @@ mod tests {
             step,
             count,
             reserved: 0,
+            sent_ns: 0,
+            peer_ns: 0,
         }
     }
 

@@ -91,7 +91,13 @@ pub struct FrameSender<T: Debug + ZeroCopySend + Copy + 'static> {
 impl<T: Debug + ZeroCopySend + Copy + 'static> FrameSender<T> {
     /// Publishes the frame of HR-step `step` and wakes the receiver.
     pub fn send(&self, step: u64, items: &[T]) -> Result<(), SendFrameError> {
-        self.publish(step, items)?;
+        self.send_with(step, items, 0)
+    }
+
+    /// [`FrameSender::send`] with the header's `peer_ns` (see
+    /// [`FrameHeader::peer_ns`]).
+    pub fn send_with(&self, step: u64, items: &[T], peer_ns: u64) -> Result<(), SendFrameError> {
+        self.publish_with(step, items, peer_ns)?;
         self.wake()
     }
 
@@ -99,12 +105,20 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> FrameSender<T> {
     /// controller publishes every driver's frame first and then wakes each,
     /// so that woken drivers do not preempt it halfway through publishing.
     pub fn publish(&self, step: u64, items: &[T]) -> Result<(), SendFrameError> {
+        self.publish_with(step, items, 0)
+    }
+
+    /// [`FrameSender::publish`] with the header's `peer_ns`; `sent_ns` is
+    /// stamped here.
+    pub fn publish_with(&self, step: u64, items: &[T], peer_ns: u64) -> Result<(), SendFrameError> {
         let header = FrameHeader {
             protocol_version: PROTOCOL_VERSION,
             driver_id: self.driver,
             step,
             count: items.len() as u32,
             reserved: 0,
+            sent_ns: crate::monotonic_ns(),
+            peer_ns,
         };
         self.publish_frame(header, items)
     }
