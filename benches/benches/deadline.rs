@@ -67,10 +67,7 @@ fn p99_us(spec: &str, agents: usize, scheduler: Scheduler, workers: usize) -> (u
 
 fn main() -> ExitCode {
     // criterion-style flags from `cargo bench` are ignored.
-    let scale: f64 = std::env::var("HIRAD_BUDGET_SCALE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1.0);
+    let scale = benches::budget_scale();
     let mut failed = false;
     println!(
         "{:<16} {:>6} {:>5} {:>7} {:>9} {:>9} {:>9} {:>10} {:>9}  result",

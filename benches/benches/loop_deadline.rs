@@ -74,10 +74,7 @@ fn run(spec: &str, agents: usize, steps: u64) -> Result<Run, String> {
 
 fn main() -> ExitCode {
     // criterion-style flags from `cargo bench` are ignored.
-    let scale: f64 = std::env::var("HIRAD_BUDGET_SCALE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1.0);
+    let scale = benches::budget_scale();
     println!(
         "{:<16} {:>6} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10}  result",
         "map", "AGVs", "drivers", "mode", "p50 us", "p99 us", "max us", "budget us", "window p99"

@@ -142,10 +142,7 @@ fn area_pair() -> (u64, u64) {
 }
 
 fn main() -> ExitCode {
-    let scale: f64 = std::env::var("HIRAD_BUDGET_SCALE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1.0);
+    let scale = benches::budget_scale();
     println!(
         "{:<16} {:>6} {:>7} {:>8} {:>8} {:>8} {:>10} {:>9} {:>9}",
         "map", "AGVs", "threads", "p50 us", "p99 us", "max us", "fields MB", "degraded", "setup s"

@@ -98,3 +98,12 @@ impl Snapshot {
             .unwrap();
     }
 }
+
+/// `HIRAD_BUDGET_SCALE` (default 1): every budget of the deadline benches
+/// is multiplied by it, so below 1 tightens them all.
+pub fn budget_scale() -> f64 {
+    std::env::var("HIRAD_BUDGET_SCALE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1.0)
+}

@@ -17,9 +17,10 @@
 //! park until the next one.
 //!
 //! What it cannot hide: a helper preempted in the middle of a chunk holds
-//! the step until it runs again (one 37 ms step in 300 was seen at 2,048
-//! AGVs on this shared 2-core machine). Pinning and a real-time class for
-//! the helpers are the cure; helpers are off by default.
+//! the step until it runs again. With one helper, every run of the
+//! deadline bench on this shared 2-core machine showed one step of 29-37
+//! ms in 300 at 2,048 AGVs (never with the loop thread alone); its cause
+//! is not found yet. Helpers are off by default.
 //!
 //! No crate fit: rayon's calling thread blocks on a mutex and condition
 //! variable when it is not a pool thread, paralight's pool synchronises
@@ -71,18 +72,22 @@ unsafe impl Send for Shared {}
 /// calls the job inline.
 ///
 /// ```
-/// use controller::workers::{Disjoint, Workers};
+/// use controller::workers::Workers;
 /// let workers = Workers::new(1).unwrap();
 /// let mut out = vec![0u32; 1000];
-/// let parts = Disjoint::new(&mut out);
-/// workers.run(parts.chunks(64), &|k| {
-///     // SAFETY: each chunk index runs once per `run`.
-///     let (first, chunk) = unsafe { parts.chunk(k, 64) };
+/// workers.for_chunks(&mut out, 64, |first, chunk| {
 ///     for (j, x) in chunk.iter_mut().enumerate() {
 ///         *x = (first + j) as u32 * 2;
 ///     }
 /// });
 /// assert!(out.iter().enumerate().all(|(i, &x)| x == 2 * i as u32));
+///
+/// let (mut a, mut b) = (vec![1u64; 700], vec![0u8; 700]);
+/// workers.zip_each(&mut a, &mut b, 256, |i, x, y| {
+///     *x += i as u64;
+///     *y = (i % 7) as u8;
+/// });
+/// assert!(a.iter().enumerate().all(|(i, &x)| x == 1 + i as u64));
 /// ```
 pub struct Workers {
     shared: Arc<Shared>,
@@ -187,6 +192,42 @@ impl Workers {
         if s.panicked.swap(false, Ordering::Relaxed) {
             panic!("a worker's job panicked");
         }
+    }
+}
+
+impl Workers {
+    /// Runs `f(first, chunk)` for every chunk of `size` elements of
+    /// `slice` (`first`: the chunk's first index), over the workers.
+    pub fn for_chunks<T, F>(&self, slice: &mut [T], size: usize, f: F)
+    where
+        T: Send,
+        F: Fn(usize, &mut [T]) + Sync,
+    {
+        let parts = Disjoint::new(slice);
+        self.run(parts.chunks(size), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let (first, chunk) = unsafe { parts.chunk(k, size) };
+            f(first, chunk);
+        });
+    }
+
+    /// Runs `f(i, &mut a[i], &mut b[i])` for every index of `a` and `b`
+    /// (up to the shorter), in chunks of `size` indices over the workers.
+    pub fn zip_each<A, B, F>(&self, a: &mut [A], b: &mut [B], size: usize, f: F)
+    where
+        A: Send,
+        B: Send,
+        F: Fn(usize, &mut A, &mut B) + Sync,
+    {
+        let n = a.len().min(b.len());
+        let (a, b) = (Disjoint::new(&mut a[..n]), Disjoint::new(&mut b[..n]));
+        self.run(a.chunks(size), &|k| {
+            // SAFETY: `run` calls each chunk index once.
+            let ((first, a), (_, b)) = unsafe { (a.chunk(k, size), b.chunk(k, size)) };
+            for (j, (x, y)) in a.iter_mut().zip(b.iter_mut()).enumerate() {
+                f(first + j, x, y);
+            }
+        });
     }
 }
 

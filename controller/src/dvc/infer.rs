@@ -12,7 +12,6 @@ use crate::exclusion::ZoneIndex;
 use crate::observe::{self, OBS_LEN, Occupancy};
 use crate::policy::{BatchRow, MacroBatch};
 use crate::priority::PriorityKey;
-use crate::workers::Disjoint;
 use hr_model::map::GridId;
 use shm_types::NONE_ID;
 
@@ -79,21 +78,20 @@ impl Controller {
     fn observe_rows(&mut self, rows: usize) {
         let (map, claims, zones, keys) = (&self.map, &self.claims, &self.zone_index, &self.keys);
         let batch = &self.rows[..rows];
-        let parts = Disjoint::new(&mut self.obs[..rows * OBS_LEN]);
-        self.workers.run(parts.chunks(OBS_CHUNK * OBS_LEN), &|k| {
-            // SAFETY: `run` calls each chunk index once.
-            let (lo, out) = unsafe { parts.chunk(k, OBS_CHUNK * OBS_LEN) };
-            let first = lo / OBS_LEN;
-            for (row, out) in batch[first..].iter().zip(out.chunks_exact_mut(OBS_LEN)) {
-                let view = ObsView {
-                    claims,
-                    zones,
-                    me: row.agv,
-                    key: keys[row.agv as usize],
-                };
-                observe::write_observation(map, &view, row.pos, row.goal, out);
-            }
-        });
+        let size = OBS_CHUNK * OBS_LEN;
+        self.workers
+            .for_chunks(&mut self.obs[..rows * OBS_LEN], size, |lo, out| {
+                let first = lo / OBS_LEN;
+                for (row, out) in batch[first..].iter().zip(out.chunks_exact_mut(OBS_LEN)) {
+                    let view = ObsView {
+                        claims,
+                        zones,
+                        me: row.agv,
+                        key: keys[row.agv as usize],
+                    };
+                    observe::write_observation(map, &view, row.pos, row.goal, out);
+                }
+            });
     }
 }
 

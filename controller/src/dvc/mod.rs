@@ -68,7 +68,7 @@ use crate::pibt::Inheritance;
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{PriorityKey, priority_key};
 use crate::waiting::WaitTracker;
-use crate::workers::{Disjoint, Workers};
+use crate::workers::Workers;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
@@ -387,20 +387,17 @@ impl Controller {
         self.faults.clear();
         // Decoding is per AGV: in chunks over the workers.
         let map = &self.base_map;
-        let views = Disjoint::new(&mut self.views);
-        let errors = Disjoint::new(&mut self.decode_errors);
-        self.workers.run(views.chunks(AGV_CHUNK), &|k| {
-            // SAFETY: `run` calls each chunk index once.
-            let ((lo, views), (_, errors)) =
-                unsafe { (views.chunk(k, AGV_CHUNK), errors.chunk(k, AGV_CHUNK)) };
-            for (j, (v, e)) in views.iter_mut().zip(errors.iter_mut()).enumerate() {
-                let i = lo + j;
+        self.workers.zip_each(
+            &mut self.views,
+            &mut self.decode_errors,
+            AGV_CHUNK,
+            |i, v, e| {
                 (*v, *e) = match validate::decode(map, &states[i], i as u32, t) {
                     Ok(view) => (Some(view), None),
                     Err(err) => (None, Some(err)),
                 };
-            }
-        });
+            },
+        );
         for (i, s) in states.iter().enumerate() {
             match self.views[i] {
                 Some(v) => {
@@ -434,16 +431,13 @@ impl Controller {
         // Anchors and distances per AGV, in chunks over the workers.
         let (guidance, map) = (&self.guidance, &self.map);
         let (views, goals, status) = (&self.views, &self.goal, &self.status);
-        let anchors = Disjoint::new(&mut self.anchors);
-        let dists = Disjoint::new(&mut self.goal_dist);
-        self.workers.run(anchors.chunks(AGV_CHUNK), &|k| {
-            // SAFETY: `run` calls each chunk index once.
-            let ((lo, anchors), (_, dists)) =
-                unsafe { (anchors.chunk(k, AGV_CHUNK), dists.chunk(k, AGV_CHUNK)) };
-            for (j, (a, d)) in anchors.iter_mut().zip(dists.iter_mut()).enumerate() {
-                let i = lo + j;
+        self.workers.zip_each(
+            &mut self.anchors,
+            &mut self.goal_dist,
+            AGV_CHUNK,
+            |i, a, d| {
                 let (Some(v), goal) = (views[i], goals[i]) else {
-                    continue;
+                    return;
                 };
                 if goal != NONE_ID {
                     *a = guidance.locate(goal, v.rear, *a);
@@ -455,8 +449,8 @@ impl Controller {
                         guidance.near(goal, *a, v.current(map))
                     };
                 }
-            }
-        });
+            },
+        );
         for i in 0..self.n {
             if self.views[i].is_some() && self.status[i] == AgvStatus::Active {
                 self.waits.progress(i, self.goal_dist[i]);
@@ -504,32 +498,25 @@ impl Controller {
         // Keys and zones per AGV, in chunks over the workers.
         let (map, occupancy, waits, views) = (&self.map, &self.occupancy, &self.waits, &self.views);
         let passive = self.config.passive_zones;
-        let keys = Disjoint::new(&mut self.keys);
-        let zones = Disjoint::new(&mut self.zones);
-        self.workers.run(keys.chunks(AGV_CHUNK), &|k| {
-            // SAFETY: `run` calls each chunk index once.
-            let ((lo, keys), (_, zones)) =
-                unsafe { (keys.chunk(k, AGV_CHUNK), zones.chunk(k, AGV_CHUNK)) };
-            for (j, (key, zone)) in keys.iter_mut().zip(zones.iter_mut()).enumerate() {
-                let i = lo + j;
+        self.workers.zip_each(
+            &mut self.keys,
+            &mut self.zones,
+            AGV_CHUNK,
+            |i, key, zone| {
                 *zone = ExclusionZone::default();
                 let Some(v) = views[i] else {
                     *key = 0;
-                    continue;
+                    return;
                 };
                 let cur = v.current(map);
                 let (r, c) = map.row_col(cur);
-                *key = priority_key(
-                    occupancy.counts(r, c),
-                    v.motion.velocity,
-                    waits.waited(i),
-                    i as u32,
-                );
+                let counts = occupancy.counts(r, c);
+                *key = priority_key(counts, v.motion.velocity, waits.waited(i), i as u32);
                 if v.motion.velocity > 0 {
                     *zone = zone_of(map, passive, cur, v.heading);
                 }
-            }
-        });
+            },
+        );
         // Read by the observation channel "zones of higher-priority AGVs"
         // and by Asy-DVC's resolution.
         self.zone_index.clear();
