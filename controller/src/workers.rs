@@ -193,9 +193,7 @@ impl Workers {
             panic!("a worker's job panicked");
         }
     }
-}
 
-impl Workers {
     /// Runs `f(first, chunk)` for every chunk of `size` elements of
     /// `slice` (`first`: the chunk's first index), over the workers.
     pub fn for_chunks<T, F>(&self, slice: &mut [T], size: usize, f: F)
@@ -370,10 +368,7 @@ mod tests {
         let mut out = vec![0u64; 4096];
         for round in 0..3u64 {
             std::thread::sleep(SPIN * 2); // the helper parks
-            let parts = Disjoint::new(&mut out);
-            w.run(parts.chunks(100), &|k| {
-                // SAFETY: one call per chunk index.
-                let (lo, c) = unsafe { parts.chunk(k, 100) };
+            w.for_chunks(&mut out, 100, |lo, c| {
                 for (j, x) in c.iter_mut().enumerate() {
                     *x = (lo + j) as u64 + round;
                 }
