@@ -165,7 +165,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
     let sc = scenario::build_fleet(f, a.tasks)?;
     let cfg = c.runtime_config(f.agents, &a.link, a.steps)?;
     let mut ctl = Controller::builder(sc.map.clone(), f.agents)
-        .config(c.controller_config())
+        .config(c.controller_config(a.link.drivers))
         .policy(c.policy(f.agents)?)
         .build()?;
     let header = JournalHeader {

@@ -7,7 +7,7 @@ use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario::{self, Workload};
 use agv_driver::faults::{FaultConfig, check_tolerated, parse_fraction};
 use clap::Args;
-use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
 use hr_model::fleet_args::FleetArgs;
 use std::path::Path;
 use std::process::ExitCode;
@@ -60,6 +60,10 @@ pub struct EvalArgs {
     /// come closer than `(1 + K) * 10` cells.
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub clearance: u32,
+    /// Turn platoon following off: a follower waits until its leader's
+    /// claim on the grid it leaves is released (the rule before it).
+    #[arg(long)]
+    pub no_following: bool,
 }
 
 impl EvalArgs {
@@ -103,6 +107,11 @@ pub fn run_eval_recorded(
         scheduler: a.scheduler,
         command_latency_steps: a.command_latency,
         clearance_grids: a.clearance,
+        following: if a.no_following {
+            Following::Off
+        } else {
+            Following::WithinDrivers(1)
+        },
         ..ControllerConfig::default()
     };
     let faults = a.fault_config(f.seed)?;
@@ -231,6 +240,8 @@ pub fn eval_main(
             "step_p99_us": r.step_p99_us,
             "step_max_us": r.step_max_us,
             "inferences": r.inferences,
+            "followed": r.followed,
+            "claim_conflicts": r.claim_conflicts,
             "guidance_degraded_max": r.guidance_degraded_max,
             "makespan_lb_steps": b.makespan_lb_steps,
             "flowtime_lb_steps": b.flowtime_lb_steps,

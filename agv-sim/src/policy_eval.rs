@@ -74,6 +74,7 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         faults: None,
         late: 0,
         clearance: 0,
+        no_following: false,
     };
     let r = run_eval(&eval)?;
     let sr2 = r.success as f64 / r.agents as f64;

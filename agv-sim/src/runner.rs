@@ -104,6 +104,11 @@ pub struct EpisodeReport {
     pub inferences: u64,
     /// Requests cut short by priority or claims.
     pub yielded: u64,
+    /// Grids granted by platoon following.
+    pub followed: u64,
+    /// Overlapping claims the controller found (0 unless a vehicle
+    /// disobeyed).
+    pub claim_conflicts: u64,
     /// States the controller rejected.
     pub invalid_states: u64,
     /// Most AGVs in one step routing by Manhattan distance because the
@@ -306,6 +311,8 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         self.t += 1;
         self.report.inferences += stats.inferences as u64;
         self.report.yielded += stats.yielded as u64;
+        self.report.followed += stats.followed as u64;
+        self.report.claim_conflicts += stats.claim_conflicts as u64;
         self.report.invalid_states += stats.invalid_states as u64;
         self.report.guidance_degraded_max =
             (self.report.guidance_degraded_max).max(stats.guidance_degraded as u64);

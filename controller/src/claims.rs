@@ -8,6 +8,11 @@
 //! any instant of any HR-step, whatever the macro policy decides. This is the
 //! hard layer under the paper's exclusion zones and priorities.
 //!
+//! The one exception is platoon following ([`crate::follow`]): a follower
+//! may share a grid its leader still claims when the two are on one lane
+//! and physics alone keeps them a grid apart; the shared grid is then
+//! owned by the follower ([`ClaimTable::hand_over`]).
+//!
 //! A site may declare a clearance margin of `k` grids (localization error):
 //! a grid is then *clear* for an AGV only when no other AGV claims a grid
 //! within Chebyshev distance `k` of it ([`ClaimTable::clear_for`]), and
@@ -126,6 +131,14 @@ impl ClaimTable {
             self.taken.insert(g as usize);
         }
         self.owner[g as usize] = agv;
+    }
+
+    /// Gives `g`, claimed by another AGV, to the `follower` that may share
+    /// it ([`crate::follow`]): the grid stays closed to everyone else, and
+    /// the leader, which is already past it, can no longer be granted it.
+    pub fn hand_over(&mut self, g: GridId, follower: u32) {
+        debug_assert!(self.owner(g) != NONE_ID);
+        self.owner[g as usize] = follower;
     }
 
     /// Claims `g` for `agv` unless another AGV holds it (returned).

@@ -89,13 +89,19 @@ impl GrantLog {
     /// Every grid still granted to `agv`, possibly repeated: the newest
     /// `depth` paths, or all `depth + 1` while it is `held`.
     pub fn grids(&self, agv: usize, held: bool) -> impl Iterator<Item = GridId> + '_ {
+        self.paths(agv, held).flat_map(|p| p.iter().copied())
+    }
+
+    /// The paths behind [`GrantLog::grids`], each from the grid the AGV was
+    /// on when the command was sent to the command's limit.
+    pub fn paths(&self, agv: usize, held: bool) -> impl Iterator<Item = &[GridId]> + '_ {
         let n = self.slots;
         let oldest = self.next[agv] as usize;
         self.paths[agv * n..agv * n + n]
             .iter()
             .enumerate()
             .filter(move |&(k, _)| held || k != oldest)
-            .flat_map(|(_, p)| p.iter().copied())
+            .map(|(_, p)| p.as_slice())
     }
 }
 

@@ -5,6 +5,7 @@
 //! The pieces, each named after the paper's concept:
 //! - [`claims`]: exclusive grid claims, the safety invariant.
 //! - [`grants`]: outstanding grants, tolerance of late commands.
+//! - [`follow`]: platoon following, grids a follower may share.
 //! - [`exclusion`]: exclusion zones, potential collisions, the grid index.
 //! - [`priority`]: velocity, obstacle awareness, local flexibility.
 //! - [`micro`]: velocity-mode selection and active deceleration.
@@ -19,6 +20,7 @@
 pub mod claims;
 pub mod dvc;
 pub mod exclusion;
+pub mod follow;
 pub mod grants;
 pub mod guidance;
 pub mod huge;

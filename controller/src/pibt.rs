@@ -16,8 +16,9 @@
 //! - Grids held by AGVs that do not take part (moving, held, faulted) are
 //!   closed, except the grid a mover is *leaving* (its rear, behind it):
 //!   that one is taken without a push, and its taker waits at rest until
-//!   the claim is released. The caller says which grids are open, closed
-//!   or leaving.
+//!   the claim is released or it may follow the mover into it
+//!   ([`crate::follow`]). The caller says which grids are open, closed or
+//!   leaving.
 //! - A move onto the grid of a participant is a *wait* for that AGV to
 //!   leave: nobody moves into a grid before it is empty. Discrete PIBT may
 //!   rotate a cycle of agents at once; here a cycle of waits would never

@@ -8,7 +8,7 @@
 
 use super::policy::PolicyName;
 use super::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView, run};
-use controller::dvc::{Controller, ControllerConfig, Scheduler};
+use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
 use controller::policy::MacroPolicy;
 use controller::policy::learned::PolicyLoadError;
 use hr_model::fleet_args::FleetArgs;
@@ -146,10 +146,12 @@ impl ControllerArgs {
         Ok(b.build()?)
     }
 
-    /// The decision core's configuration (guidance always off the loop's
-    /// thread: new goals wait for their field instead of stalling a step).
-    pub fn controller_config(&self) -> ControllerConfig {
+    /// The decision core's configuration for a fleet on `drivers` driver
+    /// processes (guidance always off the loop's thread: new goals wait
+    /// for their field instead of stalling a step).
+    pub fn controller_config(&self, drivers: u32) -> ControllerConfig {
         ControllerConfig {
+            following: Following::WithinDrivers(drivers),
             scheduler: self.scheduler,
             command_latency_steps: self.command_latency,
             clearance_grids: self.clearance,
@@ -300,7 +302,7 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     let c = &a.controller;
     let cfg = c.runtime_config(a.fleet.agents, &a.link, a.steps)?;
     let mut ctl = Controller::builder(map.clone(), a.fleet.agents)
-        .config(c.controller_config())
+        .config(c.controller_config(a.link.drivers))
         .policy(c.policy(a.fleet.agents)?)
         .build()?;
     let goals = pairs.iter().map(|p| p.goal).collect();

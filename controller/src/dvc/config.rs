@@ -65,6 +65,21 @@ impl std::str::FromStr for Scheduler {
     }
 }
 
+/// Where platoon following ([`crate::follow`]) may pair AGVs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Following {
+    /// Never: a follower waits until its leader's claim is released.
+    Off,
+    /// Only two AGVs of one vehicle driver, the fleet split over this many
+    /// as [`shm_types::link::driver_range`] does. Following rests on
+    /// vehicles braking no harder than the HR model allows; a killed
+    /// driver process stops its simulated vehicles dead where they are,
+    /// all at once, so a pair on one driver stops together and keeps its
+    /// distance, while a follower on another driver would run into them.
+    /// One driver: the whole fleet (in-process simulation).
+    WithinDrivers(u32),
+}
+
 /// Tunables of the decision core.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ControllerConfig {
@@ -89,6 +104,11 @@ pub struct ControllerConfig {
     /// AGVs keep `(1 + clearance) * 10` cells apart beyond localization
     /// error (0: adjacent grids are safe, the paper's model).
     pub clearance_grids: u32,
+    /// Platoon following ([`crate::follow`]): a follower may be granted
+    /// the grid its leader is leaving as soon as physics keeps them a grid
+    /// apart, not only once the leader's claim is released. Has no effect
+    /// with a clearance margin.
+    pub following: Following,
     /// How the priority windows are counted (the same counts either way;
     /// see [`crate::occupancy`]).
     pub counting: Counting,
@@ -113,6 +133,7 @@ impl Default for ControllerConfig {
             stop_and_go: false,
             command_latency_steps: 1,
             clearance_grids: 0,
+            following: Following::WithinDrivers(1),
             counting: Counting::Bits,
             guidance_off_thread: false,
             workers: 0,

@@ -26,7 +26,8 @@
 //! lock and does no I/O.
 //!
 //! One file per job: `config.rs` (scheduler, tunables, builder, errors),
-//! `operator.rs` (operator controls), `infer.rs` (step 4), `coordinate.rs`
+//! `operator.rs` (operator controls), `claim.rs` (step 2, with platoon
+//! following), `infer.rs` (step 4), `coordinate.rs`
 //! (step 5), `requests.rs` (steps 6 and 7: requests and grants), `emit.rs`
 //! (step 8: commands),
 //! `scheme.rs` (the scheduler seam), `alt.rs` and `asy.rs` (the schemes);
@@ -47,6 +48,7 @@
 
 mod alt;
 mod asy;
+mod claim;
 mod config;
 mod coordinate;
 mod emit;
@@ -56,7 +58,8 @@ mod requests;
 mod scheme;
 
 pub use config::{
-    BuildError, ControllerBuilder, ControllerConfig, GoalError, OperatorError, Scheduler, StepError,
+    BuildError, ControllerBuilder, ControllerConfig, Following, GoalError, OperatorError,
+    Scheduler, StepError,
 };
 
 use crate::claims::ClaimTable;
@@ -122,6 +125,9 @@ pub struct StepStats {
     pub invalid_states: u32,
     /// Overlapping claims found on input (0 unless vehicles disobeyed).
     pub claim_conflicts: u32,
+    /// Grids granted to a follower while its leader still claimed them
+    /// (platoon following, [`crate::follow`]).
+    pub followed: u32,
     /// AGVs with nonzero velocity after this step.
     pub moving: u32,
     /// AGVs waiting at rest for their goal's guidance field (being
@@ -456,38 +462,6 @@ impl Controller {
                 self.waits.progress(i, self.goal_dist[i]);
             }
         }
-    }
-
-    fn claim_all(&mut self, states: &[AgvState], stats: &mut StepStats) {
-        self.claims.clear();
-        for (i, state) in states.iter().enumerate() {
-            // A vehicle whose state turned invalid was told to STOP when it
-            // did; it cannot be beyond the stopping span of its last valid
-            // state, whatever it reports now (an untrusted position is used
-            // only when there never was a valid one).
-            let ok = match self.views[i].or(self.last_valid[i]) {
-                Some(v) => self.claims.claim_span(&self.map, i as u32, &v),
-                None => self.claims.claim_around(&self.map, i as u32, state),
-            };
-            if let Err(other) = ok {
-                stats.claim_conflicts += 1;
-                self.status[i] = AgvStatus::Conflict;
-                self.status[other as usize] = AgvStatus::Conflict;
-            }
-        }
-        // Outstanding grants after every span: a late vehicle may still
-        // drive them, so nobody else may be granted them.
-        for i in 0..self.n {
-            let held = self.status[i] != AgvStatus::Active;
-            for g in self.grants.grids(i, held) {
-                if let Err(other) = self.claims.try_claim(g, i as u32) {
-                    stats.claim_conflicts += 1;
-                    self.status[i] = AgvStatus::Conflict;
-                    self.status[other as usize] = AgvStatus::Conflict;
-                }
-            }
-        }
-        self.occupancy.prepare(&self.map, &self.claims);
     }
 
     /// Priority keys and the zones of moving AGVs.

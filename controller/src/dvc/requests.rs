@@ -145,7 +145,7 @@ impl Controller {
             dist[k as usize] = dist_of(g);
             // Beyond the first grid, one another resting AGV was given is
             // not ours either.
-            open &= self.claims.clear_for(g, i as u32)
+            open &= (self.claims.clear_for(g, i as u32) || self.may_follow_into(i, g, d))
                 && self
                     .inheritance
                     .reserved_by(g)
@@ -176,10 +176,14 @@ impl Controller {
         let r = &self.requests[i];
         let mut granted = 0;
         for &g in &r.grids[..r.granted as usize] {
-            if !self.claims.clear_for(g, i as u32) {
+            if self.claims.clear_for(g, i as u32) {
+                self.claims.claim(g, i as u32);
+            } else if self.may_follow_into(i, g, r.dir) {
+                self.claims.hand_over(g, i as u32);
+                stats.followed += 1;
+            } else {
                 break;
             }
-            self.claims.claim(g, i as u32);
             granted += 1;
         }
         let r = &mut self.requests[i];

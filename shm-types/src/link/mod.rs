@@ -80,12 +80,39 @@ pub fn driver_range(agents: usize, drivers: u32, d: u32) -> Range<usize> {
 
 /// The driver owning AGV `agv`.
 pub fn driver_of_agv(agents: usize, drivers: u32, agv: u32) -> Option<u32> {
-    (0..drivers).find(|&d| driver_range(agents, drivers, d).contains(&(agv as usize)))
+    let (k, a) = (drivers as usize, agv as usize);
+    if k == 0 || a >= agents {
+        return None;
+    }
+    // The first `extra` drivers own `base + 1` AGVs each, the rest `base`.
+    let (base, extra) = (agents / k, agents % k);
+    let long = extra * (base + 1);
+    let d = if a < long {
+        a / (base + 1)
+    } else {
+        extra + (a - long) / base
+    };
+    Some(d as u32)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_agv_has_the_driver_whose_range_holds_it() {
+        for agents in [1usize, 5, 7, 200, 2049] {
+            for drivers in 1..=9u32 {
+                for d in 0..drivers {
+                    for a in driver_range(agents, drivers, d) {
+                        assert_eq!(driver_of_agv(agents, drivers, a as u32), Some(d));
+                    }
+                }
+                assert_eq!(driver_of_agv(agents, drivers, agents as u32), None);
+            }
+        }
+        assert_eq!(driver_of_agv(3, 0, 0), None);
+    }
 
     #[test]
     fn ranges_partition_the_fleet() {

@@ -1,0 +1,173 @@
+//! Step 2, the exclusive claims ([`crate::claims`]), and where platoon
+//! following ([`crate::follow`]) lets a follower share a grid its leader
+//! still claims.
+//!
+//! A grid two AGVs claim is a conflict (both STOP) unless one follows the
+//! other through it: both states valid this step, on one lane, the leader
+//! ahead and heading along it, and the follower, up to the farthest grid
+//! it may still drive to (its stopping span and outstanding grants), a
+//! grid behind the leader's slowest motion ([`follow::may_follow`]). The
+//! grid then goes to the follower, so that the leader, already past it,
+//! is never granted it back. A grant path of the leader's that runs back
+//! through the grid (a turn at rest) rules the pair out.
+//!
+//! A real conflict still claims the rest of each span, and nobody follows
+//! into a grid whose owner is in conflict: the other party may be on it.
+
+use super::{AgvStatus, Controller, Following, StepStats};
+use crate::follow::{self, LanePoint, Staleness};
+use hr_model::map::{Dir, GridId};
+use hr_model::view::AgvView;
+use shm_types::link::driver_of_agv;
+use shm_types::{AgvState, NONE_ID};
+
+impl Controller {
+    pub(super) fn claim_all(&mut self, states: &[AgvState], stats: &mut StepStats) {
+        self.claims.clear();
+        for (i, state) in states.iter().enumerate() {
+            // A vehicle whose state turned invalid was told to STOP when it
+            // did; it cannot be beyond the stopping span of its last valid
+            // state, whatever it reports now (an untrusted position is used
+            // only when there never was a valid one).
+            let ok = match self.views[i].or(self.last_valid[i]) {
+                Some(v) => self.claim_span(i as u32, &v),
+                None => self.claims.claim_around(&self.map, i as u32, state),
+            };
+            if let Err(other) = ok {
+                stats.claim_conflicts += 1;
+                self.status[i] = AgvStatus::Conflict;
+                self.status[other as usize] = AgvStatus::Conflict;
+            }
+        }
+        // Outstanding grants after every span: a late vehicle may still
+        // drive them, so nobody else may be granted them.
+        for i in 0..self.n {
+            let held = self.status[i] != AgvStatus::Active;
+            for g in self.grants.grids(i, held) {
+                let Err(other) = self.claims.try_claim(g, i as u32) else {
+                    continue;
+                };
+                match self.follower_sharing(i as u32, other, g) {
+                    Some(f) => self.claims.hand_over(g, f),
+                    None => {
+                        stats.claim_conflicts += 1;
+                        self.status[i] = AgvStatus::Conflict;
+                        self.status[other as usize] = AgvStatus::Conflict;
+                    }
+                }
+            }
+        }
+        self.occupancy.prepare(&self.map, &self.claims);
+    }
+
+    /// Claims the stopping span of `agv` in state `v`; on a conflict
+    /// returns the other owner, having claimed every free grid of the span
+    /// all the same.
+    fn claim_span(&mut self, agv: u32, v: &AgvView) -> Result<(), u32> {
+        let mut result = Ok(());
+        for k in 0..=v.span() {
+            let Some(g) = v.ahead(&self.map, k) else {
+                continue;
+            };
+            if let Err(other) = self.claims.try_claim(g, agv) {
+                match self.follower_sharing(agv, other, g) {
+                    Some(f) => self.claims.hand_over(g, f),
+                    None => result = Err(other),
+                }
+            }
+        }
+        result
+    }
+
+    /// Whether platoon following may pair `a` and `b` (never with a
+    /// clearance margin).
+    fn may_pair(&self, a: u32, b: u32) -> bool {
+        let drivers = match self.config.following {
+            Following::Off => return false,
+            Following::WithinDrivers(d) => d,
+        };
+        self.config.clearance_grids == 0
+            && driver_of_agv(self.n, drivers, a) == driver_of_agv(self.n, drivers, b)
+    }
+
+    /// The one of `a` and `b` that may share `g` with the other as its
+    /// follower, if either may.
+    fn follower_sharing(&self, a: u32, b: u32, g: GridId) -> Option<u32> {
+        if !self.may_pair(a, b) {
+            return None;
+        }
+        let (va, vb) = (self.views[a as usize]?, self.views[b as usize]?);
+        [(a, va, b, vb), (b, vb, a, va)]
+            .into_iter()
+            .find(|(f, vf, l, vl)| {
+                let d = vl.heading;
+                let reach = self.reach(*f, vf, d, g);
+                self.leads_through(*l, vl, g)
+                    && follow::may_follow(&self.map, vf, d, reach, vl, self.staleness(*f))
+            })
+            .map(|(f, ..)| f)
+    }
+
+    /// Whether AGV `i` may be granted `g`, which another AGV claims, along
+    /// `d` as that AGV's follower: the owner moves away along `d`, and
+    /// [`follow::may_follow`] holds up to `g`.
+    pub(super) fn may_follow_into(&self, i: usize, g: GridId, d: Dir) -> bool {
+        let owner = self.claims.owner(g);
+        if owner == NONE_ID || owner as usize == i || !self.may_pair(i as u32, owner) {
+            return false;
+        }
+        // A conflict's grid may hide its other party: never followed into.
+        if self.status[owner as usize] == AgvStatus::Conflict {
+            return false;
+        }
+        let (Some(vf), Some(vl)) = (self.views[i], self.views[owner as usize]) else {
+            return false;
+        };
+        let reach = self.reach(i as u32, &vf, d, g);
+        vl.motion.velocity > 0
+            && self.leads_through(owner, &vl, g)
+            && follow::may_follow(&self.map, &vf, d, reach, &vl, self.staleness(i as u32))
+    }
+
+    /// How far behind its vehicle the state of `agv` may be: an active
+    /// AGV's report is at most `command_latency_steps` old; a held one's
+    /// (lost, faulted) may be any age.
+    fn staleness(&self, agv: u32) -> Staleness {
+        match self.status[agv as usize] {
+            AgvStatus::Active => Staleness::AtMost(self.config.command_latency_steps),
+            _ => Staleness::Unknown,
+        }
+    }
+
+    /// Whether every outstanding grant path of `leader` through `g` runs
+    /// along its heading from `g` or from behind it (none turns back).
+    fn leads_through(&self, leader: u32, vl: &AgvView, g: GridId) -> bool {
+        let d = vl.heading;
+        let at = LanePoint::of(&self.map, g, 0, d);
+        let held = self.status[leader as usize] != AgvStatus::Active;
+        self.grants
+            .paths(leader as usize, held)
+            .filter(|p| p.contains(&g))
+            .all(|p| {
+                let start = LanePoint::of(&self.map, p[0], 0, d);
+                start.lane == at.lane && start.along <= at.along
+            })
+    }
+
+    /// The farthest grid along `d` on the lane of follower `f` that it may
+    /// drive to: `g`, its stopping span, its outstanding grants.
+    fn reach(&self, f: u32, vf: &AgvView, d: Dir, g: GridId) -> GridId {
+        let map = &self.map;
+        let lane = LanePoint::of(map, vf.rear, 0, d).lane;
+        let held = self.status[f as usize] != AgvStatus::Active;
+        let span = (0..=vf.span()).filter_map(|k| vf.ahead(map, k));
+        let mut best = (LanePoint::of(map, g, 0, d).along, g);
+        for x in span.chain(self.grants.grids(f as usize, held)) {
+            let p = LanePoint::of(map, x, 0, d);
+            if p.lane == lane && p.along > best.0 {
+                best = (p.along, x);
+            }
+        }
+        best.1
+    }
+}
