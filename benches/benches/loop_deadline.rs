@@ -7,8 +7,9 @@
 //! host's monotonic clock). A table is printed, with a non-zero exit when
 //! a p99 budget is missed.
 //!
-//! `cargo bench -p benches --bench loop_deadline`
-//! (`HIRAD_BUDGET_SCALE` below 1 tightens every budget, to see it fail.)
+//! `cargo bench -p benches --bench loop_deadline [-- --rt]`
+//! (`HIRAD_BUDGET_SCALE` below 1 tightens every budget, to see it fail;
+//! `--rt` runs the controller with its real-time set-up, `runtime::rt`.)
 //!
 //! Every step counts, start-up included (the fleet's first goals and
 //! guidance fields), as a site would see it. The in-process step alone is
@@ -32,11 +33,14 @@ struct Run {
     misses: u64,
     collisions: u64,
     lost: u64,
+    /// With `--rt`: the parts of the set-up refused, named.
+    rt_refused: Vec<String>,
 }
 
-fn run(spec: &str, agents: usize, steps: u64) -> Result<Run, String> {
+fn run(spec: &str, agents: usize, steps: u64, rt: bool) -> Result<Run, String> {
     let out = Command::new(env!("CARGO_BIN_EXE_loop-deadline-sim"))
         .args(["demo", "--json", "--map", spec])
+        .args(rt.then_some("--rt"))
         .args(["--agents", &agents.to_string()])
         .args(["--drivers", &DRIVERS.to_string()])
         .args(["--steps", &steps.to_string()])
@@ -69,12 +73,18 @@ fn run(spec: &str, agents: usize, steps: u64) -> Result<Run, String> {
         misses: u("deadline_misses")?,
         collisions: u("collisions")?,
         lost: u("drivers_lost")?,
+        rt_refused: ["memory", "scheduler", "cpu"]
+            .into_iter()
+            .filter(|p| j["rt"][p]["applied"] == false)
+            .map(|p| format!("{p}: {}", j["rt"][p]["detail"]))
+            .collect(),
     })
 }
 
 fn main() -> ExitCode {
     // criterion-style flags from `cargo bench` are ignored.
     let scale = benches::budget_scale();
+    let rt = std::env::args().any(|a| a == "--rt");
     println!(
         "{:<16} {:>6} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10}  result",
         "map", "AGVs", "drivers", "mode", "p50 us", "p99 us", "max us", "budget us", "window p99"
@@ -82,7 +92,7 @@ fn main() -> ExitCode {
     let mut failed = false;
     for (spec, n, steps, budget) in ROWS {
         let budget = (budget as f64 * scale) as u64;
-        match run(spec, n, steps) {
+        match run(spec, n, steps, rt) {
             Ok(r) => {
                 let safe = r.collisions == 0 && r.lost == 0;
                 let ok = r.loop_p99 <= budget && safe;
@@ -103,6 +113,9 @@ fn main() -> ExitCode {
                         ),
                     }
                 );
+                for refused in &r.rt_refused {
+                    println!("  --rt refused {refused}");
+                }
                 if r.misses > 0 {
                     println!("  ({} steps over the demo's 100 ms deadline)", r.misses);
                 }
@@ -112,6 +125,11 @@ fn main() -> ExitCode {
                 println!("{spec:<16} {n:>6} {DRIVERS:>7}   asy  FAILED: {e}");
             }
         }
+    }
+    if rt {
+        println!(
+            "controller run with --rt (memory locked, SCHED_FIFO, pinned) unless refused above"
+        );
     }
     println!(
         "p50/p99/max: last state published -> last driver has its commands, as the drivers measure it; window p99: the controller's own (last state published -> last command out)"

@@ -8,6 +8,7 @@
 
 use super::policy::PolicyName;
 use super::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView, run};
+use crate::rt::RtConfig;
 use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
 use controller::policy::MacroPolicy;
 use controller::policy::learned::PolicyLoadError;
@@ -63,6 +64,18 @@ pub struct ControllerArgs {
     /// same for every count.
     #[arg(long, default_value_t = 0, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=MAX_WORKERS))]
     pub workers: u32,
+    /// Real-time set-up of the loop: lock and prefault memory, SCHED_FIFO
+    /// for the loop thread, pin it to one CPU. Each part that the system
+    /// refuses is reported with the permission missing; the run goes on.
+    #[arg(long)]
+    pub rt: bool,
+    /// With `--rt`: the SCHED_FIFO priority (1-99).
+    #[arg(long, default_value_t = 80, value_name = "P", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: u8,
+    /// With `--rt`: the CPU to pin the loop thread to (default: the last
+    /// one the process may use).
+    #[arg(long, value_name = "CPU")]
+    pub rt_cpu: Option<usize>,
     /// Serve the live view (fleet, latency, operator buttons) on ADDR:
     /// IP:PORT, or PORT alone for 127.0.0.1:PORT (this host only).
     #[arg(long, value_name = "ADDR", value_parser = listen_addr)]
@@ -139,7 +152,11 @@ impl ControllerArgs {
             .max_steps(steps)
             .driver_timeout(positive("driver-timeout", self.driver_timeout)?)
             .web(self.web)
-            .metrics(self.metrics);
+            .metrics(self.metrics)
+            .rt(self.rt.then_some(RtConfig {
+                priority: self.rt_priority,
+                cpu: self.rt_cpu,
+            }));
         if let Some(ms) = self.deadline_ms {
             b = b.deadline(positive("deadline-ms", ms / 1000.0)?);
         }
@@ -186,11 +203,18 @@ impl ControllerArgs {
         put("--command-latency", self.command_latency.to_string());
         put("--clearance", self.clearance.to_string());
         put("--workers", self.workers.to_string());
+        put("--rt-priority", self.rt_priority.to_string());
+        if let Some(c) = self.rt_cpu {
+            put("--rt-cpu", c.to_string());
+        }
         if let Some(w) = self.web {
             put("--web", w.to_string());
         }
         if let Some(m) = self.metrics {
             put("--metrics", m.to_string());
+        }
+        if self.rt {
+            a.push("--rt".to_string());
         }
         a
     }
@@ -309,6 +333,12 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
     let mut hook = OneShotGoals::new(map, goals);
     let r = run(&cfg, &mut ctl, &mut hook)?;
     let t = &r.telemetry;
+    if let Some(rt) = &r.rt {
+        println!(
+            "rt: memory {}; scheduler {}; cpu {}",
+            rt.memory, rt.scheduler, rt.cpu
+        );
+    }
     println!(
         "policy {}  steps {}  end {:?}  all arrived {:?}  lost drivers {:?}",
         ctl.policy_name(),

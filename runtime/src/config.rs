@@ -3,6 +3,7 @@
 //! service limits), plus the controller's clock and liveness timings.
 
 use super::clock::Clock;
+use crate::rt::RtConfig;
 use shm_types::link::{LinkConfig, LinkConfigBuilder, LinkConfigError};
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -50,6 +51,8 @@ pub struct RuntimeConfig {
     pub web: Option<SocketAddr>,
     /// Serve Prometheus metrics here ([`crate::site`]).
     pub metrics: Option<SocketAddr>,
+    /// Real-time set-up of the loop ([`crate::rt`]; none: not tried).
+    pub rt: Option<RtConfig>,
 }
 
 impl RuntimeConfig {
@@ -77,6 +80,7 @@ impl RuntimeConfig {
                 log_events: true,
                 web: None,
                 metrics: None,
+                rt: None,
             },
         }
     }
@@ -136,6 +140,8 @@ impl RuntimeConfigBuilder {
         web: Option<SocketAddr>,
         /// Address of the metrics endpoint (none: not served).
         metrics: Option<SocketAddr>,
+        /// Real-time set-up of the loop (none: not tried).
+        rt: Option<RtConfig>,
     }
     /// Telemetry ring capacity.
     pub fn telemetry_capacity(mut self, n: usize) -> Self {

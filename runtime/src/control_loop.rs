@@ -13,6 +13,7 @@ use super::collect::{Collector, DriverStatus};
 use super::config::RuntimeConfig;
 use super::site::{self, LiveTx, Site, SiteError, SiteInputs};
 use super::telemetry::{self, Event, TelemetryReport, TelemetryTx};
+use crate::rt::{self, Outcome, RtReport};
 use controller::dvc::{Controller, StepError};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -88,6 +89,8 @@ pub struct RunReport {
     pub lost_drivers: Vec<u32>,
     /// Latency, faults and driver events.
     pub telemetry: TelemetryReport,
+    /// How the real-time set-up went (none: `--rt` not given).
+    pub rt: Option<RtReport>,
 }
 
 /// Errors of [`run`].
@@ -173,6 +176,15 @@ pub fn run(
         }
     }
     let (server, mut live) = site.map_or((None, None), |(s, l)| (Some(s), Some(l)));
+    // After the telemetry and site threads: they must not inherit the
+    // real-time class.
+    let rt = cfg.rt.as_ref().map(rt::setup);
+    for part in rt.iter().flat_map(|r| [&r.memory, &r.scheduler, &r.cpu]) {
+        match part {
+            Outcome::Applied(s) => tracing::info!("--rt: {s}"),
+            Outcome::Refused(s) => tracing::warn!("--rt: {s}"),
+        }
+    }
     let result = run_with(cfg, &ports, ctl, hook, &mut tel, live.as_mut());
     for link in &ports.links {
         let _ = link.send_end();
@@ -186,6 +198,7 @@ pub fn run(
         end,
         lost_drivers,
         telemetry,
+        rt,
     })
 }
 

@@ -50,6 +50,7 @@ pub mod counters;
 pub mod events;
 pub mod operator;
 pub mod policy;
+pub mod rt;
 pub mod site;
 pub mod telemetry;
 

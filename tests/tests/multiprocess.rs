@@ -51,6 +51,35 @@ fn demo_lockstep_one_shot_two_drivers_no_collisions() {
 }
 
 #[test]
+fn rt_reports_every_part_of_its_set_up_and_the_run_goes_on() {
+    let prefix = unique_prefix("rt");
+    // A CPU no machine has: that part is refused by name, the rest is
+    // applied or refused with its reason, and the fleet is served anyway.
+    let (mut demo, lines) =
+        run(&prefix, 12, 2).demo(&["--steps", "3000", "--json", "--rt", "--rt-cpu", "4000"]);
+    let r = finish(&mut demo, &lines, Duration::from_secs(120));
+    assert_eq!(u(&r, "arrived"), 12, "{r}");
+    assert_eq!(u(&r, "collisions"), 0, "{r}");
+    for part in ["memory", "scheduler", "cpu"] {
+        let p = &r["rt"][part];
+        assert!(p["applied"].is_boolean(), "{part}: {r}");
+        assert!(
+            !p["detail"].as_str().unwrap_or("").is_empty(),
+            "{part}: {r}"
+        );
+    }
+    assert_eq!(r["rt"]["cpu"]["applied"], false, "{r}");
+    assert!(
+        r["rt"]["cpu"]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("CPU 4000"),
+        "{r}"
+    );
+    assert_clean(&prefix);
+}
+
+#[test]
 fn killed_driver_is_held_and_the_rest_keeps_moving() {
     let prefix = unique_prefix("kill");
     let (agents, drivers) = (12, 2);
