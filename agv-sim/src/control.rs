@@ -21,10 +21,10 @@
 //! that needs the simulator's task sources and monitor.
 
 mod hook;
+mod monitor_thread;
 
 pub use hook::SimHook;
 
-use crate::checkpoint::MonitorTotals;
 use crate::journal::{JournalError, JournalHeader};
 use crate::replay::ReplaySink;
 use crate::scenario;
@@ -199,6 +199,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
     // Drained and fsynced even if the run failed.
     let journal = hook.finish_journal();
     let record = hook.finish_recorder().transpose()?;
+    let (totals, monitored_steps) = hook.finish_monitor();
     let r = run?;
     let runtime_s = t0.elapsed().as_secs_f64();
     let tel = &r.telemetry;
@@ -261,7 +262,7 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "throughput_per_1000_steps": throughput,
         "arrived": hook.arrived(),
         "not_arrived": hook.not_arrived(),
-        "monitored_steps": hook.monitor().steps_checked(),
+        "monitored_steps": monitored_steps,
         "step_p50_us": tel.step_p50_us,
         "step_p99_us": tel.step_p99_us,
         "step_max_us": tel.step_max_us,
@@ -304,7 +305,6 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
             "bytes": r.bytes,
         })),
     });
-    let totals = MonitorTotals::from(hook.monitor().totals());
     let whole_loop = serde_json::json!({
         "loop_p50_us": tel.loop_p50_us,
         "loop_p99_us": tel.loop_p99_us,

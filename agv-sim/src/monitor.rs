@@ -302,8 +302,13 @@ impl SafetyMonitor {
     /// The same monitor, also reporting pairs that come closer than one
     /// disc diameter plus `cells` ([`ViolationKind::Clearance`]).
     pub fn with_clearance(mut self, cells: u32) -> SafetyMonitor {
-        self.clearance = cells as i64;
+        self.set_clearance(cells);
         self
+    }
+
+    /// See [`SafetyMonitor::with_clearance`].
+    pub fn set_clearance(&mut self, cells: u32) {
+        self.clearance = cells as i64;
     }
 
     /// Totals over every checked step.

@@ -1,5 +1,6 @@
 //! The controller-side hook of a simulated run: task dispatch + monitor.
 
+use super::monitor_thread::MonitorThread;
 use crate::checkpoint::{Checkpoint, MonitorTotals, Progress};
 use crate::dispatch::{Dispatcher, steer};
 use crate::journal::JournalEvent;
@@ -18,7 +19,7 @@ use std::path::Path;
 pub struct SimHook {
     workload: Workload,
     dispatcher: Dispatcher,
-    monitor: SafetyMonitor,
+    monitor: MonitorThread,
     prev: Vec<AgvState>,
     cur: Vec<AgvState>,
     /// Cells moved by non-held AGVs while some AGV was held.
@@ -57,14 +58,16 @@ pub struct SimHook {
 impl SimHook {
     /// The monitor also counts pairs inside a clearance margin of `cells`.
     pub fn with_clearance(mut self, cells: u32) -> SimHook {
-        self.monitor = self.monitor.with_clearance(cells);
+        if let Some(m) = self.monitor.idle_mut() {
+            m.set_clearance(cells);
+        }
         self
     }
 
     /// A hook over `workload` on `map` for `agents` AGVs.
     pub fn new(map: &CoarseMap, workload: Workload, agents: usize, progress_every: u64) -> SimHook {
         SimHook {
-            monitor: SafetyMonitor::new(map, agents),
+            monitor: MonitorThread::new(SafetyMonitor::new(map, agents), agents),
             dispatcher: Dispatcher::new(agents, workload.is_one_shot()),
             prev: Vec::with_capacity(agents),
             cur: Vec::with_capacity(agents),
@@ -148,7 +151,7 @@ impl SimHook {
     /// Prints `checkpoint` at progress lines and whenever a monitor total
     /// changes, so that the demo can account for a run that gets killed.
     fn checkpoint(&mut self, done: u64, progress: bool) {
-        let totals = MonitorTotals::from(self.monitor.totals());
+        let totals = self.monitor.totals();
         if progress || totals != self.last_checkpoint {
             let completed = self.tasks_completed();
             println!(
@@ -163,9 +166,11 @@ impl SimHook {
         }
     }
 
-    /// Safety monitor totals.
-    pub fn monitor(&self) -> &SafetyMonitor {
-        &self.monitor
+    /// Waits for the safety monitor to check every transition handed to
+    /// it; returns its totals and the number of transitions checked.
+    pub fn finish_monitor(&mut self) -> (MonitorTotals, u64) {
+        let totals = self.monitor.finish();
+        (totals, self.monitor.steps_checked())
     }
     /// Tasks completed.
     pub fn tasks_completed(&self) -> u64 {
@@ -278,23 +283,7 @@ impl StepHook for SimHook {
                     self.observed[i] = false;
                 }
             }
-            let report = self
-                .monitor
-                .check_observed(&self.prev, &self.cur, &self.observed);
-            // Rare by construction: each one is worth a line a soak run keeps
-            // even when this process is killed before its report.
-            for v in report.violations() {
-                tracing::error!(
-                    target: "hirad_monitor",
-                    step = v.step,
-                    kind = ?v.kind,
-                    agv = v.agv,
-                    other = v.other,
-                    "safety violation (prev {:?} -> now {:?})",
-                    self.prev.get(v.agv as usize),
-                    self.cur.get(v.agv as usize)
-                );
-            }
+            self.monitor.check(&self.prev, &self.cur, &self.observed);
             if any_held {
                 self.moved_while_held += view
                     .states
