@@ -281,7 +281,6 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "drivers_lost": tel.drivers_lost,
         "drivers_joined": tel.drivers_joined,
         "lost_at_end": r.lost_drivers,
-        "rt": r.rt.as_ref().map(|rt| rt.to_json()),
         "moved_while_held": hook.moved_while_held,
         "monitor_rejoins": hook.rejoins,
         "dropped_events": tel.dropped_events,
@@ -309,6 +308,12 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "loop_p50_us": tel.loop_p50_us,
         "loop_p99_us": tel.loop_p99_us,
         "loop_max_us": tel.loop_max_us,
+        "rt": r.rt.as_ref().map(|rt| rt.to_json()),
+        "window_allocations": r.window_allocations.map(|w| serde_json::json!({
+            "decide": w.decide,
+            "publish": w.publish,
+            "frames": w.frames,
+        })),
     });
     for part in [base, ledger_j, serde_json::json!(totals), whole_loop] {
         merge(&mut j, part);

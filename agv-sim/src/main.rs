@@ -7,6 +7,11 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+#[cfg(feature = "count-allocs")]
+#[global_allocator]
+static GLOBAL: hirad_runtime::alloc_count::CountingAlloc =
+    hirad_runtime::alloc_count::CountingAlloc;
+
 /// HiRAD fleet simulator.
 #[derive(Parser, Debug)]
 #[command(name = "agv-sim", version, about)]

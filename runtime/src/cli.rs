@@ -339,6 +339,12 @@ pub fn run_cli(a: &RunArgs) -> Result<(), RunCliError> {
             rt.memory, rt.scheduler, rt.cpu
         );
     }
+    if let Some(w) = &r.window_allocations {
+        println!(
+            "allocations in the real-time windows (steady state): decide {}, publish {} for {} frames",
+            w.decide, w.publish, w.frames
+        );
+    }
     println!(
         "policy {}  steps {}  end {:?}  all arrived {:?}  lost drivers {:?}",
         ctl.policy_name(),

@@ -13,6 +13,7 @@ use super::collect::{Collector, DriverStatus};
 use super::config::RuntimeConfig;
 use super::site::{self, LiveTx, Site, SiteError, SiteInputs};
 use super::telemetry::{self, Event, TelemetryReport, TelemetryTx};
+use crate::alloc_count;
 use crate::rt::{self, Outcome, RtReport};
 use controller::dvc::{Controller, StepError};
 use iceoryx2::prelude::*;
@@ -91,7 +92,27 @@ pub struct RunReport {
     pub telemetry: TelemetryReport,
     /// How the real-time set-up went (none: `--rt` not given).
     pub rt: Option<RtReport>,
+    /// Allocations on the loop thread inside the real-time windows of the
+    /// steps after the first [`STEADY_AFTER`] (none: the process does not
+    /// run on [`crate::alloc_count::CountingAlloc`]).
+    pub window_allocations: Option<WindowAllocations>,
 }
+
+/// Allocations inside the real-time windows, by phase.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WindowAllocations {
+    /// In [`Controller::step`]: the decision core's own (0 by design).
+    pub decide: u64,
+    /// Publishing the command frames: iceoryx2 0.10 puts the shared state
+    /// of every loaned sample in an `Rc` (upstream issue
+    /// eclipse-iceoryx/iceoryx2#101), one heap allocation per frame.
+    pub publish: u64,
+    /// Command frames published in those windows.
+    pub frames: u64,
+}
+
+/// Steps after which the loop counts as in steady state.
+pub const STEADY_AFTER: u64 = 20;
 
 /// Errors of [`run`].
 #[derive(Debug, thiserror::Error)]
@@ -185,7 +206,16 @@ pub fn run(
             Outcome::Refused(s) => tracing::warn!("--rt: {s}"),
         }
     }
-    let result = run_with(cfg, &ports, ctl, hook, &mut tel, live.as_mut());
+    let mut window_allocations = WindowAllocations::default();
+    let result = run_with(
+        cfg,
+        &ports,
+        ctl,
+        hook,
+        &mut tel,
+        live.as_mut(),
+        &mut window_allocations,
+    );
     for link in &ports.links {
         let _ = link.send_end();
     }
@@ -199,6 +229,7 @@ pub fn run(
         lost_drivers,
         telemetry,
         rt,
+        window_allocations: alloc_count::installed().then_some(window_allocations),
     })
 }
 
@@ -213,6 +244,7 @@ fn run_with(
     hook: &mut dyn StepHook,
     tel: &mut TelemetryTx,
     mut live: Option<&mut LiveTx>,
+    window_allocations: &mut WindowAllocations,
 ) -> Result<(u64, EndReason, Vec<u32>), RunError> {
     let ws = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -355,8 +387,10 @@ fn run_with(
             (Clock::Lockstep, Some(p)) => received.saturating_duration_since(p).as_nanos() as u64,
             _ => 0,
         };
+        let allocs_before = alloc_count::thread_allocations();
         let c0 = Instant::now();
         let stats = ctl.step(t, &fleet.states, &mut fleet.cmds)?;
+        let allocs_decided = alloc_count::thread_allocations();
         let control_ns = c0.elapsed().as_nanos() as u64;
         // A driver whose port fails is lost; the others are served.
         for (d, link) in ports.links.iter().enumerate() {
@@ -376,6 +410,11 @@ fn run_with(
         }
         let done = Instant::now();
         let latency_ns = shm_types::monotonic_ns().saturating_sub(opened_ns);
+        if steps >= STEADY_AFTER {
+            window_allocations.decide += allocs_decided - allocs_before;
+            window_allocations.publish += alloc_count::thread_allocations() - allocs_decided;
+            window_allocations.frames += ports.links.len() as u64;
+        }
         published_at = Some(done);
         // ---- end of the real-time window ----
         steps += 1;

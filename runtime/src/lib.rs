@@ -41,6 +41,7 @@
 //! (header step [`END_OF_RUN`](shm_types::link::END_OF_RUN), no
 //! elements); drivers exit on it.
 
+pub mod alloc_count;
 pub mod cli;
 pub mod clock;
 pub(crate) mod collect;
@@ -57,6 +58,8 @@ pub mod telemetry;
 pub use clock::Clock;
 pub use collect::RESEND_AFTER;
 pub use config::{RuntimeConfig, RuntimeConfigBuilder, RuntimeConfigError};
-pub use control_loop::{Flow, HookError, RunError, RunReport, StepHook, StepView, run};
+pub use control_loop::{
+    Flow, HookError, RunError, RunReport, StepHook, StepView, WindowAllocations, run,
+};
 pub use counters::{Counters, Rejections};
 pub use telemetry::TelemetryReport;

@@ -7,6 +7,11 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+#[cfg(feature = "count-allocs")]
+#[global_allocator]
+static GLOBAL: hirad_runtime::alloc_count::CountingAlloc =
+    hirad_runtime::alloc_count::CountingAlloc;
+
 use clap::{Args, Parser, Subcommand};
 use controller::policy::LearnedPolicy;
 use controller::policy::learned::eval::single_agent_success;

@@ -34,6 +34,16 @@ fn demo_lockstep_one_shot_two_drivers_no_collisions() {
     assert_eq!(u(&r, "kinematic_violations"), 0, "{r}");
     assert_eq!(u(&r, "frame_faults") + u(&r, "state_faults"), 0, "{r}");
     assert_eq!(u(&r, "monitored_steps") + 1, u(&r, "steps"), "{r}");
+    // The controller process runs on the counting allocator: inside its
+    // real-time windows the decision core allocates nothing; publishing
+    // costs iceoryx2 0.10 one allocation per frame, no more.
+    let w = &r["window_allocations"];
+    assert!(w["frames"].as_u64().unwrap() > 0, "{r}");
+    assert_eq!(w["decide"], 0, "{r}");
+    assert!(
+        w["publish"].as_u64().unwrap() <= w["frames"].as_u64().unwrap(),
+        "{r}"
+    );
     let [p50, p99, max] = ["step_p50_us", "step_p99_us", "step_max_us"].map(|k| u(&r, k));
     assert!(
         p50 <= p99 && p99 <= max,
