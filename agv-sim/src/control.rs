@@ -371,6 +371,7 @@ mod tests {
                 clearance: 1,
                 workers: 2,
                 rt: true,
+                no_following: true,
                 rt_priority: 42,
                 rt_cpu: Some(1),
                 web: Some("127.0.0.1:8080".parse().unwrap()),

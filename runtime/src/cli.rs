@@ -58,6 +58,13 @@ pub struct ControllerArgs {
     /// come closer than `(1 + K) * 10` cells.
     #[arg(long, default_value_t = 0, value_name = "K")]
     pub clearance: u32,
+    /// Turn platoon following off (`controller::follow`): a follower then
+    /// waits until its leader's claim is released. Following assumes that
+    /// a vehicle never brakes harder than 1 cell per HR-step per HR-step;
+    /// a site whose emergency stops do, and whose vehicles cannot sense
+    /// the one ahead, should turn it off.
+    #[arg(long)]
+    pub no_following: bool,
     /// Helper threads for the step's per-AGV phases (observations, the
     /// learned policy's forward pass, decoding, priority keys), besides
     /// the loop's own: 0 keeps the step on one thread. Decisions are the
@@ -168,7 +175,11 @@ impl ControllerArgs {
     /// for their field instead of stalling a step).
     pub fn controller_config(&self, drivers: u32) -> ControllerConfig {
         ControllerConfig {
-            following: Following::WithinDrivers(drivers),
+            following: if self.no_following {
+                Following::Off
+            } else {
+                Following::WithinDrivers(drivers)
+            },
             scheduler: self.scheduler,
             command_latency_steps: self.command_latency,
             clearance_grids: self.clearance,
@@ -215,6 +226,9 @@ impl ControllerArgs {
         }
         if self.rt {
             a.push("--rt".to_string());
+        }
+        if self.no_following {
+            a.push("--no-following".to_string());
         }
         a
     }
