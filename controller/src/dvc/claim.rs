@@ -42,7 +42,7 @@ impl Controller {
         // Outstanding grants after every span: a late vehicle may still
         // drive them, so nobody else may be granted them.
         for i in 0..self.n {
-            let held = !self.status[i].reports_fresh();
+            let held = self.status[i] != AgvStatus::Active;
             for g in self.grants.grids(i, held) {
                 let Err(other) = self.claims.try_claim(g, i as u32) else {
                     continue;
@@ -129,14 +129,13 @@ impl Controller {
             && follow::may_follow(&self.map, &vf, d, reach, &vl, self.staleness(i as u32))
     }
 
-    /// How far behind its vehicle the state of `agv` may be: a report
-    /// under control is at most `command_latency_steps` old; a held one's
+    /// How far behind its vehicle the state of `agv` may be: an active
+    /// AGV's report is at most `command_latency_steps` old; a held one's
     /// (lost, faulted) may be any age.
     fn staleness(&self, agv: u32) -> Staleness {
-        if self.status[agv as usize].reports_fresh() {
-            Staleness::AtMost(self.config.command_latency_steps)
-        } else {
-            Staleness::Unknown
+        match self.status[agv as usize] {
+            AgvStatus::Active => Staleness::AtMost(self.config.command_latency_steps),
+            _ => Staleness::Unknown,
         }
     }
 
@@ -145,7 +144,7 @@ impl Controller {
     fn leads_through(&self, leader: u32, vl: &AgvView, g: GridId) -> bool {
         let d = vl.heading;
         let at = LanePoint::of(&self.map, g, 0, d);
-        let held = !self.status[leader as usize].reports_fresh();
+        let held = self.status[leader as usize] != AgvStatus::Active;
         self.grants
             .paths(leader as usize, held)
             .filter(|p| p.contains(&g))
@@ -160,7 +159,7 @@ impl Controller {
     fn reach(&self, f: u32, vf: &AgvView, d: Dir, g: GridId) -> GridId {
         let map = &self.map;
         let lane = LanePoint::of(map, vf.rear, 0, d).lane;
-        let held = !self.status[f as usize].reports_fresh();
+        let held = self.status[f as usize] != AgvStatus::Active;
         let span = (0..=vf.span()).filter_map(|k| vf.ahead(map, k));
         let mut best = (LanePoint::of(map, g, 0, d).along, g);
         for x in span.chain(self.grants.grids(f as usize, held)) {

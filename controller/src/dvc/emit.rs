@@ -19,13 +19,9 @@ impl Controller {
     pub(super) fn emit(&mut self, next: u64, commands: &mut [AgvCommand], stats: &mut StepStats) {
         for (i, slot) in commands.iter_mut().enumerate() {
             let cmd = self.command(i, next);
-            // A conflicting AGV's brake is recorded too: it reports fresh
-            // states, so its older grants must expire as an active one's.
-            if let (Some(v), true, Some(h)) = (
-                self.views[i],
-                self.status[i].reports_fresh(),
-                Dir::from_code(cmd.heading),
-            ) {
+            if let (Some(v), AgvStatus::Active, Some(h)) =
+                (self.views[i], self.status[i], Dir::from_code(cmd.heading))
+            {
                 self.grants
                     .record(&self.map, i, &v, h, cmd.advance_limit_node);
             }

@@ -106,19 +106,8 @@ enum AgvStatus {
     /// The state failed validation: STOP, and an obstacle over the span of
     /// its last valid state (where it seems to be if it never had one).
     Invalid,
-    /// Its claims overlap another AGV's where following cannot vouch for
-    /// the pair: STOP.
+    /// Its claims overlap another AGV's (should never happen): STOP.
     Conflict,
-}
-
-impl AgvStatus {
-    /// Whether the AGV reports as a vehicle under control does (a valid
-    /// state, as fresh as the latency tolerance allows): its outstanding
-    /// grants expire as it executes them. Held and invalid ones freeze
-    /// theirs.
-    fn reports_fresh(self) -> bool {
-        matches!(self, AgvStatus::Active | AgvStatus::Conflict)
-    }
 }
 
 /// What one step did, for metrics.
