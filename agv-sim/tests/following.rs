@@ -6,7 +6,7 @@
 
 use agv_sim::runner::{Episode, EpisodeLimits, EpisodeReport};
 use agv_sim::tasks::OneShotTasks;
-use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
+use controller::dvc::{Controller, ControllerConfig, FOLLOW_MAX_LATENCY, Following, Scheduler};
 use hr_model::map::{CoarseMap, GridId};
 
 /// `n` AGVs queued at the west end of a corridor of `len` grids, each
@@ -46,7 +46,7 @@ fn run(following: Following, latency: u32, s: Scheduler) -> EpisodeReport {
 #[test]
 fn a_corridor_queue_moves_off_sooner_with_following() {
     for s in [Scheduler::Asy, Scheduler::Alt] {
-        for latency in [0, 1, 2] {
+        for latency in 0..=FOLLOW_MAX_LATENCY {
             let on = run(Following::WithinDrivers(1), latency, s);
             let off = run(Following::Off, latency, s);
             assert!(on.followed > 0, "{s} K={latency}: followers were granted");
@@ -59,6 +59,16 @@ fn a_corridor_queue_moves_off_sooner_with_following() {
             );
         }
     }
+}
+
+#[test]
+fn above_the_latency_limit_nobody_follows() {
+    let r = run(
+        Following::WithinDrivers(1),
+        FOLLOW_MAX_LATENCY + 1,
+        Scheduler::Asy,
+    );
+    assert_eq!(r.followed, 0);
 }
 
 #[test]

@@ -28,7 +28,9 @@
 //!
 //! For Mvx behind an Mvx leader this lets a follower start 3 HR-steps
 //! after its leader instead of 7. The rule is off with a clearance margin,
-//! where every grid near another AGV's claims stays closed.
+//! where every grid near another AGV's claims stays closed, and above a
+//! latency tolerance of [`crate::dvc::FOLLOW_MAX_LATENCY`] HR-steps, where
+//! late vehicles turn it into conflicts (measured there).
 
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::{GRID_CELLS, min_stop_distance};

@@ -7,10 +7,19 @@
 //! A program installs it as its global allocator (`agv-sim` does behind
 //! its default feature `count-allocs`):
 //!
-//! ```ignore
+//! ```
+//! use hirad_runtime::alloc_count::{self, CountingAlloc};
+//!
 //! #[global_allocator]
-//! static GLOBAL: hirad_runtime::alloc_count::CountingAlloc =
-//!     hirad_runtime::alloc_count::CountingAlloc;
+//! static GLOBAL: CountingAlloc = CountingAlloc;
+//!
+//! fn main() {
+//!     let before = alloc_count::thread_allocations();
+//!     let v = vec![7u8; 64];
+//!     assert!(alloc_count::installed());
+//!     assert_eq!(alloc_count::thread_allocations() - before, 1);
+//!     assert_eq!(v.len(), 64);
+//! }
 //! ```
 //!
 //! Without it, [`installed`] is false and nothing is reported.

@@ -21,6 +21,17 @@ use hr_model::view::AgvView;
 use shm_types::link::driver_of_agv;
 use shm_types::{AgvState, NONE_ID};
 
+/// Largest `command_latency_steps` under which AGVs follow. Each grant
+/// path a late vehicle leaves unexecuted (it ran an older command the other
+/// way) overlaps its leader's claims until it expires, a conflict; the
+/// conflicting pair is then held and its paths frozen, so the conflict
+/// stays. Measured on warehouse-a:g1, 200 AGVs, 20,000 HR-steps, `--faults
+/// 10%` with `--late K --command-latency K`: tasks 5,229 with following
+/// against 5,210 without at K = 1, 4,684 against 4,748 at K = 2 (21,845
+/// conflicts); on random:30:0.1 with every one of 90 AGVs 3 HR-steps late,
+/// 73 of 90 arrived against 90.
+pub const FOLLOW_MAX_LATENCY: u32 = 1;
+
 impl Controller {
     pub(super) fn claim_all(&mut self, states: &[AgvState], stats: &mut StepStats) {
         self.claims.clear();
@@ -80,13 +91,15 @@ impl Controller {
     }
 
     /// Whether platoon following may pair `a` and `b` (never with a
-    /// clearance margin).
+    /// clearance margin, nor with a latency tolerance above
+    /// [`FOLLOW_MAX_LATENCY`]).
     fn may_pair(&self, a: u32, b: u32) -> bool {
         let drivers = match self.config.following {
             Following::Off => return false,
             Following::WithinDrivers(d) => d,
         };
         self.config.clearance_grids == 0
+            && self.config.command_latency_steps <= FOLLOW_MAX_LATENCY
             && driver_of_agv(self.n, drivers, a) == driver_of_agv(self.n, drivers, b)
     }
 
@@ -125,6 +138,7 @@ impl Controller {
         };
         let reach = self.reach(i as u32, &vf, d, g);
         vl.motion.velocity > 0
+            && self.only_along(i, &vf, d)
             && self.leads_through(owner, &vl, g)
             && follow::may_follow(&self.map, &vf, d, reach, &vl, self.staleness(i as u32))
     }
@@ -137,6 +151,19 @@ impl Controller {
             AgvStatus::Active => Staleness::AtMost(self.config.command_latency_steps),
             _ => Staleness::Unknown,
         }
+    }
+
+    /// Whether every outstanding grant path of follower `i` stands at its
+    /// rear or runs from there along `d`: a late vehicle that still has a
+    /// command for another way would execute that one and leave the grant
+    /// path behind its leader unused but claimed, a conflict with it.
+    fn only_along(&self, i: usize, vf: &AgvView, d: Dir) -> bool {
+        let held = self.status[i] != AgvStatus::Active;
+        self.grants.paths(i, held).all(|p| match p {
+            [] => true,
+            [a] => *a == vf.rear,
+            [a, b, ..] => *a == vf.rear && self.map.grid_ahead(*a, d, 1) == Some(*b),
+        })
     }
 
     /// Whether every outstanding grant path of `leader` through `g` runs

@@ -76,7 +76,9 @@ pub enum Following {
     /// driver process stops its simulated vehicles dead where they are,
     /// all at once, so a pair on one driver stops together and keeps its
     /// distance, while a follower on another driver would run into them.
-    /// One driver: the whole fleet (in-process simulation).
+    /// One driver: the whole fleet (in-process simulation). Off whatever
+    /// this says when `command_latency_steps` is above
+    /// [`super::FOLLOW_MAX_LATENCY`].
     WithinDrivers(u32),
 }
 

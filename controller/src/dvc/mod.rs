@@ -57,6 +57,7 @@ mod operator;
 mod requests;
 mod scheme;
 
+pub use claim::FOLLOW_MAX_LATENCY;
 pub use config::{
     BuildError, ControllerBuilder, ControllerConfig, Following, GoalError, OperatorError,
     Scheduler, StepError,
