@@ -286,30 +286,11 @@ mod tests {
     fn a_resting_leader_is_followed_only_to_the_grid_behind_it() {
         let map = CoarseMap::new_free("t", 8, 1).unwrap();
         let f = view(1, 0, Motion::REST);
-        assert!(may_follow(
-            &map,
-            &f,
-            Dir::Right,
-            2,
-            &view(3, 0, Motion::REST),
-            FRESH
-        ));
-        assert!(!may_follow(
-            &map,
-            &f,
-            Dir::Right,
-            3,
-            &view(3, 0, Motion::REST),
-            FRESH
-        ));
-        assert!(!may_follow(
-            &map,
-            &f,
-            Dir::Right,
-            3,
-            &view(3, 1, mvx(1)),
-            FRESH
-        ));
+        let follows =
+            |reach, leader: AgvView| may_follow(&map, &f, Dir::Right, reach, &leader, FRESH);
+        assert!(follows(2, view(3, 0, Motion::REST)));
+        assert!(!follows(3, view(3, 0, Motion::REST)));
+        assert!(!follows(3, view(3, 1, mvx(1))));
     }
 
     use proptest::prelude::*;
