@@ -396,4 +396,16 @@ mod tests {
         let a = ControlArgs::parse_args(["--mode", "alt"]).unwrap();
         assert_eq!(a.controller.scheduler, Scheduler::Alt);
     }
+
+    #[test]
+    fn rt_options_out_of_range_are_refused_by_name() {
+        for (bad, flag) in [
+            ("--rt-priority=0", "--rt-priority"),
+            ("--rt-priority=100", "--rt-priority"),
+            ("--rt-cpu=-1", "--rt-cpu"),
+        ] {
+            let e = ControlArgs::parse_args([bad]).unwrap_err().to_string();
+            assert!(e.contains(flag), "{bad}: {e}");
+        }
+    }
 }

@@ -7,7 +7,7 @@
 mod common;
 
 use agv_driver::vehicle::integrate;
-use common::rest_at_starts;
+use common::{controller_with_goals, rest_at_starts};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
 use rand::{Rng, SeedableRng};
@@ -32,15 +32,7 @@ fn controller(
         workers,
         ..ControllerConfig::default()
     };
-    let mut ctl = Controller::builder(map.clone(), n)
-        .config(config)
-        .policy(policy)
-        .build()
-        .unwrap();
-    for (i, p) in pairs.iter().enumerate() {
-        ctl.set_goal(i as u32, p.goal).unwrap();
-    }
-    ctl
+    controller_with_goals(map, pairs, config, policy)
 }
 
 #[test]

@@ -163,7 +163,7 @@ fn pin(cpu: Option<usize>) -> Outcome {
         return Outcome::Refused("no CPU in the affinity set".into());
     };
     let want = cpu.unwrap_or(last);
-    if !allowed.is_set(want.min(CpuSet::MAX_CPU - 1)) || want >= CpuSet::MAX_CPU {
+    if want >= CpuSet::MAX_CPU || !allowed.is_set(want) {
         return Outcome::Refused(format!("CPU {want} is not in the allowed set {usable:?}"));
     }
     let mut one = CpuSet::new();

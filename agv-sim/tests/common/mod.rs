@@ -150,7 +150,19 @@ pub fn random_fleet(
         scheduler: w.scheduler,
         ..config
     };
-    let mut ctl = controller::dvc::Controller::builder(map.clone(), agents)
+    let ctl = controller_with_goals(&map, &pairs, config, policy);
+    Some((map, ctl, pairs))
+}
+
+/// A controller on `map` for one AGV per pair, built from `config` and
+/// `policy`, with every pair's goal set.
+pub fn controller_with_goals(
+    map: &CoarseMap,
+    pairs: &[hr_model::map::StartGoal],
+    config: controller::dvc::ControllerConfig,
+    policy: Box<dyn controller::policy::MacroPolicy>,
+) -> controller::dvc::Controller {
+    let mut ctl = controller::dvc::Controller::builder(map.clone(), pairs.len())
         .config(config)
         .policy(policy)
         .build()
@@ -158,7 +170,7 @@ pub fn random_fleet(
     for (i, p) in pairs.iter().enumerate() {
         ctl.set_goal(i as u32, p.goal).unwrap();
     }
-    Some((map, ctl, pairs))
+    ctl
 }
 
 /// Alt-DVC or Asy-DVC by a fair coin from `r`.

@@ -45,26 +45,20 @@ impl Controller {
                 None => self.claims.claim_around(&self.map, i as u32, state),
             };
             if let Err(other) = ok {
-                stats.claim_conflicts += 1;
-                self.status[i] = AgvStatus::Conflict;
-                self.status[other as usize] = AgvStatus::Conflict;
+                conflict(&mut self.status, i, other, stats);
             }
         }
         // Outstanding grants after every span: a late vehicle may still
         // drive them, so nobody else may be granted them.
         for i in 0..self.n {
-            let held = self.status[i] != AgvStatus::Active;
+            let held = self.frozen(i);
             for g in self.grants.grids(i, held) {
                 let Err(other) = self.claims.try_claim(g, i as u32) else {
                     continue;
                 };
                 match self.follower_sharing(i as u32, other, g) {
                     Some(f) => self.claims.hand_over(g, f),
-                    None => {
-                        stats.claim_conflicts += 1;
-                        self.status[i] = AgvStatus::Conflict;
-                        self.status[other as usize] = AgvStatus::Conflict;
-                    }
+                    None => conflict(&mut self.status, i, other, stats),
                 }
             }
         }
@@ -88,6 +82,12 @@ impl Controller {
             }
         }
         result
+    }
+
+    /// Whether AGV `i`'s outstanding grants are frozen (it is not under
+    /// control, [`crate::grants`]): all its paths stay claimed.
+    fn frozen(&self, i: usize) -> bool {
+        self.status[i] != AgvStatus::Active
     }
 
     /// Whether platoon following may pair `a` and `b` (never with a
@@ -158,7 +158,7 @@ impl Controller {
     /// command for another way would execute that one and leave the grant
     /// path behind its leader unused but claimed, a conflict with it.
     fn only_along(&self, i: usize, vf: &AgvView, d: Dir) -> bool {
-        let held = self.status[i] != AgvStatus::Active;
+        let held = self.frozen(i);
         self.grants.paths(i, held).all(|p| match p {
             [] => true,
             [a] => *a == vf.rear,
@@ -171,7 +171,7 @@ impl Controller {
     fn leads_through(&self, leader: u32, vl: &AgvView, g: GridId) -> bool {
         let d = vl.heading;
         let at = LanePoint::of(&self.map, g, 0, d);
-        let held = self.status[leader as usize] != AgvStatus::Active;
+        let held = self.frozen(leader as usize);
         self.grants
             .paths(leader as usize, held)
             .filter(|p| p.contains(&g))
@@ -186,7 +186,7 @@ impl Controller {
     fn reach(&self, f: u32, vf: &AgvView, d: Dir, g: GridId) -> GridId {
         let map = &self.map;
         let lane = LanePoint::of(map, vf.rear, 0, d).lane;
-        let held = self.status[f as usize] != AgvStatus::Active;
+        let held = self.frozen(f as usize);
         let span = (0..=vf.span()).filter_map(|k| vf.ahead(map, k));
         let mut best = (LanePoint::of(map, g, 0, d).along, g);
         for x in span.chain(self.grants.grids(f as usize, held)) {
@@ -197,4 +197,11 @@ impl Controller {
         }
         best.1
     }
+}
+
+/// AGVs `i` and `other` claim one grid and may not share it: both STOP.
+fn conflict(status: &mut [AgvStatus], i: usize, other: u32, stats: &mut StepStats) {
+    stats.claim_conflicts += 1;
+    status[i] = AgvStatus::Conflict;
+    status[other as usize] = AgvStatus::Conflict;
 }
