@@ -16,4 +16,5 @@
 pub mod driver;
 pub mod faults;
 pub mod state_file;
+pub mod vda5050;
 pub mod vehicle;

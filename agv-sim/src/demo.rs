@@ -13,13 +13,17 @@
 //! [`crate::checkpoint::Checkpoint`]) and carries VmRSS of the controller
 //! and drivers at start and end, plus a timeline of RSS and journal size
 //! (`timeline.rs`). `--operator-every N` adds operator blocks and pauses
-//! on a timer (`operator.rs`).
+//! on a timer (`operator.rs`). `--vehicles vda5050` puts a VDA 5050
+//! adapter, simulated VDA 5050 vehicles and an MQTT broker in place of the
+//! drivers (`vda.rs`).
 
+pub mod broker;
 mod operator;
 mod procs;
 mod report;
 mod runs;
 mod timeline;
+mod vda;
 
 use crate::checkpoint::MonitorTotals;
 use crate::control::{self, ControlArgs};
@@ -96,6 +100,25 @@ pub struct DemoArgs {
     /// pause all; undone N steps later) goes to the controller (0: never).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub operator_every: u64,
+    /// The vehicles: `shm` (driver processes on the iceoryx2 link) or
+    /// `vda5050` (simulated VDA 5050 vehicles through an MQTT broker and
+    /// one VDA 5050 adapter, which replaces the `--drivers`; the clock
+    /// becomes `wall` unless given, following is off).
+    #[arg(long, value_enum, default_value_t = Vehicles::Shm)]
+    pub vehicles: Vehicles,
+    /// With `--vehicles vda5050`: use this MQTT broker instead of the
+    /// embedded one.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub broker: Option<String>,
+}
+
+/// How the demo's vehicles are connected.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Vehicles {
+    /// Driver processes on the shared-memory link.
+    Shm,
+    /// VDA 5050 vehicles over MQTT, through the adapter.
+    Vda5050,
 }
 
 /// Parses a probability in 0..=1.
@@ -133,6 +156,9 @@ pub enum DemoError {
     /// A demo file or directory could not be created.
     #[error(transparent)]
     Files(#[from] FileError),
+    /// The embedded MQTT broker did not start.
+    #[error("MQTT broker: {0}")]
+    Broker(String),
 }
 
 /// Files and directories of the iceoryx2 prefix `prefix` left in /dev/shm
@@ -179,7 +205,12 @@ pub fn demo_main(a: &DemoArgs, log: LogArgs) -> Result<ExitCode, DemoError> {
             .prefix
             .clone()
             .unwrap_or_else(|| format!("hirad_demo_{}_", std::process::id())),
-        drivers: a.drivers,
+        // The VDA 5050 adapter owns the whole fleet.
+        drivers: if a.vehicles == Vehicles::Vda5050 {
+            1
+        } else {
+            a.drivers
+        },
     };
     // Validates fleet/drivers/prefix before anything is started.
     let cfg = RuntimeConfig::builder(a.fleet.agents, link.drivers)
@@ -207,6 +238,10 @@ struct Processes<'a> {
     files: &'a DemoFiles,
     lines: Sender<(usize, String)>,
     kids: Children,
+    /// VDA 5050 vehicles instead of drivers.
+    vda: Option<vda::VdaRun>,
+    /// Link options of the adapter.
+    link_args: Vec<String>,
     /// Forwards the current controller run's stdout to `lines`.
     reader: Option<JoinHandle<()>>,
 }
@@ -223,6 +258,11 @@ impl Processes<'_> {
     }
 
     fn driver(&self, d: u32) -> Command {
+        if let Some(v) = &self.vda {
+            let mut c = v.adapter(&self.link_args, self.files);
+            c.arg("--log-format").arg(self.log.log_format.label());
+            return c;
+        }
         let mut c = Command::new(&self.exe);
         c.arg("drive")
             .args(&self.drive)
@@ -243,6 +283,16 @@ impl Processes<'_> {
         self.kids
             .spawn("controller".into(), &mut self.controller())?;
         self.read_stdout(0)?;
+        if let Some(v) = &self.vda {
+            let mut adapter = self.driver(0);
+            self.kids.spawn("VDA 5050 adapter".into(), &mut adapter)?;
+            let mut vehicles = v.vehicles(self.files);
+            vehicles
+                .arg("--log-format")
+                .arg(self.log.log_format.label());
+            self.kids.spawn("VDA 5050 vehicles".into(), &mut vehicles)?;
+            return Ok(self.kids.controller_pid());
+        }
         for d in 0..drivers {
             self.kids
                 .spawn(format!("driver {d}"), &mut self.driver(d))?;
@@ -337,13 +387,23 @@ fn demo_run(
     let signals = shm_types::link::open_node(&cfg.link, "hirad-demo")?;
     let files = DemoFiles::new(a.ledger.as_deref())?;
     let (tx, rx) = std::sync::mpsc::channel::<(usize, String)>();
+    let vda = match a.vehicles {
+        Vehicles::Vda5050 => Some(vda::VdaRun::start(a)?),
+        Vehicles::Shm => None,
+    };
+    let mut controller = a.controller.clone();
+    if vda.is_some() {
+        controller.clock = vda::clock(a);
+        controller.no_following = true;
+    }
     let mut procs = Processes {
         exe,
         drive: drive_args(a, &link),
+        link_args: link.to_args(),
         control: ControlArgs {
             link,
             fleet: a.fleet.clone(),
-            controller: a.controller.clone(),
+            controller,
             steps: a.steps,
             progress_every: progress_every(a),
             ledger: Some(files.ledger.clone()),
@@ -356,6 +416,7 @@ fn demo_run(
         lines: tx,
         kids: Children::default(),
         reader: None,
+        vda,
     };
     let placed = a.fleet.place()?;
     let mut soak = Soak {
@@ -383,7 +444,11 @@ fn demo_run(
     while let Ok((run, line)) = rx.try_recv() {
         runs[run].line(&line);
     }
-    // Drivers end on the end-of-run frame; give them a moment.
+    // Drivers (and the adapter) end on the end-of-run frame; VDA 5050
+    // vehicles on SIGTERM. Give them a moment.
+    if procs.vda.is_some() {
+        procs.kids.terminate_rest();
+    }
     procs.kids.stop(Duration::from_secs(5));
     drop(signals);
     let Some(mut r) = runs[last]
@@ -424,6 +489,9 @@ fn demo_run(
             "journal_end_bytes": std::fs::metadata(&soak.journal).map_or(0, |m| m.len()),
         }),
     );
+    if let Some(v) = &procs.vda {
+        control::merge(&mut r, v.json(&files));
+    }
     report::print(&r, a.json);
     Ok(if totals.collisions == 0 {
         ExitCode::SUCCESS

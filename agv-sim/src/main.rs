@@ -38,6 +38,13 @@ enum Command {
     EvalPolicy(policy_eval::EvalPolicyArgs),
     /// Figures (PNG + SVG) from experiment-suite results.
     Plot(plot::PlotArgs),
+    /// VDA 5050 adapter: a vehicle-driver process whose vehicles speak
+    /// VDA 5050 over an MQTT broker.
+    #[command(name = "vda5050-adapter")]
+    Vda5050Adapter(agv_driver::vda5050::adapter::AdapterArgs),
+    /// Simulated VDA 5050 vehicles (one MQTT connection each).
+    #[command(name = "vda5050-vehicles")]
+    Vda5050Vehicles(agv_driver::vda5050::vehicles::VehiclesArgs),
 }
 
 /// `agv-sim eval`: the episode options plus recording and suites.
@@ -66,6 +73,12 @@ fn main() -> ExitCode {
         Command::Control(a) => control::control_main(&a).map_err(Into::into),
         Command::Demo(a) => demo::demo_main(&a, cli.log).map_err(Into::into),
         Command::EvalPolicy(a) => policy_eval::eval_policy_main(&a),
+        Command::Vda5050Adapter(a) => {
+            agv_driver::vda5050::adapter::adapter_main(&a).map_err(Into::into)
+        }
+        Command::Vda5050Vehicles(a) => agv_driver::vda5050::vehicles::run_vehicles(&a)
+            .map(|()| ExitCode::SUCCESS)
+            .map_err(Into::into),
     };
     match result {
         Ok(code) => code,

@@ -79,6 +79,12 @@ pub mod state_flags {
     pub const LOCALIZED: u16 = 1 << 4;
     /// The vehicle is braking on its own because no fresh command arrived.
     pub const WATCHDOG: u16 = 1 << 5;
+    /// The driver has no new observation of this vehicle since its last
+    /// frame: the element repeats the last known state (a remote
+    /// vehicle's report missed the frame, or its link is down). Always
+    /// set with [`FAULT`], so the AGV is held; a monitor checks it for
+    /// collisions at that place but not for motion it did not see.
+    pub const STALE: u16 = 1 << 6;
 }
 
 /// Bits of [`AgvCommand::flags`].

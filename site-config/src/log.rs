@@ -37,7 +37,10 @@ pub struct LogArgs {
 /// Installs the process's subscriber (first call wins; later calls, as in
 /// tests, change nothing).
 pub fn init(format: LogFormat) {
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    // The demo's embedded MQTT broker (rumqttd) logs every client that
+    // disconnects as an error; RUST_LOG=rumqttd=info brings it back.
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,rumqttd=off"));
     let b = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -261,7 +261,11 @@ impl StepHook for SimHook {
             let mut any_held = false;
             for i in 0..self.cur.len() {
                 self.observed[i] = true;
-                let held = view.held[i] || self.invalid[i];
+                // A driver's repeat of a state it did not observe again
+                // (`STALE`) is held the same way.
+                let held = view.held[i]
+                    || self.invalid[i]
+                    || self.cur[i].has_flag(shm_types::state_flags::STALE);
                 if self.invalid[i] {
                     self.cur[i] = AgvState {
                         step: self.cur[i].step,
@@ -282,6 +286,7 @@ impl StepHook for SimHook {
                     self.prev[i] = self.cur[i];
                     self.observed[i] = false;
                 }
+                self.prev_held[i] = held;
             }
             self.monitor.check(&self.prev, &self.cur, &self.observed);
             if any_held {
@@ -294,9 +299,6 @@ impl StepHook for SimHook {
                     .sum::<u64>();
             }
             std::mem::swap(&mut self.prev, &mut self.cur);
-            for ((p, &h), &bad) in self.prev_held.iter_mut().zip(view.held).zip(&self.invalid) {
-                *p = h || bad;
-            }
         }
         self.dispatch(view, ctl)?;
         if let Some(rec) = self.recorder.as_mut() {

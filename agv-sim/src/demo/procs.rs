@@ -73,6 +73,18 @@ impl Children {
         self.0.iter().map(|(_, c)| rss_kb(c.id())).collect()
     }
 
+    /// SIGTERM to every child but the controller and the first one after
+    /// it (the VDA 5050 vehicles, which run until told to stop).
+    pub fn terminate_rest(&mut self) {
+        for (_, c) in self.0.iter().skip(2) {
+            if let Ok(pid) = i32::try_from(c.id())
+                && let Some(pid) = rustix::process::Pid::from_raw(pid)
+            {
+                let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+            }
+        }
+    }
+
     /// Waits up to `grace` for every child to exit, then kills the rest.
     pub fn stop(&mut self, grace: Duration) {
         let until = Instant::now() + grace;
@@ -127,6 +139,11 @@ impl DemoFiles {
         })?;
         let ledger = ledger.map_or_else(|| dir.join("tasks.journal"), Path::to_path_buf);
         Ok(DemoFiles { dir, ledger })
+    }
+
+    /// A file of this run's temp directory.
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
     }
 
     pub fn vehicle_state(&self, d: u32) -> PathBuf {

@@ -151,6 +151,33 @@ pub fn status_text(status: u8) -> &'static str {
     }
 }
 
+/// A driver's view of the operator's decisions: every reply the
+/// controller publishes, so that a driver of remote vehicles can tell
+/// them (the VDA 5050 adapter turns pause and resume into instant
+/// actions). Opens the running controller's services; never creates them.
+pub struct OperatorWatch {
+    replies: Subscriber<ipc::Service, OperatorReply, ()>,
+}
+
+impl OperatorWatch {
+    /// Subscribes to the replies of the controller of run `prefix`.
+    pub fn open(node: &Node<ipc::Service>, prefix: &str) -> Result<OperatorWatch, OpenError> {
+        let (_, rep) = open_services(node, prefix, false)?;
+        let replies = rep
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err("subscriber", &service_names::operator_replies(prefix), e))?;
+        Ok(OperatorWatch { replies })
+    }
+
+    /// Hands every reply received since the last call to `f`.
+    pub fn drain(&self, mut f: impl FnMut(&OperatorReply)) {
+        while let Ok(Some(r)) = self.replies.receive() {
+            f(&r);
+        }
+    }
+}
+
 /// An operator tool's end of the service.
 pub struct OperatorClient {
     _node: Node<ipc::Service>,
