@@ -186,11 +186,10 @@ fn decode_motion(s: &AgvState) -> Result<Motion, StateFault> {
     })
 }
 
-/// Rear grid and offset along `heading`; the cross coordinate must sit on
-/// the lane through grid centers, and the body's grids must be free.
-fn locate(map: &CoarseMap, s: &AgvState, heading: Dir) -> Result<(GridId, u32), StateFault> {
-    let (x, y) = (s.x_cells, s.y_cells);
-    let pos_err = StateFault::Position { x, y };
+/// The grid behind (or under) a body heading `heading` at HR-cell
+/// `(x, y)`, and the cells past its center; None when the cross coordinate
+/// is not on a lane through grid centers, or off the map.
+pub fn lane_position(map: &CoarseMap, x: i32, y: i32, heading: Dir) -> Option<(GridId, u32)> {
     // In i64: a garbled position near the i32 limits must be refused, not
     // overflow.
     let (xl, yl, res) = (i64::from(x), i64::from(y), i64::from(HR_RESOLUTION));
@@ -200,7 +199,7 @@ fn locate(map: &CoarseMap, s: &AgvState, heading: Dir) -> Result<(GridId, u32), 
         Dir::Up | Dir::Down => (yl - half, xl - half),
     };
     if cross.rem_euclid(res) != 0 {
-        return Err(pos_err);
+        return None;
     }
     let cross_idx = cross.div_euclid(res);
     let forward = matches!(heading, Dir::Right | Dir::Down);
@@ -215,10 +214,16 @@ fn locate(map: &CoarseMap, s: &AgvState, heading: Dir) -> Result<(GridId, u32), 
         Dir::Left | Dir::Right => (cross_idx, rear_idx),
         Dir::Up | Dir::Down => (rear_idx, cross_idx),
     };
-    let (Ok(row), Ok(col)) = (i32::try_from(row), i32::try_from(col)) else {
-        return Err(pos_err);
-    };
-    let rear = map.id(row, col).ok_or(pos_err)?;
+    let rear = map.id(i32::try_from(row).ok()?, i32::try_from(col).ok()?)?;
+    Some((rear, offset))
+}
+
+/// Rear grid and offset along `heading`; the cross coordinate must sit on
+/// the lane through grid centers, and the body's grids must be free.
+fn locate(map: &CoarseMap, s: &AgvState, heading: Dir) -> Result<(GridId, u32), StateFault> {
+    let (x, y) = (s.x_cells, s.y_cells);
+    let pos_err = StateFault::Position { x, y };
+    let (rear, offset) = lane_position(map, x, y, heading).ok_or(pos_err)?;
     let body = [
         Some(rear),
         (offset > 0)

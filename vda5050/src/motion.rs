@@ -22,35 +22,7 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::{Motion, VelocityMode, brake_stop_distance};
 use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, MAX_VELOCITY};
 
-const C: i64 = HR_RESOLUTION as i64;
-
-/// The grid behind (or under) a body heading `dir` at HR-cell
-/// `(x, y)`, and the cells past its center; None off the lanes (the cross
-/// coordinate is not on a center line) or off the map.
-pub fn lane_position(map: &CoarseMap, x: i32, y: i32, dir: Dir) -> Option<(GridId, u32)> {
-    let (x, y, half) = (i64::from(x), i64::from(y), C / 2);
-    let (along, cross) = match dir {
-        Dir::Left | Dir::Right => (x - half, y - half),
-        Dir::Up | Dir::Down => (y - half, x - half),
-    };
-    if cross.rem_euclid(C) != 0 {
-        return None;
-    }
-    let forward = matches!(dir, Dir::Right | Dir::Down);
-    let rear = if forward {
-        along.div_euclid(C)
-    } else {
-        -((-along).div_euclid(C))
-    };
-    let offset = (along - rear * C).unsigned_abs() as u32;
-    let cross = cross.div_euclid(C);
-    let (row, col) = match dir {
-        Dir::Left | Dir::Right => (cross, rear),
-        Dir::Up | Dir::Down => (rear, cross),
-    };
-    let g = map.id(i32::try_from(row).ok()?, i32::try_from(col).ok()?)?;
-    Some((g, offset))
-}
+pub use hr_model::validate::lane_position;
 
 /// Cells past the last grid center of a body heading `dir` (0 on a
 /// center).

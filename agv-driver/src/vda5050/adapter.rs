@@ -589,35 +589,13 @@ impl Adapter<'_> {
             b.released.order_id = s.order_id.clone();
             b.released.update_id = s.order_update_id;
             b.released.end = end;
-            b.released.end_seq = s
-                .node_states
-                .iter()
-                .rev()
-                .find(|n| n.released)
-                .map_or(s.last_node_sequence_id, |n| n.sequence_id);
-            b.released.ahead = s
-                .node_states
-                .iter()
-                .filter(|n| n.released)
-                .filter_map(|n| self.site.grid_of(&n.node_id))
-                .collect();
+            (b.released.end_seq, b.released.ahead) = base_of(&self.site, s);
         }
         if b.cancelled {
             // The vehicle cut its base at the first node it can stop at:
             // that is the base now.
             b.released.end = end;
-            b.released.end_seq = s
-                .node_states
-                .iter()
-                .rev()
-                .find(|n| n.released)
-                .map_or(s.last_node_sequence_id, |n| n.sequence_id);
-            b.released.ahead = s
-                .node_states
-                .iter()
-                .filter(|n| n.released)
-                .filter_map(|n| self.site.grid_of(&n.node_id))
-                .collect();
+            (b.released.end_seq, b.released.ahead) = base_of(&self.site, s);
         }
         let motion = cells_to(&self.map, rear, offset, dir, end)
             .and_then(|to_end| infer_motion(offset, v, to_end, b.hint));
@@ -674,12 +652,7 @@ impl Adapter<'_> {
         b.seen = true;
         b.fresh = true;
         b.reported_end = end;
-        b.reported_end_seq = s
-            .node_states
-            .iter()
-            .rev()
-            .find(|n| n.released)
-            .map_or(s.last_node_sequence_id, |n| n.sequence_id);
+        b.reported_end_seq = base_of(&self.site, s).0;
         b.state_ts_us = timestamp_us(&s.header.timestamp).unwrap_or(0);
         self.report.states_received += 1;
         if b.state_ts_us > 0 && !self.retained {
@@ -973,6 +946,23 @@ impl Adapter<'_> {
         std::thread::sleep(Duration::from_millis(100));
         self.report
     }
+}
+
+/// The sequence id of a state's base end, and the base nodes it has left.
+fn base_of(site: &Site, s: &State) -> (u32, VecDeque<GridId>) {
+    let end_seq = s
+        .node_states
+        .iter()
+        .rev()
+        .find(|n| n.released)
+        .map_or(s.last_node_sequence_id, |n| n.sequence_id);
+    let ahead = s
+        .node_states
+        .iter()
+        .filter(|n| n.released)
+        .filter_map(|n| site.grid_of(&n.node_id))
+        .collect();
+    (end_seq, ahead)
 }
 
 fn node(site: &Site, g: GridId, seq: u32) -> Node {
