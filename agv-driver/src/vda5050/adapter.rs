@@ -157,6 +157,8 @@ struct Book {
     /// headerId of its next order and instant actions.
     order_header: u32,
     instant_header: u32,
+    /// When the factsheet was last asked for (`factsheetRequest`).
+    factsheet_asked: Option<Instant>,
     /// Out of service: `cancelOrder` went out; its base is what it
     /// reports, nothing more is released until it is back.
     cancelled: bool,
@@ -224,8 +226,11 @@ pub struct AdapterReport {
     /// frame (a vehicle step that missed its frame), sent flagged `STALE`
     /// and held.
     pub stale_elements: u64,
-    /// Instant actions sent (operator pause, resume, out of service).
+    /// Instant actions sent for the operator (pause, resume, out of
+    /// service).
     pub instant_actions_sent: u64,
+    /// `factsheetRequest`s sent to vehicles whose factsheet had not come.
+    pub factsheet_requests: u64,
     /// Rejected messages by kind.
     pub rejected: serde_json::Value,
     /// Vehicle to adapter through the broker, µs (p50, p99, max).
@@ -300,6 +305,7 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
             unconfirmed_frames: 0,
             order_header: 0,
             instant_header: 0,
+            factsheet_asked: None,
             cancelled: false,
             state_ts_us: 0,
             released: Released {
@@ -370,6 +376,7 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
             break "signal";
         }
         ad.drain_mqtt();
+        ad.ask_factsheets();
         if watch.is_none() && watch_tried.elapsed() >= Duration::from_secs(1) {
             watch_tried = Instant::now();
             watch = OperatorWatch::open(&ports.node, &a.link.prefix).ok();
@@ -858,18 +865,53 @@ impl Adapter<'_> {
                 b.released.order_id.clear();
             }
             let id = format!("hirad-{}-{}-{}", self.session, r.request_id, b.serial);
-            let ia = InstantActions {
-                header: next_header(&self.a.vda, &b.serial, &mut b.instant_header),
-                actions: vec![simple_action(action, id)],
-            };
-            let t = topic(&self.a.vda.manufacturer, &b.serial, Topic::InstantActions);
-            let payload = serde_json::to_vec(&ia).unwrap_or_default();
-            if self.mqtt.publish(&t, payload, false).is_ok() {
+            if self.send_instant(i, action, id) {
                 self.report.instant_actions_sent += 1;
-            } else {
-                self.report.publish_failures += 1;
             }
         }
+    }
+
+    /// Asks every reporting vehicle whose factsheet has not come (it is
+    /// held until then) for it, once a second: a retained factsheet can be
+    /// missing (a broker without persistence restarted, or a vehicle that
+    /// publishes it only on request, as VDA 5050 2.0 allows).
+    fn ask_factsheets(&mut self) {
+        for i in 0..self.books.len() {
+            let b = &mut self.books[i];
+            let due = b
+                .factsheet_asked
+                .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+            if !(b.seen && b.online && b.kinematics_ok.is_none() && due) {
+                continue;
+            }
+            if b.factsheet_asked.is_none() {
+                tracing::info!(
+                    "vda5050-adapter: serial {}: no factsheet yet: held, asking for it",
+                    b.serial
+                );
+            }
+            b.factsheet_asked = Some(Instant::now());
+            let id = format!("hirad-{}-factsheet-{}", self.session, b.serial);
+            if self.send_instant(i, "factsheetRequest", id) {
+                self.report.factsheet_requests += 1;
+            }
+        }
+    }
+
+    /// Publishes one instant action to AGV `i`; false when it failed.
+    fn send_instant(&mut self, i: usize, action: &str, id: String) -> bool {
+        let b = &mut self.books[i];
+        let ia = InstantActions {
+            header: next_header(&self.a.vda, &b.serial, &mut b.instant_header),
+            actions: vec![simple_action(action, id)],
+        };
+        let t = topic(&self.a.vda.manufacturer, &b.serial, Topic::InstantActions);
+        let payload = serde_json::to_vec(&ia).unwrap_or_default();
+        let sent = self.mqtt.publish(&t, payload, false).is_ok();
+        if !sent {
+            self.report.publish_failures += 1;
+        }
+        sent
     }
 
     /// The book index of AGV `agv`, as a range of at most one.

@@ -129,6 +129,8 @@ struct Vehicle {
     cancelled: Option<String>,
     headers: [u32; 3],
     state_due: bool,
+    /// A `factsheetRequest` came: publish it again.
+    factsheet_due: bool,
 }
 
 /// Counters of the run.
@@ -200,6 +202,7 @@ pub fn run_vehicles(a: &VehiclesArgs) -> Result<(), VehiclesError> {
                 cancelled: None,
                 headers: [0; 3],
                 state_due: true,
+                factsheet_due: false,
             }
         })
         .collect();
@@ -248,6 +251,9 @@ pub fn run_vehicles(a: &VehiclesArgs) -> Result<(), VehiclesError> {
             }
             if v.link.is_none() {
                 continue;
+            }
+            if std::mem::take(&mut v.factsheet_due) {
+                v.publish_factsheet(&a.vda, &site, &mut report);
             }
             v.step(&map, step, &mut report);
             if v.state_due || step.is_multiple_of(a.state_every.max(1)) {
@@ -347,24 +353,28 @@ impl Vehicle {
         let Some(l) = self.link.as_ref() else { return };
         let on = connection_json(vda, &self.serial, self.headers[1], ConnectionState::Online);
         self.headers[1] += 1;
+        let t = topic(&vda.manufacturer, &self.serial, Topic::Connection);
+        if l.publish(&t, on, true).is_err() {
+            r.publish_failures += 1;
+        }
+        self.publish_factsheet(vda, site, r);
+        self.state_due = true;
+    }
+
+    /// The factsheet (retained): the HR model's kinematics.
+    fn publish_factsheet(&mut self, vda: &VdaArgs, site: &Site, r: &mut Report) {
+        let Some(l) = self.link.as_ref() else { return };
         let fs = Factsheet {
             header: next_header(vda, &self.serial, &mut self.headers[2]),
             type_specification: None,
             physical_parameters: site.hr_parameters(),
         };
-        let m = &vda.manufacturer;
-        for (t, p) in [
-            (Topic::Connection, on),
-            (
-                Topic::Factsheet,
-                serde_json::to_vec(&fs).unwrap_or_default(),
-            ),
-        ] {
-            if l.publish(&topic(m, &self.serial, t), p, true).is_err() {
-                r.publish_failures += 1;
-            }
+        let t = topic(&vda.manufacturer, &self.serial, Topic::Factsheet);
+        if l.publish(&t, serde_json::to_vec(&fs).unwrap_or_default(), true)
+            .is_err()
+        {
+            r.publish_failures += 1;
         }
-        self.state_due = true;
     }
 
     /// Applies an order or an update (VDA 5050 section 6.6.3).
@@ -456,6 +466,7 @@ impl Vehicle {
                 "stopPause" => self.paused = false,
                 // Stop at the first node it can stop at: the base is cut
                 // there (never extended, so still inside the claim).
+                "factsheetRequest" => self.factsheet_due = true,
                 "cancelOrder" => {
                     self.cancel();
                     self.cancelled = Some(self.order_id.clone());
