@@ -3,11 +3,15 @@
 /// Prints the demo's report `r`, as text and, with `json`, as JSON last.
 pub fn print(r: &serde_json::Value, json: bool) {
     let u = |k: &str| r[k].as_u64().unwrap_or(0);
+    let over = if r["link"] == "vda5050" {
+        "VDA 5050 vehicles through one adapter".to_string()
+    } else {
+        format!("{} driver processes", u("drivers"))
+    };
     println!(
-        "HiRAD multi-process demo: {} AGVs on {} over {} driver processes, {} clock, {} HR-steps ({:.1} s)",
+        "HiRAD multi-process demo: {} AGVs on {} over {over}, {} clock, {} HR-steps ({:.1} s)",
         u("agents"),
         r["map"].as_str().unwrap_or("?"),
-        u("drivers"),
         r["clock"].as_str().unwrap_or("?"),
         u("end_step"),
         r["runtime_s"].as_f64().unwrap_or(0.0)
@@ -42,12 +46,31 @@ pub fn print(r: &serde_json::Value, json: bool) {
         u("control_p99_us"),
         u("deadline_misses")
     );
-    println!(
-        "whole loop at the drivers (last state published -> last driver has its commands) p50/p99/max {}/{}/{} us",
-        u("loop_p50_us"),
-        u("loop_p99_us"),
-        u("loop_max_us")
-    );
+    if r["link"] == "vda5050" {
+        let p = |k: &str, q: &str| r[k][q].as_u64().unwrap_or(0) as f64 / 1000.0;
+        let rejected: u64 = r["vda5050_rejected"]
+            .as_object()
+            .map_or(0, |m| m.values().filter_map(|v| v.as_u64()).sum());
+        println!(
+            "VDA 5050 through {}: orders {}  updates {}  states {}  rejected {}; broker vehicle -> adapter p50/p99 {:.1}/{:.1} ms; state -> order p50/p99 {:.1}/{:.1} ms",
+            r["broker"].as_str().unwrap_or("?"),
+            u("orders_sent"),
+            u("order_updates_sent"),
+            u("states_received"),
+            rejected,
+            p("broker_state_latency_us", "p50"),
+            p("broker_state_latency_us", "p99"),
+            p("state_to_command_latency_us", "p50"),
+            p("state_to_command_latency_us", "p99"),
+        );
+    } else {
+        println!(
+            "whole loop at the drivers (last state published -> last driver has its commands) p50/p99/max {}/{}/{} us",
+            u("loop_p50_us"),
+            u("loop_p99_us"),
+            u("loop_max_us")
+        );
+    }
     if r["clock"] == "lockstep" {
         println!(
             "lockstep round trip (commands out -> all states in, drivers integrating) p50/p99/max {}/{}/{} us",
