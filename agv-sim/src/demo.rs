@@ -240,8 +240,6 @@ struct Processes<'a> {
     kids: Children,
     /// VDA 5050 vehicles instead of drivers.
     vda: Option<vda::VdaRun>,
-    /// Link options of the adapter.
-    link_args: Vec<String>,
     /// Forwards the current controller run's stdout to `lines`.
     reader: Option<JoinHandle<()>>,
 }
@@ -259,7 +257,7 @@ impl Processes<'_> {
 
     fn driver(&self, d: u32) -> Command {
         if let Some(v) = &self.vda {
-            let mut c = v.adapter(&self.link_args, self.files);
+            let mut c = v.adapter(&self.exe, &self.control.link.to_args(), self.files);
             c.arg("--log-format").arg(self.log.log_format.label());
             return c;
         }
@@ -286,7 +284,7 @@ impl Processes<'_> {
         if let Some(v) = &self.vda {
             let mut adapter = self.driver(0);
             self.kids.spawn("VDA 5050 adapter".into(), &mut adapter)?;
-            let mut vehicles = v.vehicles(self.files);
+            let mut vehicles = v.vehicles(&self.exe, self.files);
             vehicles
                 .arg("--log-format")
                 .arg(self.log.log_format.label());
@@ -399,7 +397,6 @@ fn demo_run(
     let mut procs = Processes {
         exe,
         drive: drive_args(a, &link),
-        link_args: link.to_args(),
         control: ControlArgs {
             link,
             fleet: a.fleet.clone(),

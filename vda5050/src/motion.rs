@@ -24,20 +24,6 @@ use shm_types::{AgvCommand, AgvState, HR_RESOLUTION, MAX_VELOCITY};
 
 pub use hr_model::validate::lane_position;
 
-/// Cells past the last grid center of a body heading `dir` (0 on a
-/// center).
-pub fn lane_position_offset(s: &AgvState, dir: Dir) -> u32 {
-    let along = match dir {
-        Dir::Left | Dir::Right => s.x_cells,
-        Dir::Up | Dir::Down => s.y_cells,
-    } - HR_RESOLUTION / 2;
-    let r = along.rem_euclid(HR_RESOLUTION) as u32;
-    match dir {
-        Dir::Right | Dir::Down => r,
-        Dir::Left | Dir::Up => (HR_RESOLUTION as u32 - r) % HR_RESOLUTION as u32,
-    }
-}
-
 /// Grids from `rear` along `dir` to `end` (0 when equal), if `end` lies
 /// on that line within `max` grids.
 pub fn grids_to(map: &CoarseMap, rear: GridId, dir: Dir, end: GridId, max: u32) -> Option<u32> {

@@ -149,11 +149,6 @@ impl MqttLink {
         self.rx.try_recv().ok()
     }
 
-    /// The next report, waiting up to `timeout`.
-    pub fn recv_timeout(&self, timeout: Duration) -> Option<Incoming> {
-        self.rx.recv_timeout(timeout).ok()
-    }
-
     /// Asks for an MQTT DISCONNECT (no last will): the event loop sends
     /// it after what is queued. Give it a moment before the runtime goes.
     pub fn disconnect(&self) {

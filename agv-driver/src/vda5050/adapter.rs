@@ -119,6 +119,15 @@ pub enum AdapterError {
     Io(String),
 }
 
+/// What draining the command subscriber found.
+enum Drained {
+    Nothing,
+    /// At least one new command frame, applied.
+    Commands,
+    /// The end-of-run frame.
+    EndOfRun,
+}
+
 /// The order released to one AGV so far.
 #[derive(Debug, Clone, Default)]
 struct Released {
@@ -256,10 +265,6 @@ struct Adapter<'a> {
     out_step: u64,
     hop: Histogram<u64>,
     to_order: Histogram<u64>,
-    /// A command frame came since the last state frame.
-    fresh_commands: bool,
-    /// The message being handled was retained (its age is no latency).
-    retained: bool,
     /// When the orders of the newest command frame went out (µs since 1970).
     commands_us: u64,
 }
@@ -333,8 +338,6 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
         out_step: 0,
         hop: hist(),
         to_order: hist(),
-        fresh_commands: false,
-        retained: false,
         commands_us: 0,
     };
     let ports = DriverPorts::open(&cfg, a.driver)?;
@@ -358,6 +361,8 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
     let mut watch_tried = Instant::now() - Duration::from_secs(1);
     let period = a.vda.step();
     let mut pending: Option<Instant> = None;
+    // A command frame came since the last state frame's window opened.
+    let mut fresh = false;
     let (mut last_any, mut last_pub) = (Instant::now(), Instant::now());
     let end = loop {
         let r = ws
@@ -382,21 +387,17 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
             watch = OperatorWatch::open(&ports.node, &a.link.prefix).ok();
         }
         if let Some(w) = &watch {
-            let mut replies = Vec::new();
-            w.drain(|r| replies.push(*r));
-            for r in &replies {
-                ad.on_operator(r);
-            }
+            w.drain(|r| ad.on_operator(r));
         }
         match ad.drain_commands(&ports) {
-            Some(Ok(())) => {}
-            Some(Err(())) => break "end_of_run",
-            None => {}
+            Drained::Commands => fresh = true,
+            Drained::EndOfRun => break "end_of_run",
+            Drained::Nothing => {}
         }
-        if ad.report.frames > 0 && ad.out_step > 0 && pending.is_none() && ad.fresh_commands {
+        if fresh && ad.out_step > 0 && pending.is_none() {
             pending = Some(Instant::now());
             ad.commands_us = now_us();
-            ad.fresh_commands = false;
+            fresh = false;
             last_any = Instant::now();
         }
         if let Some(t) = pending
@@ -420,9 +421,15 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
 use iceoryx2::waitset::WaitSetRunResult;
 
 impl Adapter<'_> {
-    fn idx(&self, serial: &str) -> Option<usize> {
-        let agv = self.a.vda.agv_of(serial)? as usize;
+    /// The book index of AGV `agv`, if this adapter owns it.
+    fn index_of(&self, agv: u32) -> Option<usize> {
+        let agv = agv as usize;
         self.range.contains(&agv).then(|| agv - self.range.start)
+    }
+
+    /// The book index of a serial number.
+    fn idx(&self, serial: &str) -> Option<usize> {
+        self.index_of(self.a.vda.agv_of(serial)?)
     }
 
     fn reject(&mut self, r: Rejection) {
@@ -447,8 +454,7 @@ impl Adapter<'_> {
                     payload,
                     retained,
                 } => {
-                    self.retained = retained;
-                    if let Err(r) = self.on_message(&t, &payload) {
+                    if let Err(r) = self.on_message(&t, &payload, retained) {
                         self.reject(r);
                     }
                 }
@@ -456,7 +462,9 @@ impl Adapter<'_> {
         }
     }
 
-    fn on_message(&mut self, t: &str, payload: &[u8]) -> Result<(), Rejection> {
+    /// One message; `retained`: the broker's stored copy, delivered on
+    /// subscribing (it may be old, so its age is no latency).
+    fn on_message(&mut self, t: &str, payload: &[u8], retained: bool) -> Result<(), Rejection> {
         let Some((m, serial, kind)) = parse(t) else {
             return Err(Rejection::Topic { topic: t.into() });
         };
@@ -475,13 +483,13 @@ impl Adapter<'_> {
                 match self.ids.check(&m, &serial, kind, &s.header) {
                     // The broker's retained copy of a state already taken
                     // (delivered again on every subscribe): a duplicate.
-                    Err(Rejection::HeaderWentBack { .. }) if self.retained => {
+                    Err(Rejection::HeaderWentBack { .. }) if retained => {
                         self.report.retained_duplicates += 1;
                         return Ok(());
                     }
                     r => r?,
                 }
-                self.on_state(i, &s)?;
+                self.on_state(i, &s, retained)?;
                 self.ids.record(&serial, kind, &s.header);
                 Ok(())
             }
@@ -534,7 +542,7 @@ impl Adapter<'_> {
     }
 
     /// A vehicle's state becomes its frame element.
-    fn on_state(&mut self, i: usize, s: &State) -> Result<(), Rejection> {
+    fn on_state(&mut self, i: usize, s: &State, retained: bool) -> Result<(), Rejection> {
         let serial = self.books[i].serial.clone();
         let off_map = |node: &str| Rejection::NodeOffMap {
             serial: serial.clone(),
@@ -591,16 +599,15 @@ impl Adapter<'_> {
                 }
             }
         }
-        if !b.seen || b.released.order_id.is_empty() {
+        let first_sight = !b.seen || b.released.order_id.is_empty();
+        if first_sight {
             // First sight this session: continue the vehicle's order.
             b.released.order_id = s.order_id.clone();
             b.released.update_id = s.order_update_id;
-            b.released.end = end;
-            (b.released.end_seq, b.released.ahead) = base_of(&self.site, s);
         }
-        if b.cancelled {
-            // The vehicle cut its base at the first node it can stop at:
-            // that is the base now.
+        if first_sight || b.cancelled {
+            // Its base is what it reports (after a cancelOrder: cut at the
+            // first node it can stop at).
             b.released.end = end;
             (b.released.end_seq, b.released.ahead) = base_of(&self.site, s);
         }
@@ -652,7 +659,7 @@ impl Adapter<'_> {
         // States flowing again after a lost connection: it is back (a
         // stale last will, e.g. from a session the broker closed on a
         // reconnect, can arrive after the new ONLINE).
-        if !b.online && !self.retained {
+        if !b.online && !retained {
             b.online = true;
             tracing::info!("vda5050-adapter: serial {serial}: reporting again: online");
         }
@@ -662,7 +669,7 @@ impl Adapter<'_> {
         b.reported_end_seq = base_of(&self.site, s).0;
         b.state_ts_us = timestamp_us(&s.header.timestamp).unwrap_or(0);
         self.report.states_received += 1;
-        if b.state_ts_us > 0 && !self.retained {
+        if b.state_ts_us > 0 && !retained {
             let _ = self
                 .hop
                 .record(now_us().saturating_sub(b.state_ts_us).max(1));
@@ -670,9 +677,9 @@ impl Adapter<'_> {
         Ok(())
     }
 
-    /// Applies the queued command frames; Some(Err) at the end of the run.
-    fn drain_commands(&mut self, ports: &DriverPorts) -> Option<Result<(), ()>> {
-        let mut any = None;
+    /// Applies the queued command frames.
+    fn drain_commands(&mut self, ports: &DriverPorts) -> Drained {
+        let mut any = Drained::Nothing;
         loop {
             let sample = match ports.commands.subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -680,7 +687,7 @@ impl Adapter<'_> {
             };
             let h = *sample.user_header();
             if h.step == END_OF_RUN {
-                return Some(Err(()));
+                return Drained::EndOfRun;
             }
             let cmds: &[AgvCommand] = sample.payload();
             if let Err(fault) = check_header(&h, cmds.len(), self.a.driver, &self.range) {
@@ -693,15 +700,13 @@ impl Adapter<'_> {
             if h.step <= self.out_step && self.report.frames > 0 {
                 continue;
             }
-            let cmds = cmds.to_vec();
-            drop(sample);
             for (i, c) in cmds.iter().enumerate() {
                 self.command(i, c);
             }
+            drop(sample);
             self.out_step = h.step;
             self.report.frames += 1;
-            self.fresh_commands = true;
-            any = Some(Ok(()));
+            any = Drained::Commands;
         }
     }
 
@@ -916,8 +921,7 @@ impl Adapter<'_> {
 
     /// The book index of AGV `agv`, as a range of at most one.
     fn one(&self, agv: u32) -> Range<usize> {
-        let i = (agv as usize).wrapping_sub(self.range.start);
-        if i < self.books.len() { i..i + 1 } else { 0..0 }
+        self.index_of(agv).map_or(0..0, |i| i..i + 1)
     }
 
     fn resend_orders(&mut self) {

@@ -209,39 +209,20 @@ pub fn run_vehicles(a: &VehiclesArgs) -> Result<(), VehiclesError> {
     let stop = signal_flag();
     let period = a.vda.step();
     let mut report = Report::default();
-    let mut next = Instant::now() + period;
-    let mut first_order = None::<Instant>;
-    let mut stepped = Instant::now();
-    let mut last_any = Instant::now();
+    let mut clock = OrderClock::new(period);
     let mut step = 0u64;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         for v in fleet.iter_mut() {
             if let Some(t) = v.receive(&a.vda, &site, &map, &mut report) {
-                // A tick's orders come in a burst: its start is an order
-                // after a third of a period without any.
-                let gap = t.duration_since(last_any);
-                if gap > period * 2 {
-                    // The first orders after a silence: snap to them, but
-                    // never two steps within one HR-step (that would skip
-                    // a frame): then they run one step later.
-                    next = t + period.mul_f64(PHASE);
-                    if next < stepped + period * 3 / 4 {
-                        next += period;
-                    }
-                    first_order = None;
-                } else if gap > period / 3 {
-                    first_order = Some(t);
-                }
-                last_any = t;
+                clock.order_at(t);
             }
         }
         let now = Instant::now();
-        if now < next {
-            std::thread::sleep((next - now).min(Duration::from_millis(2)));
+        if now < clock.next {
+            std::thread::sleep((clock.next - now).min(Duration::from_millis(2)));
             continue;
         }
         step += 1;
-        stepped = now;
         for v in fleet.iter_mut() {
             if a.kill.contains(&(v.s.agv_id, step)) && v.link.is_some() {
                 if let Some(l) = v.link.take() {
@@ -261,25 +242,8 @@ pub fn run_vehicles(a: &VehiclesArgs) -> Result<(), VehiclesError> {
             }
         }
         report.steps = step;
-        // Lock to the orders (PHASE after the first order of a tick),
-        // correcting half the phase error each step: jitter and a late
-        // tick move it little.
-        next = now + period;
-        if let Some(t) = first_order.take() {
-            let p = period.as_secs_f64();
-            let since = now.duration_since(t).as_secs_f64();
-            // From the nominal next step to the ideal one (t + PHASE p + k p),
-            // wrapped to (-p/2, p/2].
-            let err = (PHASE * p - since).rem_euclid(p);
-            let wrapped = if err > p / 2.0 { err - p } else { err };
-            let shift = Duration::from_secs_f64(wrapped.abs() / 2.0);
-            next = if wrapped >= 0.0 {
-                next + shift
-            } else {
-                next - shift
-            };
-        }
-        if last_any.elapsed().as_secs_f64() > a.idle_exit {
+        clock.stepped(now);
+        if clock.last_order.elapsed().as_secs_f64() > a.idle_exit {
             tracing::warn!(
                 "vda5050-vehicles: no order for {:.0} s, exiting",
                 a.idle_exit
@@ -305,6 +269,75 @@ pub fn run_vehicles(a: &VehiclesArgs) -> Result<(), VehiclesError> {
         println!("{}", serde_json::to_string(&report).unwrap_or_default());
     }
     Ok(())
+}
+
+/// The vehicles' HR-step clock, locked to the controller's ticks as seen
+/// in the orders: a step PHASE of an HR-step after the first order of a
+/// tick, correcting half the phase error each step, so that jitter and a
+/// late tick move it little.
+struct OrderClock {
+    period: Duration,
+    /// When the next step is due.
+    next: Instant,
+    /// The first order of the latest tick since the last step.
+    tick: Option<Instant>,
+    /// The last step, and the last order or instant action.
+    last_step: Instant,
+    last_order: Instant,
+}
+
+impl OrderClock {
+    fn new(period: Duration) -> OrderClock {
+        let now = Instant::now();
+        OrderClock {
+            period,
+            next: now + period,
+            tick: None,
+            last_step: now,
+            last_order: now,
+        }
+    }
+
+    /// An order (or instant action) arrived at `t`.
+    fn order_at(&mut self, t: Instant) {
+        let p = self.period;
+        // A tick's orders come in a burst: its start is an order after a
+        // third of a period without any.
+        let gap = t.duration_since(self.last_order);
+        if gap > p * 2 {
+            // The first orders after a silence: snap to them, but never
+            // two steps within one HR-step (that would skip a frame):
+            // then they run one step later.
+            self.next = t + p.mul_f64(PHASE);
+            if self.next < self.last_step + p * 3 / 4 {
+                self.next += p;
+            }
+            self.tick = None;
+        } else if gap > p / 3 {
+            self.tick = Some(t);
+        }
+        self.last_order = t;
+    }
+
+    /// A step ran at `now`: schedules the next one.
+    fn stepped(&mut self, now: Instant) {
+        self.last_step = now;
+        self.next = now + self.period;
+        if let Some(t) = self.tick.take() {
+            let p = self.period.as_secs_f64();
+            let since = now.duration_since(t).as_secs_f64();
+            // From the nominal next step to the ideal one (t + PHASE p +
+            // k p), wrapped to (-p/2, p/2].
+            let err = (PHASE * p - since).rem_euclid(p);
+            let wrapped = if err > p / 2.0 { err - p } else { err };
+            let shift = Duration::from_secs_f64(wrapped.abs() / 2.0);
+            self.next = if wrapped >= 0.0 {
+                self.next + shift
+            } else {
+                self.next - shift
+            };
+        }
+    }
 }
 
 impl Vehicle {
@@ -338,7 +371,7 @@ impl Vehicle {
                         }
                     } else {
                         match serde_json::from_slice::<InstantActions>(&payload) {
-                            Ok(ia) => self.instant(&ia, r),
+                            Ok(ia) => self.instant(&ia, map, r),
                             Err(_) => r.malformed += 1,
                         }
                     }
@@ -458,7 +491,7 @@ impl Vehicle {
         self.state_due = true;
     }
 
-    fn instant(&mut self, ia: &InstantActions, r: &mut Report) {
+    fn instant(&mut self, ia: &InstantActions, map: &CoarseMap, r: &mut Report) {
         for act in &ia.actions {
             r.instant_actions += 1;
             match act.action_type.as_str() {
@@ -468,7 +501,7 @@ impl Vehicle {
                 // there (never extended, so still inside the claim).
                 "factsheetRequest" => self.factsheet_due = true,
                 "cancelOrder" => {
-                    self.cancel();
+                    self.cancel(map);
                     self.cancelled = Some(self.order_id.clone());
                 }
                 _ => {}
@@ -477,10 +510,11 @@ impl Vehicle {
         self.state_due = true;
     }
 
-    fn cancel(&mut self) {
+    fn cancel(&mut self, map: &CoarseMap) {
         let need = hr_model::velocity_modes::min_stop_distance(self.s.velocity);
         let dir = Dir::from_code(self.s.heading).unwrap_or(Dir::Up);
-        let offset = vda5050::motion::lane_position_offset(&self.s, dir);
+        let offset = vda5050::motion::lane_position(map, self.s.x_cells, self.s.y_cells, dir)
+            .map_or(0, |(_, o)| o);
         let keep = (1..=self.base.len())
             .find(|&k| k as u32 * 10 >= need + offset)
             .unwrap_or(self.base.len());

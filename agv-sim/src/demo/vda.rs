@@ -14,7 +14,7 @@ use super::broker::EmbeddedBroker;
 use super::procs::DemoFiles;
 use super::{DemoArgs, DemoError};
 use hirad_runtime::Clock;
-use std::path::PathBuf;
+use std::path::Path;
 use std::process::Command;
 
 /// The broker and the options both VDA 5050 processes get.
@@ -53,8 +53,8 @@ impl VdaRun {
 
     /// The adapter (it takes the drivers' place, so `--kill-driver-every`
     /// restarts it).
-    pub fn adapter(&self, link: &[String], files: &DemoFiles) -> Command {
-        let mut c = Command::new(std::env::current_exe().unwrap_or_else(|_| "agv-sim".into()));
+    pub fn adapter(&self, exe: &Path, link: &[String], files: &DemoFiles) -> Command {
+        let mut c = Command::new(exe);
         c.arg("vda5050-adapter")
             .args(link)
             .args(&self.common)
@@ -64,8 +64,8 @@ impl VdaRun {
     }
 
     /// The vehicles.
-    pub fn vehicles(&self, files: &DemoFiles) -> Command {
-        let mut c = Command::new(std::env::current_exe().unwrap_or_else(|_| "agv-sim".into()));
+    pub fn vehicles(&self, exe: &Path, files: &DemoFiles) -> Command {
+        let mut c = Command::new(exe);
         c.arg("vda5050-vehicles")
             .args(&self.common)
             .arg("--json")
@@ -120,6 +120,6 @@ pub fn clock(a: &DemoArgs) -> Clock {
     }
 }
 
-fn out_file(p: &PathBuf) -> std::process::Stdio {
+fn out_file(p: &Path) -> std::process::Stdio {
     std::fs::File::create(p).map_or_else(|_| std::process::Stdio::null(), Into::into)
 }
