@@ -372,6 +372,8 @@ fn vda5050_fleet_through_mosquitto_survives_kills_restarts_and_hostile_messages(
         3,
         "pause, cancel, resume: {r2}"
     );
+    // Back in service after its cancelOrder, the AGV gets a new order.
+    assert!(u(&r2, "orders_sent") >= 1, "{r2}");
     assert!(
         u(&ra, "instant_actions") + u(&rb, "instant_actions") >= 3,
         "{ra} {rb}"

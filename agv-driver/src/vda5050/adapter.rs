@@ -4,9 +4,9 @@
 //! is VDA 5050 master control over MQTT ([`vda5050`]).
 //!
 //! # Commands become orders
-//! Per AGV there is one order per adapter session (`orderId`
-//! `<serial>-<session>`, or the vehicle's current one after a restart),
-//! extended by updates (next `orderUpdateId`, first node = the last base
+//! Per AGV there is one order (`orderId` `<serial>-<session>-<n>`, or the
+//! vehicle's current one after a restart; a new one only after a
+//! `cancelOrder`), extended by updates (next `orderUpdateId`, first node = the last base
 //! node). For the command of step t the adapter computes where the
 //! commanded velocity mode comes to rest if every later decision is
 //! "stop" ([`vda5050::motion::base_end_of_command`]); when that grid lies
@@ -166,6 +166,8 @@ struct Book {
     /// headerId of its next order and instant actions.
     order_header: u32,
     instant_header: u32,
+    /// Orders this adapter started for it (the next order id's suffix).
+    orders_made: u32,
     /// When the factsheet was last asked for (`factsheetRequest`).
     factsheet_asked: Option<Instant>,
     /// Out of service: `cancelOrder` went out; its base is what it
@@ -311,6 +313,7 @@ pub fn run_adapter(a: &AdapterArgs) -> Result<AdapterReport, AdapterError> {
             order_header: 0,
             instant_header: 0,
             factsheet_asked: None,
+            orders_made: 0,
             cancelled: false,
             state_ts_us: 0,
             released: Released {
@@ -599,7 +602,9 @@ impl Adapter<'_> {
                 }
             }
         }
-        let first_sight = !b.seen || b.released.order_id.is_empty();
+        // Not on an empty order id: after a cancelOrder that is ours, and
+        // the vehicle's cancelled order must not be taken up again.
+        let first_sight = !b.seen;
         if first_sight {
             // First sight this session: continue the vehicle's order.
             b.released.order_id = s.order_id.clone();
@@ -742,7 +747,11 @@ impl Adapter<'_> {
         }
         let new = r.order_id.is_empty();
         if new {
-            r.order_id = format!("{}-{}", b.serial, self.session);
+            // A new id per order: a vehicle refuses every update of an
+            // order it cancelled, so the order after a cancelOrder must be
+            // another one.
+            r.order_id = format!("{}-{}-{}", b.serial, self.session, b.orders_made);
+            b.orders_made += 1;
             r.update_id = 0;
             r.end_seq = 0;
         } else {
