@@ -1,9 +1,10 @@
 //! Completeness in tight spaces: small dense instances that only a
 //! coordinated fleet solves (corridor swaps through a side pocket, rings
 //! that must rotate through their one gap, a dead-end bay full of AGVs that
-//! must empty while others want in). Every instance is solvable; each must
-//! end with every AGV home within a stated bound, with the safety monitor
-//! clean over every HR-step, for the greedy and the learned policy ranking.
+//! must empty while others want in). Every instance that a fleet without
+//! swaps in place can solve at all ([`solvable`]) must end with every AGV
+//! home within a stated bound, with the safety monitor clean over every
+//! HR-step, for the greedy and the learned policy ranking.
 //! Two families are not solved yet and are ignored with the reason; they
 //! are the reproducers of that gap.
 
@@ -13,6 +14,7 @@ use controller::dvc::{Controller, ControllerConfig, Scheduler};
 use controller::policy::fallback::FALLBACK_AFTER;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use hr_model::map::{CoarseMap, GridId};
+use hr_model::solvable::solvable;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -33,9 +35,15 @@ fn policy(learned: bool, agents: usize) -> Box<dyn MacroPolicy> {
     }
 }
 
-/// Runs one instance to the end; panics naming it unless every AGV arrived
-/// within [`BOUND`] with nothing seen by the monitor.
-fn solve(name: &str, map: &CoarseMap, pairs: &[(GridId, GridId)], learned: bool, s: Scheduler) {
+/// Runs one instance to the end: an error naming it unless every AGV
+/// arrived within [`BOUND`] with nothing seen by the monitor.
+fn solve(
+    name: &str,
+    map: &CoarseMap,
+    pairs: &[(GridId, GridId)],
+    learned: bool,
+    s: Scheduler,
+) -> Result<(), String> {
     let n = pairs.len();
     let config = ControllerConfig {
         scheduler: s,
@@ -55,12 +63,16 @@ fn solve(name: &str, map: &CoarseMap, pairs: &[(GridId, GridId)], learned: bool,
     };
     let r = ep.run(limits).unwrap();
     let what = format!("{name} ({} AGVs, learned {learned}, {s})", n);
-    assert!(r.safety.is_clean(), "{what}: {:?}", r.safety);
-    assert_eq!(
-        r.success, n,
-        "{what}: {} of {n} home after {} HR-steps",
-        r.success, r.steps
-    );
+    if !r.safety.is_clean() {
+        return Err(format!("{what}: {:?}", r.safety));
+    }
+    if r.success != n {
+        return Err(format!(
+            "{what}: {} of {n} home after {} HR-steps",
+            r.success, r.steps
+        ));
+    }
+    Ok(())
 }
 
 fn map_from(rows: &[&str]) -> CoarseMap {
@@ -164,23 +176,50 @@ fn dead_end_bay(rng: &mut ChaCha8Rng) -> Instance {
     (map, pairs)
 }
 
+/// Configurations [`solvable`] may search per instance: every corridor
+/// instance fits; the bays do not, and are solvable by construction (their
+/// room is open and holds far more grids than AGVs).
+const SEARCH_BUDGET: usize = 1 << 20;
+
+/// Solves `cases` instances of a family, skipping those no fleet could
+/// solve; fails listing every one that was not solved.
 fn family(name: &str, make: fn(&mut ChaCha8Rng) -> Instance, cases: u64) {
+    let mut failed = Vec::new();
+    let mut unsolvable = 0;
     for seed in 0..cases {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (map, pairs) = make(&mut rng);
+        let (starts, goals): (Vec<GridId>, Vec<GridId>) = pairs.iter().copied().unzip();
+        if solvable(&map, &starts, &goals, SEARCH_BUDGET) == Some(false) {
+            unsolvable += 1;
+            continue;
+        }
         for learned in [false, true] {
             let s = if seed % 2 == 0 {
                 Scheduler::Asy
             } else {
                 Scheduler::Alt
             };
-            solve(&format!("{name} seed {seed}"), &map, &pairs, learned, s);
+            if let Err(e) = solve(&format!("{name} seed {seed}"), &map, &pairs, learned, s) {
+                failed.push(e);
+            }
         }
     }
+    assert!(
+        unsolvable * 2 <= cases,
+        "{name}: {unsolvable} of {cases} instances unsolvable, too few tested"
+    );
+    assert!(
+        failed.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failed.len(),
+        2 * (cases - unsolvable),
+        failed.join("\n")
+    );
 }
 
 #[test]
-#[ignore = "known gap (issue 13): PIBT without a working swap cannot pass two AGVs in a corridor; run with --ignored"]
+#[ignore = "known gap (issue 13): plain PIBT cannot pass AGVs through one pocket (PIBT+swap measured worse); run with --ignored"]
 fn corridor_swaps_through_a_side_pocket_finish() {
     family("corridor swap", corridor_swap, 12);
 }

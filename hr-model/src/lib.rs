@@ -10,6 +10,7 @@
 //! - [`validate`]: the checks that turn an `AgvState` into that view, with
 //!   the AGV and field named on failure.
 //! - [`lower_bound`]: the kinematic lower bounds results are measured by.
+//! - [`solvable`]: whether a small instance can be solved at all (tests).
 //! - [`placement`]: the fleet's starts (and one-shot goals) from a map spec;
 //!   [`fleet_args`]: the command-line options that name them (feature `cli`).
 #![warn(missing_docs)]
@@ -19,6 +20,7 @@ pub mod fleet_args;
 pub mod lower_bound;
 pub mod map;
 pub mod placement;
+pub mod solvable;
 pub mod validate;
 pub mod velocity_modes;
 pub mod view;
