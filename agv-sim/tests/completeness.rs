@@ -5,8 +5,8 @@
 //! swaps in place can solve at all ([`solvable`]) must end with every AGV
 //! home within a stated bound, with the safety monitor clean over every
 //! HR-step, for the greedy and the learned policy ranking.
-//! Two families are not solved yet and are ignored with the reason; they
-//! are the reproducers of that gap.
+//! The corridor family is not solved yet and is ignored with the reason;
+//! it is the reproducer of that gap.
 
 use agv_sim::runner::{Episode, EpisodeLimits};
 use agv_sim::tasks::{Arrival, Completion, Ledger, OneShotTasks, Task, TaskError, TaskSource};
@@ -230,7 +230,6 @@ fn rings_with_one_gap_rotate() {
 }
 
 #[test]
-#[ignore = "known gap (issue 13): an AGV wanting into a full dead-end bay can block its exit; run with --ignored"]
 fn a_full_dead_end_bay_empties_and_refills() {
     family("dead-end bay", dead_end_bay, 12);
 }

@@ -13,11 +13,13 @@
 //! - [`policy`]: the macro policy seam, its actions and its implementations.
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`pibt`]: priority inheritance with backtracking over AGVs at rest.
+//! - [`dead_ends`]: goals in dead ends, filled deepest first.
 //! - [`waiting`]: waiting and stall times (aging, the learned fallback).
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
 
 pub mod claims;
+pub mod dead_ends;
 pub mod dvc;
 pub mod exclusion;
 pub mod follow;

@@ -7,6 +7,7 @@ use super::requests::Request;
 use super::scheme::Scheme;
 use super::{AgvStatus, Controller, alt, asy};
 use crate::claims::ClaimTable;
+use crate::dead_ends::DeadEnds;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
@@ -306,6 +307,7 @@ impl ControllerBuilder {
             goal_dist: vec![u32::MAX; n],
             last_valid: vec![None; n],
             inheritance: Inheritance::new(map.len(), n),
+            dead_ends: DeadEnds::new(&map, n),
             prefs: vec![[0.0; ACTIONS]; n],
             row_of: vec![NONE_ID; n],
             goal_since: vec![0; n],

@@ -14,6 +14,12 @@
 //! paper's key (velocity, obstacle awareness, local flexibility) still
 //! orders the moving AGVs among themselves (exclusion zones, [`super::asy`]).
 //!
+//! An AGV whose goal in a dead end lies on the way to another one's deeper
+//! goal is deferred ([`crate::dead_ends`]): it ranks as if home, leaves the
+//! dead end and may not go deeper towards its goal until the deeper goals
+//! are reached. An AGV home rests unless pushed, whatever the policy says
+//! (Alt-DVC asks it too).
+//!
 //! A grid is closed to a resting AGV when an AGV that does not take part
 //! (moving, held, faulted) holds it, except the grid a mover is leaving
 //! behind it. Exclusion zones do not close grids to coordinated moves:
@@ -29,6 +35,7 @@
 
 use super::{AgvStatus, Controller};
 use crate::claims::ClaimTable;
+use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::pibt::{Access, CANDIDATES, Ground};
 use crate::policy::{MacroAction, Preference};
@@ -56,6 +63,16 @@ impl Controller {
     pub(super) fn coordinate(&mut self, t: u64) {
         self.inheritance.clear();
         self.order.clear();
+        // Goals pending in dead ends: O(n), O(depth) per AGV that arrived,
+        // left its goal or got a new one.
+        for i in 0..self.n {
+            let goal = self.goal[i];
+            let home = self.views[i].is_some_and(|v| {
+                v.rear == goal && v.motion.decision_point() == DecisionPoint::AtRest
+            });
+            self.dead_ends
+                .track(i as u32, if home { NONE_ID } else { goal });
+        }
         for i in 0..self.n {
             if !self.participates(i) {
                 continue;
@@ -63,7 +80,8 @@ impl Controller {
             let Some(v) = self.views[i] else { continue };
             self.inheritance.join(i as u32, v.rear);
             let goal = self.goal[i];
-            if goal == NONE_ID || v.rear == goal {
+            // Deferred behind a deeper goal in a dead end: ranks as if home.
+            if goal == NONE_ID || v.rear == goal || self.dead_ends.deferred(goal) {
                 self.goal_since[i] = t;
             }
             let elapsed = (t - self.goal_since[i].min(t)).min(u32::MAX as u64);
@@ -87,6 +105,7 @@ impl Controller {
             guidance: &self.guidance,
             prefs: &self.prefs,
             row_of: &self.row_of,
+            dead_ends: &self.dead_ends,
             step: t,
         };
         // Highest priority first.
@@ -155,6 +174,7 @@ struct Terrain<'a> {
     guidance: &'a GuidanceFields,
     prefs: &'a [Preference],
     row_of: &'a [u32],
+    dead_ends: &'a DeadEnds,
     step: u64,
 }
 
@@ -209,7 +229,14 @@ impl Ground for Terrain<'_> {
         let here = v.rear;
         // (score, jitter, grid), larger first.
         let mut scored = [(f64::NEG_INFINITY, 0u64, NONE_ID); CANDIDATES];
-        let row = self.row_of[i];
+        // An AGV home rests unless pushed, whatever the policy (Alt-DVC
+        // asks it too) says of its goal grid.
+        let row = match self.goal[i] == here {
+            true => NONE_ID,
+            false => self.row_of[i],
+        };
+        let deferred = self.dead_ends.deferred(self.goal[i]);
+        let outward = self.dead_ends.outward(here).unwrap_or(NONE_ID);
         for a in MacroAction::ALL {
             let g = match a.dir() {
                 Some(d) => match self.map.free_neighbor(here, d) {
@@ -220,6 +247,10 @@ impl Ground for Terrain<'_> {
             };
             let score = match (row, a) {
                 _ if pusher != NONE_ID => self.evasion(agv, pusher, g),
+                // Deferred: out of the dead end, then wait.
+                _ if deferred && g == outward => f64::INFINITY,
+                (_, MacroAction::Stay) if deferred => f64::MAX,
+                _ if deferred => -f64::from(self.goal_distance(agv, g)),
                 (NONE_ID, MacroAction::Stay) => f64::INFINITY,
                 (NONE_ID, _) => -f64::from(self.goal_distance(agv, g)),
                 (row, a) => f64::from(self.prefs[row as usize][a as usize]),
@@ -237,6 +268,13 @@ impl Ground for Terrain<'_> {
 
     fn access(&self, agv: u32, g: GridId) -> Access {
         if self.map.is_blocked(g) {
+            return Access::Closed;
+        }
+        let goal = self.goal[agv as usize];
+        if self.dead_ends.deferred(goal)
+            && let Some(v) = self.views[agv as usize]
+            && self.dead_ends.closed(goal, v.rear, g)
+        {
             return Access::Closed;
         }
         let owner = self.claims.owner(g);

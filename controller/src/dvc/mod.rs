@@ -64,6 +64,7 @@ pub use config::{
 };
 
 use crate::claims::ClaimTable;
+use crate::dead_ends::DeadEnds;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::{Anchor, GuidanceFields};
@@ -215,6 +216,8 @@ pub struct Controller {
     last_valid: Vec<Option<AgvView>>,
     /// Coordination of the AGVs at rest ([`crate::pibt`]).
     inheritance: Inheritance,
+    /// Dead ends of the base map and the goals pending in them.
+    dead_ends: DeadEnds,
     /// Action preferences of the inferred rows, and each AGV's row.
     prefs: Vec<Preference>,
     row_of: Vec<u32>,
