@@ -5,8 +5,6 @@
 //! swaps in place can solve at all ([`solvable`]) must end with every AGV
 //! home within a stated bound, with the safety monitor clean over every
 //! HR-step, for the greedy and the learned policy ranking.
-//! The corridor family is not solved yet and is ignored with the reason;
-//! it is the reproducer of that gap.
 
 use agv_sim::runner::{Episode, EpisodeLimits};
 use agv_sim::tasks::{Arrival, Completion, Ledger, OneShotTasks, Task, TaskError, TaskSource};
@@ -219,7 +217,6 @@ fn family(name: &str, make: fn(&mut ChaCha8Rng) -> Instance, cases: u64) {
 }
 
 #[test]
-#[ignore = "known gap (issue 13): plain PIBT cannot pass AGVs through one pocket (PIBT+swap measured worse); run with --ignored"]
 fn corridor_swaps_through_a_side_pocket_finish() {
     family("corridor swap", corridor_swap, 12);
 }

@@ -14,6 +14,7 @@
 //! - [`guidance`]: shortest-path distance fields to goals.
 //! - [`pibt`]: priority inheritance with backtracking over AGVs at rest.
 //! - [`dead_ends`]: goals in dead ends, filled deepest first.
+//! - [`untangle`]: knots PIBT cannot resolve, solved by joint search.
 //! - [`waiting`]: waiting and stall times (aging, the learned fallback).
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
@@ -32,5 +33,6 @@ pub mod occupancy;
 pub mod pibt;
 pub mod policy;
 pub mod priority;
+pub mod untangle;
 pub mod waiting;
 pub mod workers;

@@ -15,6 +15,7 @@ use crate::observe::OBS_LEN;
 use crate::occupancy::{Counting, Occupancy};
 use crate::pibt::Inheritance;
 use crate::policy::{ACTIONS, GreedyGuidancePolicy, MacroAction, MacroPolicy};
+use crate::untangle::Untangle;
 use crate::waiting::WaitTracker;
 use crate::workers::Workers;
 use hr_model::map::{CoarseMap, GridId};
@@ -308,6 +309,8 @@ impl ControllerBuilder {
             last_valid: vec![None; n],
             inheritance: Inheritance::new(map.len(), n),
             dead_ends: DeadEnds::new(&map, n),
+            untangle: Untangle::new(&map, n),
+            knot: Vec::with_capacity(crate::untangle::MAX_AGENTS + 1),
             prefs: vec![[0.0; ACTIONS]; n],
             row_of: vec![NONE_ID; n],
             goal_since: vec![0; n],

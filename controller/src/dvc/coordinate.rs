@@ -39,6 +39,7 @@ use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::pibt::{Access, CANDIDATES, Ground};
 use crate::policy::{MacroAction, Preference};
+use crate::untangle::{Member, Order, SMALL_KNOT, TRIGGER_STALL, Untangle};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
@@ -73,6 +74,7 @@ impl Controller {
             self.dead_ends
                 .track(i as u32, if home { NONE_ID } else { goal });
         }
+        self.untangle_knots(t);
         for i in 0..self.n {
             if !self.participates(i) {
                 continue;
@@ -84,7 +86,10 @@ impl Controller {
             if goal == NONE_ID || v.rear == goal || self.dead_ends.deferred(goal) {
                 self.goal_since[i] = t;
             }
-            let elapsed = (t - self.goal_since[i].min(t)).min(u32::MAX as u64);
+            let mut elapsed = (t - self.goal_since[i].min(t)).min(u32::MAX as u64 - 1);
+            if self.untangle.order(i as u32) != Order::Free {
+                elapsed = u32::MAX as u64; // a knot's plan goes first
+            }
             // The order among equals (PIBT's random tie-break) is fixed for
             // an epoch: a position-dependent one would let the top AGV change
             // every step, a fixed one makes a standoff among AGVs that never
@@ -106,6 +111,7 @@ impl Controller {
             prefs: &self.prefs,
             row_of: &self.row_of,
             dead_ends: &self.dead_ends,
+            untangle: &self.untangle,
             step: t,
         };
         // Highest priority first.
@@ -118,6 +124,97 @@ impl Controller {
             let older = self.goal_since[p as usize].saturating_sub(1);
             let since = &mut self.goal_since[c as usize];
             *since = (*since).min(older);
+        }
+    }
+
+    /// The knot being untangled ([`crate::untangle`]): its plan advanced or
+    /// its search continued, or a new knot around an AGV stalled at rest.
+    fn untangle_knots(&mut self, t: u64) {
+        let (status, views) = (&self.status, &self.views);
+        self.untangle.advance(t, |a| {
+            let i = a as usize;
+            participant(status, views, i)
+                .then(|| views[i].map(|v| v.rear))
+                .flatten()
+        });
+        self.untangle.search(t);
+        let seed = match self.untangle.gathering() {
+            Some(s) if self.participates(s as usize) => s as usize,
+            Some(_) => return self.untangle.give_up(t),
+            None if !self.untangle.ready(t) || self.n == 0 => return,
+            None => {
+                // One look per step, from a rotating start: O(n).
+                let first = (t % self.n as u64) as usize;
+                let found = (0..self.n).map(|k| (first + k) % self.n).find(|&i| {
+                    self.participates(i)
+                        && self.goal[i] != NONE_ID
+                        && self.waits.stall(i) >= TRIGGER_STALL
+                        && self.views[i].is_some_and(|v| v.rear != self.goal[i])
+                });
+                match found {
+                    Some(i) => i,
+                    None => return,
+                }
+            }
+        };
+        let at = self.views[seed].map_or(NONE_ID, |v| v.rear);
+        let region = self.untangle.region_around(&self.map, at);
+        self.knot.clear();
+        self.knot.push(Member {
+            agv: seed as u32,
+            at,
+            goal: self.goal[seed],
+        });
+        let (mut fits, mut moving) = (true, false);
+        for &g in region {
+            let o = self.claims.owner(g);
+            if o == NONE_ID || o as usize == seed {
+                continue;
+            }
+            let o = o as usize;
+            let controlled = self.status[o] == AgvStatus::Active;
+            let resting = participant(&self.status, &self.views, o)
+                && self.views[o].is_some_and(|v| v.rear == g);
+            if controlled && !resting {
+                moving = true; // gather: wait for it to come to rest
+                continue;
+            }
+            if !resting || self.knot.len() == self.knot.capacity() {
+                fits = false; // a held AGV inside, or too many
+                break;
+            }
+            if self.knot.iter().any(|m| m.agv == o as u32) {
+                continue; // its claim covers more than one grid
+            }
+
+            self.knot.push(Member {
+                agv: o as u32,
+                at: g,
+                goal: self.goal[o],
+            });
+        }
+        // More than a few AGVs are a knot only if every one of them off its
+        // goal is stalled too; else it is a queue that still flows
+        // (measured on the MovingAI warehouse with 400: searching queues
+        // cost 8% of makespan).
+        let flowing =
+            |m: &Member| m.goal != m.at && self.waits.stall(m.agv as usize) < TRIGGER_STALL / 2;
+        if self.knot.len() > SMALL_KNOT && self.knot.iter().any(flowing) {
+            fits = false;
+        }
+        let (guidance, knot, anchors) = (&self.guidance, &self.knot, &self.anchors);
+        let here = |k: usize| {
+            let m = knot[k];
+            guidance.near(m.goal, anchors[m.agv as usize], m.at)
+        };
+        let step = |k: usize, from, d, to| guidance.step(knot[k].goal, from, d, to);
+        let started = fits
+            && match moving {
+                true => self.untangle.gather(knot, t),
+                false => self.untangle.start(&self.map, knot, here, step),
+            };
+        if !started {
+            self.untangle.give_up(t);
         }
     }
 
@@ -175,6 +272,7 @@ struct Terrain<'a> {
     prefs: &'a [Preference],
     row_of: &'a [u32],
     dead_ends: &'a DeadEnds,
+    untangle: &'a Untangle,
     step: u64,
 }
 
@@ -227,6 +325,17 @@ impl Ground for Terrain<'_> {
         let mut out = [NONE_ID; CANDIDATES];
         let Some(v) = self.views[i] else { return out };
         let here = v.rear;
+        match self.untangle.order(agv) {
+            Order::Free => {}
+            Order::Stay => {
+                out[0] = here;
+                return out;
+            }
+            Order::Go(g) => {
+                (out[0], out[1]) = (g, here);
+                return out;
+            }
+        }
         // (score, jitter, grid), larger first.
         let mut scored = [(f64::NEG_INFINITY, 0u64, NONE_ID); CANDIDATES];
         // An AGV home rests unless pushed, whatever the policy (Alt-DVC

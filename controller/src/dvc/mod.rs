@@ -72,6 +72,7 @@ use crate::occupancy::Occupancy;
 use crate::pibt::Inheritance;
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{PriorityKey, priority_key};
+use crate::untangle::{Member, Untangle};
 use crate::waiting::WaitTracker;
 use crate::workers::Workers;
 use hr_model::map::{CoarseMap, Dir, GridId};
@@ -218,6 +219,9 @@ pub struct Controller {
     inheritance: Inheritance,
     /// Dead ends of the base map and the goals pending in them.
     dead_ends: DeadEnds,
+    /// The knot being untangled by joint search, and scratch for its AGVs.
+    untangle: Untangle,
+    knot: Vec<Member>,
     /// Action preferences of the inferred rows, and each AGV's row.
     prefs: Vec<Preference>,
     row_of: Vec<u32>,
