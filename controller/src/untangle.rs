@@ -3,22 +3,27 @@
 //! 2022, and LaCAM's remedy is a search over configurations, Okumura, AAAI
 //! 2023). When an AGV at rest has made no progress for [`TRIGGER_STALL`]
 //! HR-steps, the grids around it ([`MAX_REGION`] at most) and the AGVs
-//! resting there ([`MAX_AGENTS`] at most) become a small instance, and a
-//! breadth-first search over their joint configurations, one AGV moving
-//! one grid at a time, looks for the fewest moves after which every one of
-//! them whose goal lies in the region is on it and none is farther from its
-//! goal than it was (else, at least, after which the stalled one is nearer
-//! and none is farther). The plan is then executed move by move: its AGVs
-//! rank first, the one whose turn it is goes to its next grid and the
-//! others stay, until the plan is done or a move does not happen within
-//! [`MOVE_TIMEOUT`] (someone else took the grid).
+//! resting there ([`MAX_AGENTS`] at most; more than [`SMALL_KNOT`] only if
+//! all of them off their goals are stalled too, the caller decides) become
+//! a small instance. Moving AGVs inside are waited for first (gathering,
+//! [`GATHER_TIMEOUT`]). A weighted A* over the joint configurations (cost:
+//! moves; estimate: the goal distances of those whose goal is in the
+//! region, and how much farther the others are than they started), one AGV
+//! moving one grid at a time, looks for moves after which every one of
+//! them whose goal lies in the region is on it and none is farther from
+//! its goal than it was (else, when the search space is spent, moves after
+//! which the stalled one is nearer and none is farther). The plan is then
+//! executed move by move: its AGVs rank first, the one whose turn it is
+//! goes to its next grid and the others stay, until the plan is done or a
+//! move does not happen within [`MOVE_TIMEOUT`] (someone took the grid).
 //!
 //! Real time: every buffer is sized at start-up; the search runs inside
 //! the step at most [`EXPANSIONS_PER_STEP`] configurations at a time,
 //! resumable, while the knot's AGVs wait (they were stalled anyway); one
 //! knot is handled at a time, and a failed one waits [`COOLDOWN`] HR-steps.
-//! The plan only orders requests: claims grant every move, so safety does
-//! not rest on it.
+//! Looking for a knot is one O(n) scan per HR-step, the rest is bounded by
+//! the constants, so Asy-DVC stays O(n). The plan only orders requests:
+//! claims grant every move, so safety does not rest on it.
 
 use hr_model::map::{CoarseMap, Dir, GridId};
 use shm_types::NONE_ID;
@@ -494,6 +499,12 @@ mod tests {
         map
     }
 
+    /// AGV 0 on 5 heading for 7, AGV 1 on 6 heading for 4.
+    fn facing() -> [Member; 2] {
+        let m = |agv, at, goal| Member { agv, at, goal };
+        [m(0, 5, 7), m(1, 6, 4)]
+    }
+
     /// Runs a search to its end on `map` and returns the plan.
     fn plan(map: &CoarseMap, members: &[Member]) -> Vec<(u32, GridId)> {
         let mut dist = vec![0u16; map.len()];
@@ -525,18 +536,7 @@ mod tests {
     #[test]
     fn two_agvs_facing_in_a_corridor_pass_through_the_pocket() {
         let map = corridor_with_pocket();
-        let members = [
-            Member {
-                agv: 0,
-                at: 5,
-                goal: 7,
-            },
-            Member {
-                agv: 1,
-                at: 6,
-                goal: 4,
-            },
-        ];
+        let members = facing();
         let p = plan(&map, &members);
         // Replay it: one grid at a time, never onto another AGV.
         let mut pos = [5, 6];
@@ -556,18 +556,7 @@ mod tests {
     #[test]
     fn orders_follow_the_plan_and_it_ends() {
         let map = corridor_with_pocket();
-        let members = [
-            Member {
-                agv: 0,
-                at: 5,
-                goal: 7,
-            },
-            Member {
-                agv: 1,
-                at: 6,
-                goal: 4,
-            },
-        ];
+        let members = facing();
         let mut u = Untangle::new(&map, 2);
         u.region_around(&map, 5);
         let manhattan = |i: usize, g: GridId| {
