@@ -119,7 +119,8 @@ pub struct Untangle {
     queue: Vec<u8>,
     /// Whether each fleet AGV is a member.
     is_member: Vec<bool>,
-    /// Open-addressed set of visited configurations (key u64::MAX: empty).
+    /// Open-addressed set of visited configurations: indices into
+    /// `visits`, [`EMPTY`] where free.
     slots: Vec<u32>,
     visits: Vec<Visit>,
     /// Visits not expanded yet, by moves + 2 x estimate (weighted A*).
@@ -147,7 +148,8 @@ impl Untangle {
             visits: Vec::with_capacity(MAX_STATES),
             open: BinaryHeap::with_capacity(MAX_STATES),
             fallback: EMPTY,
-            plan: Vec::with_capacity(MAX_STATES.min(4096)),
+            // A path visits each configuration once at most.
+            plan: Vec::with_capacity(MAX_STATES),
         }
     }
 
@@ -355,14 +357,17 @@ impl Untangle {
         let mut h = 0u32;
         for (i, m) in self.members.iter().enumerate() {
             let now = self.d(i, Self::at(key, i));
-            h = h.saturating_add(
-                match m.goal != NONE_ID && self.local[m.goal as usize] != u8::MAX {
-                    true => now,
-                    false => now.saturating_sub(self.d(i, Self::at(start, i))),
-                },
-            );
+            h = h.saturating_add(match self.goal_here(m) {
+                true => now,
+                false => now.saturating_sub(self.d(i, Self::at(start, i))),
+            });
         }
         h
+    }
+
+    /// Whether `m`'s goal lies in the region.
+    fn goal_here(&self, m: &Member) -> bool {
+        m.goal != NONE_ID && self.local[m.goal as usize] != u8::MAX
     }
 
     /// Goal distance of member `i` at local grid `l`.
@@ -378,8 +383,7 @@ impl Untangle {
         for (i, m) in self.members.iter().enumerate() {
             let (now, was) = (self.d(i, Self::at(key, i)), self.d(i, Self::at(start, i)));
             none_worse &= now <= was;
-            let goal_here = m.goal != NONE_ID && self.local[m.goal as usize] != u8::MAX;
-            full &= !goal_here || now == 0;
+            full &= !self.goal_here(m) || now == 0;
         }
         let nearer = self.d(0, Self::at(key, 0)) < self.d(0, Self::at(start, 0));
         (full && none_worse, nearer && none_worse)
@@ -423,7 +427,7 @@ impl Untangle {
     fn finish(&mut self, end: u32, t: u64) {
         self.plan.clear();
         let mut v = end;
-        while v != EMPTY && v != 0 && self.plan.len() < self.plan.capacity() {
+        while v != EMPTY && v != 0 {
             let x = self.visits[v as usize];
             let m = self.members[x.agent as usize];
             self.plan.push((m.agv, self.region[x.to as usize]));

@@ -310,7 +310,7 @@ impl ControllerBuilder {
             inheritance: Inheritance::new(map.len(), n),
             dead_ends: DeadEnds::new(&map, n),
             untangle: Untangle::new(&map, n),
-            knot: Vec::with_capacity(crate::untangle::MAX_AGENTS + 1),
+            knot: Vec::with_capacity(crate::untangle::MAX_AGENTS),
             prefs: vec![[0.0; ACTIONS]; n],
             row_of: vec![NONE_ID; n],
             goal_since: vec![0; n],

@@ -39,7 +39,7 @@ use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::pibt::{Access, CANDIDATES, Ground};
 use crate::policy::{MacroAction, Preference};
-use crate::untangle::{Member, Order, SMALL_KNOT, TRIGGER_STALL, Untangle};
+use crate::untangle::{MAX_AGENTS, Member, Order, SMALL_KNOT, TRIGGER_STALL, Untangle};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
@@ -179,14 +179,11 @@ impl Controller {
                 moving = true; // gather: wait for it to come to rest
                 continue;
             }
-            if !resting || self.knot.len() == self.knot.capacity() {
+            // Only its rest grid gets here (its other claims read as moving).
+            if !resting || self.knot.len() == MAX_AGENTS {
                 fits = false; // a held AGV inside, or too many
                 break;
             }
-            if self.knot.iter().any(|m| m.agv == o as u32) {
-                continue; // its claim covers more than one grid
-            }
-
             self.knot.push(Member {
                 agv: o as u32,
                 at: g,
