@@ -308,72 +308,92 @@ mod avx2 {
         }
     }
 
-    /// C += A B in 4 x 16 register tiles (see `super::gemm_acc`): each lane
+    /// C += A B in R x 16 register tiles (see `super::gemm_acc`): each lane
     /// holds one C element and adds its terms in increasing p, as the
-    /// portable loop does.
+    /// portable loop does. Column strips are the outer loop so that a strip
+    /// of B (k x 16 floats, 9 KB at k = 144) stays in L1 while every row
+    /// tile passes over it; rows outer would stream all of B from L2 once
+    /// per tile.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize) {
-        let mut i = 0;
-        while i + 4 <= a.rows {
-            // SAFETY: shapes checked by the caller.
-            unsafe { rows::<4>(a, i, b, n, c, ldc) };
-            i += 4;
+        let mut j = 0;
+        while j + 16 <= n {
+            let mut i = 0;
+            while i + TILE_ROWS <= a.rows {
+                // SAFETY: shapes checked by the caller; j + 16 <= n.
+                unsafe { strip::<TILE_ROWS>(a, i, b, n, c, ldc, j) };
+                i += TILE_ROWS;
+            }
+            while i < a.rows {
+                // SAFETY: as above.
+                unsafe { strip::<1>(a, i, b, n, c, ldc, j) };
+                i += 1;
+            }
+            j += 16;
         }
-        while i < a.rows {
-            // SAFETY: as above.
-            unsafe { rows::<1>(a, i, b, n, c, ldc) };
-            i += 1;
+        if j < n {
+            // SAFETY: as above; columns j..n.
+            unsafe { tail(a, b, n, c, ldc, j) };
         }
     }
 
+    /// Rows per register tile (4 x 2 accumulators). Six rows fit the 16 ymm
+    /// registers too but measured 4% slower at batch 64 and no faster at 512.
+    const TILE_ROWS: usize = 4;
+
+    /// Rows i..i + R, columns j..j + 16 of C += A B.
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn rows<const R: usize>(
+    unsafe fn strip<const R: usize>(
         a: Mat<'_>,
         i: usize,
         b: &[f32],
         n: usize,
         c: &mut [f32],
         ldc: usize,
+        j: usize,
     ) {
-        let k = a.cols;
         // SAFETY (whole body): rows i..i + R of A (k values each, stride ld),
-        // k rows of B (n values each) and rows i..i + R of C (n values each,
-        // stride ldc) are in bounds, as the caller checked.
+        // columns j..j + 16 of the k rows of B (n values each) and of rows
+        // i..i + R of C (stride ldc) are in bounds, as the callers checked.
         unsafe {
             let ap = a.data.as_ptr().add(i * a.ld);
-            let bp = b.as_ptr();
-            let cp = c.as_mut_ptr().add(i * ldc);
-            let mut j = 0;
-            while j + 16 <= n {
-                let mut acc = [[_mm256_setzero_ps(); 2]; R];
-                for (r, ar) in acc.iter_mut().enumerate() {
-                    let cr = cp.add(r * ldc + j);
-                    *ar = [_mm256_loadu_ps(cr), _mm256_loadu_ps(cr.add(8))];
-                }
-                for p in 0..k {
-                    let b0 = _mm256_loadu_ps(bp.add(p * n + j));
-                    let b1 = _mm256_loadu_ps(bp.add(p * n + j + 8));
-                    for (r, ar) in acc.iter_mut().enumerate() {
-                        let av = _mm256_set1_ps(*ap.add(r * a.ld + p));
-                        ar[0] = _mm256_fmadd_ps(av, b0, ar[0]);
-                        ar[1] = _mm256_fmadd_ps(av, b1, ar[1]);
-                    }
-                }
-                for (r, ar) in acc.iter().enumerate() {
-                    let cr = cp.add(r * ldc + j);
-                    _mm256_storeu_ps(cr, ar[0]);
-                    _mm256_storeu_ps(cr.add(8), ar[1]);
-                }
-                j += 16;
+            let bp = b.as_ptr().add(j);
+            let cp = c.as_mut_ptr().add(i * ldc + j);
+            let mut acc = [[_mm256_setzero_ps(); 2]; R];
+            for (r, ar) in acc.iter_mut().enumerate() {
+                let cr = cp.add(r * ldc);
+                *ar = [_mm256_loadu_ps(cr), _mm256_loadu_ps(cr.add(8))];
             }
-            // Columns past the last tile; `mul_add` is the FMA instruction
-            // in this function (compiled with `fma`).
-            for r in 0..R {
+            for p in 0..a.cols {
+                let b0 = _mm256_loadu_ps(bp.add(p * n));
+                let b1 = _mm256_loadu_ps(bp.add(p * n + 8));
+                for (r, ar) in acc.iter_mut().enumerate() {
+                    let av = _mm256_set1_ps(*ap.add(r * a.ld + p));
+                    ar[0] = _mm256_fmadd_ps(av, b0, ar[0]);
+                    ar[1] = _mm256_fmadd_ps(av, b1, ar[1]);
+                }
+            }
+            for (r, ar) in acc.iter().enumerate() {
+                let cr = cp.add(r * ldc);
+                _mm256_storeu_ps(cr, ar[0]);
+                _mm256_storeu_ps(cr.add(8), ar[1]);
+            }
+        }
+    }
+
+    /// Columns j..n (fewer than 16) of every row; `mul_add` is the FMA
+    /// instruction in this function (compiled with `fma`).
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tail(a: Mat<'_>, b: &[f32], n: usize, c: &mut [f32], ldc: usize, j: usize) {
+        // SAFETY (whole body): as in `strip`, for columns j..n.
+        unsafe {
+            let (ap, bp, cp) = (a.data.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+            for r in 0..a.rows {
                 for jj in j..n {
                     let cr = cp.add(r * ldc + jj);
                     let mut s = *cr;
-                    for p in 0..k {
+                    for p in 0..a.cols {
                         s = (*ap.add(r * a.ld + p)).mul_add(*bp.add(p * n + jj), s);
                     }
                     *cr = s;

@@ -141,7 +141,7 @@ impl FastNet {
             max_batch: b,
             simd: kernels == Kernels::Fastest && simd_available(),
             enc1: vec![0.0; b * d.w_hidden],
-            x: vec![0.0; b * d.x()],
+            x: vec![0.0; b * d.xh()],
             gates: vec![0.0; b * d.gates()],
             h: vec![0.0; b * d.hidden],
             c: vec![0.0; b * d.hidden],
@@ -295,7 +295,7 @@ impl FastNet {
         let Some(workers) = workers else {
             let rows = Rows {
                 enc1: &mut self.enc1[..n * d.w_hidden],
-                x: &mut self.x[..n * d.x()],
+                x: &mut self.x[..n * d.xh()],
                 gates: &mut self.gates[..n * d.gates()],
                 h: &mut self.h[..n * d.hidden],
                 c: &mut self.c[..n * d.hidden],
@@ -308,7 +308,7 @@ impl FastNet {
         };
         let parts = [
             (Disjoint::new(&mut self.enc1[..n * d.w_hidden]), d.w_hidden),
-            (Disjoint::new(&mut self.x[..n * d.x()]), d.x()),
+            (Disjoint::new(&mut self.x[..n * d.xh()]), d.xh()),
             (Disjoint::new(&mut self.gates[..n * d.gates()]), d.gates()),
             (Disjoint::new(&mut self.h[..n * d.hidden]), d.hidden),
             (Disjoint::new(&mut self.c[..n * d.hidden]), d.hidden),
@@ -399,18 +399,19 @@ fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &mut 
     }
 }
 
-/// x = [relu(enc1 w2 + b2), relu(u u1 + bu)].
+/// x = [relu(enc1 w2 + b2), relu(u u1 + bu)], in rows of the LSTM's fused
+/// input [x, h] (h is written there by [`lstm`]).
 #[inline(always)]
 fn encode_rest(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &[f32], xs: &mut [f32]) {
     let d = w.dims;
-    let xd = d.x();
+    let (xd, ld) = (d.x(), d.xh());
     for (row, x) in obs
         .chunks_exact(OBS_LEN)
-        .zip(xs.chunks_exact_mut(xd))
+        .zip(xs.chunks_exact_mut(ld))
         .take(n)
     {
         x[..d.w_out].copy_from_slice(&w.b2);
-        let ue = &mut x[d.w_out..];
+        let ue = &mut x[d.w_out..xd];
         ue.copy_from_slice(&w.bu);
         for (wrow, &v) in w.u1.chunks_exact(d.u_out).zip(&row[WINDOW_LEN..]) {
             axpy(v, wrow, ue);
@@ -423,31 +424,37 @@ fn encode_rest(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &[f32],
         &w.w2,
         d.w_out,
         xs,
-        xd,
+        ld,
     );
-    for x in xs.chunks_exact_mut(xd).take(n) {
+    for x in xs.chunks_exact_mut(ld).take(n) {
         relu_in_place(&mut x[..d.w_out]);
     }
 }
 
-/// gates = x wx + bx + h wh; then the cell update in place.
+/// gates = bx + [x, h] [wx; wh], one fused product; then the cell update
+/// in place.
 #[inline(always)]
 fn lstm(
     w: &FastWeights,
     simd: bool,
     n: usize,
-    x: &[f32],
+    xh: &mut [f32],
     gates: &mut [f32],
     h: &mut [f32],
     c: &mut [f32],
 ) {
     let d = w.dims;
-    let (g, hd) = (d.gates(), d.hidden);
-    for row in gates.chunks_exact_mut(g).take(n) {
+    let (g, hd, xd, ld) = (d.gates(), d.hidden, d.x(), d.xh());
+    for ((row, xh), h) in gates
+        .chunks_exact_mut(g)
+        .zip(xh.chunks_exact_mut(ld))
+        .zip(h.chunks_exact(hd))
+        .take(n)
+    {
         row.copy_from_slice(&w.bx);
+        xh[xd..].copy_from_slice(h);
     }
-    gemm_acc(simd, Mat::new(x, n, d.x(), d.x()), &w.wx, g, gates, g);
-    gemm_acc(simd, Mat::new(h, n, hd, hd), &w.wh, g, gates, g);
+    gemm_acc(simd, Mat::new(xh, n, ld, ld), &w.wxh, g, gates, g);
     for ((gr, h), c) in gates
         .chunks_exact(g)
         .zip(h.chunks_exact_mut(hd))

@@ -41,6 +41,10 @@ impl Dims {
     pub(super) fn x(&self) -> usize {
         self.w_out + self.u_out
     }
+    /// Width of the LSTM's fused input row [x, h].
+    pub(super) fn xh(&self) -> usize {
+        self.x() + self.hidden
+    }
     pub(super) fn gates(&self) -> usize {
         4 * self.hidden
     }
@@ -56,9 +60,11 @@ pub struct FastWeights {
     pub(super) b2: Vec<f32>,
     pub(super) u1: Vec<f32>,
     pub(super) bu: Vec<f32>,
-    pub(super) wx: Vec<f32>,
+    /// LSTM input-to-gates stacked over hidden-to-gates, `[x + hidden][gates]`:
+    /// one product over the row [x, h] (the terms of x first, as two
+    /// products would add them).
+    pub(super) wxh: Vec<f32>,
     pub(super) bx: Vec<f32>,
-    pub(super) wh: Vec<f32>,
     pub(super) bp: Vec<f32>,
     pub(super) bv: Vec<f32>,
     /// Both heads side by side, `[hidden][HEAD_COLS]`: logits, value, zeros.
@@ -127,8 +133,9 @@ impl FastWeights {
         let (w1, b1) = read_linear(&net.w1, "w1", WINDOW_LEN, w_hidden)?;
         let (w2, b2) = read_linear(&net.w2, "w2", w_hidden, w_out)?;
         let (u1, bu) = read_linear(&net.u1, "u1", GUIDANCE_LEN, u_out)?;
-        let (wx, bx) = read_linear(&net.lstm_x, "lstm_x", dims.x(), dims.gates())?;
+        let (mut wxh, bx) = read_linear(&net.lstm_x, "lstm_x", dims.x(), dims.gates())?;
         let (wh, _) = read_linear(&net.lstm_h, "lstm_h", hidden, dims.gates())?;
+        wxh.extend_from_slice(&wh);
         let (wp, bp) = read_linear(&net.pi, "pi", hidden, ACTIONS)?;
         let (wv, bv) = read_linear(&net.v, "v", hidden, 1)?;
         let whead = head_matrix(&wp, &wv, hidden);
@@ -141,9 +148,8 @@ impl FastWeights {
             b2,
             u1,
             bu,
-            wx,
+            wxh,
             bx,
-            wh,
             bp,
             bv,
         })
