@@ -229,6 +229,15 @@ impl Untangle {
         &self.region
     }
 
+    /// Keeps the first `len` grids of the region built last (breadth-first
+    /// order, so the nearest), leaving the AGVs beyond outside the knot.
+    pub fn truncate_region(&mut self, len: usize) {
+        for &g in self.region.get(len..).unwrap_or(&[]) {
+            self.local[g as usize] = u8::MAX;
+        }
+        self.region.truncate(len);
+    }
+
     fn clear_region(&mut self) {
         for &g in &self.region {
             self.local[g as usize] = u8::MAX;

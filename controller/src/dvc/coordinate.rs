@@ -165,8 +165,8 @@ impl Controller {
             at,
             goal: self.goal[seed],
         });
-        let (mut fits, mut moving) = (true, false);
-        for &g in region {
+        let (mut fits, mut moving, mut cut) = (true, false, None);
+        for (k, &g) in region.iter().enumerate() {
             let o = self.claims.owner(g);
             if o == NONE_ID || o as usize == seed {
                 continue;
@@ -180,8 +180,14 @@ impl Controller {
                 continue;
             }
             // Only its rest grid gets here (its other claims read as moving).
-            if !resting || self.knot.len() == MAX_AGENTS {
-                fits = false; // a held AGV inside, or too many
+            if !resting {
+                fits = false; // a held AGV inside
+                break;
+            }
+            if self.knot.len() == MAX_AGENTS {
+                // Too many: the region ends before the farthest (breadth
+                // first), who stay outside as obstacles.
+                cut = Some(k);
                 break;
             }
             self.knot.push(Member {
@@ -189,6 +195,9 @@ impl Controller {
                 at: g,
                 goal: self.goal[o],
             });
+        }
+        if let Some(k) = cut {
+            self.untangle.truncate_region(k);
         }
         // More than a few AGVs are a knot only if every one of them off its
         // goal is stalled too; else it is a queue that still flows
