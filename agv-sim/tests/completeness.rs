@@ -299,9 +299,9 @@ fn an_agv_without_a_task_steps_aside_from_another_ones_goal() {
 #[test]
 fn a_bay_knot_of_seven_is_cut_to_the_nearest_six_and_solved() {
     // Bay seed 43 of the family (7 AGVs, greedy, Alt-DVC): the knot holds
-    // more AGVs than the search takes, and was given up for good until the
-    // region was cut (breadth first) before the seventh; then 6 of 7
-    // arrived in 6,000 HR-steps.
+    // more AGVs than the search takes. It was given up for good (6 of 7
+    // home after 6,000 HR-steps) until the region was cut, breadth first,
+    // before the seventh.
     let mut rng = ChaCha8Rng::seed_from_u64(43);
     let (map, pairs) = dead_end_bay(&mut rng);
     assert_eq!(pairs.len(), 7, "the family's generator changed");

@@ -308,7 +308,7 @@ mod avx2 {
         }
     }
 
-    /// C += A B in R x 16 register tiles (see `super::gemm_acc`): each lane
+    /// C += A B in TILE_ROWS x 16 register tiles (see `super::gemm_acc`): each lane
     /// holds one C element and adds its terms in increasing p, as the
     /// portable loop does. Column strips are the outer loop so that a strip
     /// of B (k x 16 floats, 9 KB at k = 144) stays in L1 while every row
