@@ -34,6 +34,11 @@ impl WaitTracker {
     pub fn stall(&self, i: usize) -> u32 {
         self.stall[i]
     }
+    /// Whether `i` has stood on its goal since it got it (it may have been
+    /// pushed off since).
+    pub fn arrived(&self, i: usize) -> bool {
+        self.best[i] == 0
+    }
     /// Updates `i`'s stall from its current goal distance (`u32::MAX` when it
     /// has no goal, 0 at the goal).
     pub fn progress(&mut self, i: usize, dist: u32) {

@@ -86,16 +86,21 @@ pub fn save_net(model: &PolicyNet, path: &Path) -> Result<(), TrainError> {
     model.valid().save_file(path).map_err(|e| io(path, e))
 }
 
+/// Reads a network written by [`save_net`] (or the shipped one) onto `dev`.
+pub fn load_net(path: &Path, dev: &Device) -> Result<PolicyNet, TrainError> {
+    PolicyConfig::new()
+        .init(dev)
+        .try_load_file(path)
+        .map_err(|e| io(path, e))
+}
+
 /// Reads a checkpoint: network on `dev`, optimiser, progress.
 pub fn load(
     paths: &Paths,
     dev: &Device,
     optim: ModuleOptimizer,
 ) -> Result<(PolicyNet, ModuleOptimizer, Progress), TrainError> {
-    let model = PolicyConfig::new()
-        .init(dev)
-        .try_load_file(&paths.model)
-        .map_err(|e| io(&paths.model, e))?;
+    let model = load_net(&paths.model, dev)?;
     let optim = optim.load(&paths.optim).map_err(|e| io(&paths.optim, e))?;
     let text = fs::read_to_string(&paths.progress).map_err(|e| io(&paths.progress, e))?;
     Ok((model, optim, parse_progress(&text)?))

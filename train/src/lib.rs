@@ -132,6 +132,9 @@ pub struct TrainConfig {
     pub out: PathBuf,
     /// Continue from the checkpoint in `out`.
     pub resume: bool,
+    /// Start from this network (burnpack) with a fresh optimiser, unless
+    /// resuming.
+    pub init: Option<PathBuf>,
     /// Wall-clock budget of this run, minutes.
     pub minutes: f64,
     /// Stop after this many updates in total.
@@ -170,6 +173,7 @@ impl TrainConfig {
         TrainConfig {
             out,
             resume: false,
+            init: None,
             minutes: 55.0,
             max_updates: u64::MAX,
             seed: 1,
@@ -257,6 +261,9 @@ impl Run {
             learner = Learner::new(model, dev.clone(), 1.0);
             learner.set_optim(optim);
             progress = p;
+        } else if let Some(path) = &cfg.init {
+            let model = checkpoint::load_net(path, &dev)?;
+            learner = Learner::new(model, dev.clone(), 1.0);
         }
         progress.stage = progress.stage.min(cfg.stages.len() - 1);
         let stage = cfg.stages[progress.stage];
@@ -288,10 +295,11 @@ impl Run {
             bar,
         };
         run.say(&format!(
-            "start: stage {} updates {} resume {} lanes {} horizon {} seed {} lr {} loss {:?} loop weight {}",
+            "start: stage {} updates {} resume {} init {:?} lanes {} horizon {} seed {} lr {} loss {:?} loop weight {}",
             run.progress.stage,
             run.progress.updates,
             run.cfg.resume,
+            run.cfg.init,
             run.cfg.lanes,
             run.cfg.horizon,
             run.cfg.seed,

@@ -21,6 +21,10 @@ struct TrainArgs {
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     resume: bool,
+    /// Start from this network (a burnpack file, e.g. the shipped
+    /// controller/weights/policy.bpk) with a fresh optimiser.
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
     /// Wall-clock budget in minutes.
     #[arg(long, default_value_t = 55.0)]
     minutes: f64,
@@ -87,6 +91,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
     use hirad_train::{TrainConfig, default_stages, train};
     let mut cfg = TrainConfig::new(a.out);
     cfg.resume = a.resume;
+    cfg.init = a.init;
     cfg.minutes = a.minutes;
     cfg.max_updates = a.updates.unwrap_or(u64::MAX);
     cfg.seed = a.seed;

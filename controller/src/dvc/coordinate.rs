@@ -202,9 +202,14 @@ impl Controller {
         // More than a few AGVs are a knot only if every one of them off its
         // goal is stalled too; else it is a queue that still flows
         // (measured on the MovingAI warehouse with 400: searching queues
-        // cost 8% of makespan).
-        let flowing =
-            |m: &Member| m.goal != m.at && self.waits.stall(m.agv as usize) < TRIGGER_STALL / 2;
+        // cost 8% of makespan). One that has stood on its goal and been
+        // pushed off does not flow: it shuttles at the knot's edge (seen
+        // on random-32-32-20, an AGV whose goal was a pocket's mouth kept
+        // a knot of 7 unsearched for 1,200 HR-steps).
+        let flowing = |m: &Member| {
+            let i = m.agv as usize;
+            m.goal != m.at && self.waits.stall(i) < TRIGGER_STALL / 2 && !self.waits.arrived(i)
+        };
         if self.knot.len() > SMALL_KNOT && self.knot.iter().any(flowing) {
             fits = false;
         }
