@@ -96,4 +96,16 @@ mod tests {
         w.progress(0, 30);
         assert_eq!(w.stall(0), 0);
     }
+
+    #[test]
+    fn arrival_is_remembered_until_a_new_goal() {
+        let mut w = WaitTracker::new(1);
+        w.progress(0, 2);
+        assert!(!w.arrived(0));
+        w.progress(0, 0);
+        w.progress(0, 1); // pushed off
+        assert!(w.arrived(0));
+        w.reset(0);
+        assert!(!w.arrived(0));
+    }
 }

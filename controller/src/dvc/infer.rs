@@ -10,8 +10,8 @@
 //! AGV resting off its goal is coordination's to push aside and one moving
 //! away clears its grids, so showing them (as until 2026-12-18) made the
 //! network detour around a queue that was about to move: on the shared
-//! MovingAI maps (scenarios 1-3) flowtime fell 5-26% in every cell, under
-//! Asy and Alt, and lifelong throughput rose up to 15% without them.
+//! MovingAI maps (scenarios 1-3) flowtime fell 2-28% in every cell, under
+//! Asy and Alt, and lifelong throughput rose up to 16% without them.
 
 use super::scheme::Candidate;
 use super::{AgvStatus, Controller, StepStats};
@@ -152,5 +152,69 @@ impl Occupancy for ObsView<'_> {
         self.zones
             .top(g)
             .is_some_and(|(k, owner)| owner != self.me && k > self.key)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hr_model::map::Dir;
+    use hr_model::velocity_modes::{Motion, VelocityMode};
+
+    fn view(rear: GridId, heading: Dir, motion: Motion) -> Option<AgvView> {
+        Some(AgvView {
+            rear,
+            heading,
+            offset: 0,
+            motion,
+            stop_distance: motion.stop_distance(),
+        })
+    }
+
+    /// A 7-grid corridor, the observer (AGV 0) in the middle on grid 3.
+    #[test]
+    fn the_window_shows_the_agvs_that_stay_in_the_way() {
+        let map = CoarseMap::new_free("corridor", 7, 1).unwrap();
+        let moving = Motion {
+            mode: VelocityMode::Mvx,
+            phase: 1,
+            velocity: 2,
+        };
+        let rest = Motion::REST;
+        // 1 rests home on 1, 2 rests short of its goal on 5, 3 moves on 0
+        // towards the observer, 4 moves on 4 away from it, 5 is held on 2.
+        let views = [
+            view(3, Dir::Right, rest),
+            view(1, Dir::Right, rest),
+            view(5, Dir::Right, rest),
+            view(0, Dir::Right, moving),
+            view(4, Dir::Right, moving),
+            view(2, Dir::Left, rest),
+        ];
+        let goals = [6, 1, 6, 6, 6, 0];
+        let mut status = [AgvStatus::Active; 6];
+        status[5] = AgvStatus::Held;
+        let mut claims = ClaimTable::new(&map, 6);
+        for (agv, v) in views.iter().enumerate() {
+            claims.claim(v.unwrap().rear, agv as u32);
+        }
+        let zones = ZoneIndex::new(&map, 6);
+        let obs = ObsView {
+            map: &map,
+            claims: &claims,
+            zones: &zones,
+            status: &status,
+            views: &views,
+            goals: &goals,
+            me: 0,
+            at: 3,
+            key: 0,
+        };
+        let shown: Vec<bool> = (0..7).map(|g| obs.other_agv(g)).collect();
+        assert_eq!(
+            shown,
+            [true, true, true, false, false, false, false],
+            "coming (0), home (1), held (2) shown; itself (3), going (4), resting short of its goal (5), free (6) not"
+        );
     }
 }
