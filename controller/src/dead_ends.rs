@@ -5,8 +5,12 @@
 //! another AGV that is not home yet would, once on its goal, close the way
 //! in for good: priority inheritance can push it deeper but never past the
 //! other. Such an AGV is *deferred*: it may not move deeper along the way
-//! to its goal, it leaves it towards the core, and it waits outside with
-//! the lowest priority until every deeper goal on its way is reached.
+//! to its goal nor below it, it leaves it towards the core, and it waits
+//! outside with the lowest priority until every deeper goal on its way is
+//! reached. The dead end's mouth (the core grid it hangs off) is on the
+//! way too: an AGV whose goal is the mouth of a one-grid pocket that is
+//! another's goal was pushed into the pocket and shuttled there (seen on
+//! random-32-32-20 with 200 AGVs: makespan 1,599, 998 with the mouth).
 //!
 //! Built once from the base map (operator blocks do not reshape dead ends:
 //! a blocked grid is only an obstacle inside one). Flat arrays by grid id:
@@ -189,17 +193,18 @@ impl DeadEnds {
     }
 
     /// Whether an AGV heading for `goal` is deferred: another AGV not home
-    /// has a goal strictly below it.
+    /// has a goal strictly below it (`goal` in a dead end or at its mouth).
     pub fn deferred(&self, goal: GridId) -> bool {
-        goal != NONE_ID && self.inside(goal) && self.pending_below[goal as usize] > 0
+        goal != NONE_ID && self.pending_below[goal as usize] > 0
     }
 
     /// Whether a deferred AGV heading for `goal` may not move from `from`
-    /// to its neighbour `to`: deeper along the way to its goal.
+    /// to its neighbour `to`: deeper along the way to its goal, or below
+    /// it.
     pub fn closed(&self, goal: GridId, from: GridId, to: GridId) -> bool {
         self.inside(to)
             && self.depth[to as usize] > self.depth[from as usize]
-            && self.on_way_to(to, goal)
+            && (self.on_way_to(to, goal) || self.on_way_to(goal, to))
     }
 }
 
@@ -239,6 +244,25 @@ mod tests {
         d.track(0, NONE_ID);
         d.track(1, NONE_ID);
         assert!(d.pending_below.iter().all(|&c| c == 0));
+    }
+
+    #[test]
+    fn the_mouth_of_a_bay_waits_for_the_goals_inside() {
+        let map = room_with_bay();
+        let g = |c: i32| map.id(1, c).unwrap();
+        let mut d = DeadEnds::new(&map, 2);
+        d.track(0, g(3)); // the bay's first grid
+        d.track(1, g(2)); // its mouth, in the room
+        assert!(!d.inside(g(2)) && d.deferred(g(2)), "0 is pending below");
+        // AGV 1 may not be pushed into the bay, may move about the room.
+        assert!(d.closed(g(2), g(2), g(3)));
+        assert!(!d.closed(g(2), g(2), g(1)));
+        // A deferred AGV inside may not go below its goal either.
+        d.track(0, g(5));
+        d.track(1, g(4));
+        assert!(d.deferred(g(4)) && d.closed(g(4), g(4), g(5)));
+        d.track(0, NONE_ID); // home
+        assert!(!d.deferred(g(4)));
     }
 
     #[test]
