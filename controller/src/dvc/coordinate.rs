@@ -14,10 +14,10 @@
 //! paper's key (velocity, obstacle awareness, local flexibility) still
 //! orders the moving AGVs among themselves (exclusion zones, [`super::asy`]).
 //!
-//! An AGV whose goal in a dead end lies on the way to another one's deeper
-//! goal is deferred ([`crate::dead_ends`]): it ranks as if home, leaves the
-//! dead end and may not go deeper towards its goal until the deeper goals
-//! are reached. An AGV home rests unless pushed, whatever the policy says
+//! An AGV whose goal in a dead end (or at its mouth) lies on the way to
+//! another one's deeper goal is deferred ([`crate::dead_ends`]): it ranks
+//! as if home, leaves the dead end and may not go deeper towards its goal,
+//! nor below it, until the deeper goals are reached. An AGV home rests unless pushed, whatever the policy says
 //! (Alt-DVC asks it too).
 //!
 //! A grid is closed to a resting AGV when an AGV that does not take part
