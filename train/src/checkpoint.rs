@@ -145,4 +145,23 @@ mod tests {
         assert_eq!(parse_progress(&text).unwrap(), p);
         assert!(parse_progress("stage=x\n").is_err());
     }
+
+    #[test]
+    fn a_network_file_loads_or_the_error_names_it() {
+        let dev = Device::flex();
+        let shipped =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../controller/weights/policy.bpk");
+        assert!(load_net(&shipped, &dev).is_ok(), "the shipped network");
+        let dir = std::env::temp_dir().join(format!("hirad-load-net-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let garbage = dir.join("garbage.bpk");
+        fs::write(&garbage, b"not a burnpack").unwrap();
+        for path in [dir.join("missing.bpk"), garbage] {
+            let Err(e) = load_net(&path, &dev) else {
+                panic!("{} loaded", path.display());
+            };
+            assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+        }
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -262,7 +262,8 @@ impl Run {
             learner.set_optim(optim);
             progress = p;
         } else if let Some(path) = &cfg.init {
-            let model = checkpoint::load_net(path, &dev)?;
+            let model = checkpoint::load_net(path, &dev)
+                .map_err(|e| TrainError::Io(format!("--init {e}")))?;
             learner = Learner::new(model, dev.clone(), 1.0);
         }
         progress.stage = progress.stage.min(cfg.stages.len() - 1);
