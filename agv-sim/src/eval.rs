@@ -240,6 +240,7 @@ pub fn eval_main(
             "step_p99_us": r.step_p99_us,
             "step_max_us": r.step_max_us,
             "inferences": r.inferences,
+            "network_rows": r.network_rows,
             "followed": r.followed,
             "claim_conflicts": r.claim_conflicts,
             "guidance_degraded_max": r.guidance_degraded_max,

@@ -102,6 +102,8 @@ pub struct EpisodeReport {
     pub step_max_us: u64,
     /// Macro inferences in total.
     pub inferences: u64,
+    /// Of those, rows that ran the network.
+    pub network_rows: u64,
     /// Requests cut short by priority or claims.
     pub yielded: u64,
     /// Grids granted by platoon following.
@@ -310,6 +312,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         std::mem::swap(&mut self.states, &mut self.next);
         self.t += 1;
         self.report.inferences += stats.inferences as u64;
+        self.report.network_rows += stats.network_rows as u64;
         self.report.yielded += stats.yielded as u64;
         self.report.followed += stats.followed as u64;
         self.report.claim_conflicts += stats.claim_conflicts as u64;

@@ -39,8 +39,13 @@ const WARMUP: u64 = 50;
 const STEPS: u64 = 300;
 
 /// (p50, p99, max) step latency in microseconds, and the mean macro
-/// inferences per measured step.
-fn p99_us(spec: &str, agents: usize, scheduler: Scheduler, workers: usize) -> (u64, u64, u64, f64) {
+/// inferences and network rows per measured step.
+fn p99_us(
+    spec: &str,
+    agents: usize,
+    scheduler: Scheduler,
+    workers: usize,
+) -> (u64, u64, u64, f64, f64) {
     let mut sc = scenario(spec, agents, 1);
     let ctl = Controller::builder(sc.map.clone(), agents)
         .scheduler(scheduler)
@@ -54,15 +59,23 @@ fn p99_us(spec: &str, agents: usize, scheduler: Scheduler, workers: usize) -> (u
         ep.step().unwrap();
     }
     let mut lat = Vec::with_capacity(STEPS as usize);
-    let mut inferences = 0u64;
+    let (mut inferences, mut network_rows) = (0u64, 0u64);
     for _ in 0..STEPS {
-        inferences += ep.step().unwrap().inferences as u64;
+        let stats = ep.step().unwrap();
+        inferences += stats.inferences as u64;
+        network_rows += stats.network_rows as u64;
         lat.push(ep.last_step_us());
     }
     lat.sort_unstable();
     let q = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize];
-    let per_step = inferences as f64 / STEPS as f64;
-    (q(0.5), q(0.99), *lat.last().unwrap(), per_step)
+    let per_step = |n: u64| n as f64 / STEPS as f64;
+    (
+        q(0.5),
+        q(0.99),
+        *lat.last().unwrap(),
+        per_step(inferences),
+        per_step(network_rows),
+    )
 }
 
 fn main() -> ExitCode {
@@ -70,16 +83,25 @@ fn main() -> ExitCode {
     let scale = benches::budget_scale();
     let mut failed = false;
     println!(
-        "{:<16} {:>6} {:>5} {:>7} {:>9} {:>9} {:>9} {:>10} {:>9}  result",
-        "map", "AGVs", "mode", "threads", "p50 us", "p99 us", "max us", "budget us", "inf/step"
+        "{:<16} {:>6} {:>5} {:>7} {:>9} {:>9} {:>9} {:>10} {:>9} {:>9}  result",
+        "map",
+        "AGVs",
+        "mode",
+        "threads",
+        "p50 us",
+        "p99 us",
+        "max us",
+        "budget us",
+        "inf/step",
+        "net/step"
     );
     for (spec, n, s, workers, budget) in BUDGETS {
         let budget = (budget as f64 * scale) as u64;
-        let (p50, p99, max, inf) = p99_us(spec, n, s, workers);
+        let (p50, p99, max, inf, net) = p99_us(spec, n, s, workers);
         let ok = p99 <= budget;
         failed |= !ok;
         println!(
-            "{spec:<16} {n:>6} {:>5} {:>7} {p50:>9} {p99:>9} {max:>9} {budget:>10} {inf:>9.0}  {}",
+            "{spec:<16} {n:>6} {:>5} {:>7} {p50:>9} {p99:>9} {max:>9} {budget:>10} {inf:>9.0} {net:>9.0}  {}",
             format!("{s:?}").to_lowercase(),
             workers + 1,
             if ok { "ok" } else { "MISSED" }
@@ -87,8 +109,8 @@ fn main() -> ExitCode {
     }
     // Both on the loop thread alone, as in the paper's comparison.
     let (spec, n, cut) = ASY_VS_ALT;
-    let (_, asy, _, _) = p99_us(spec, n, Scheduler::Asy, 0);
-    let (_, alt, _, _) = p99_us(spec, n, Scheduler::Alt, 0);
+    let (_, asy, ..) = p99_us(spec, n, Scheduler::Asy, 0);
+    let (_, alt, ..) = p99_us(spec, n, Scheduler::Alt, 0);
     let got = 1.0 - asy as f64 / alt as f64;
     // The scale applies to Asy's allowed share of Alt's p99, as to every
     // budget: below 1 demands a deeper cut.

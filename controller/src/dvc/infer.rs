@@ -81,6 +81,7 @@ impl Controller {
         };
         self.policy
             .rank(&batch, &mut self.actions[..rows], &mut self.prefs[..rows]);
+        stats.network_rows = self.policy.network_rows();
     }
 
     /// Observations of the batch's rows, in chunks over the workers (each

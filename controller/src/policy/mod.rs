@@ -94,6 +94,11 @@ pub trait MacroPolicy: Send {
             });
         }
     }
+    /// Rows of the last call that ran a network (0 for policies without
+    /// one; fewer than the batch when some were answered otherwise).
+    fn network_rows(&self) -> u32 {
+        0
+    }
     /// Forget per-AGV memory (LSTM state) of `agv`, e.g. on a new task.
     fn reset_agent(&mut self, _agv: u32) {}
 }

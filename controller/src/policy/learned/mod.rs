@@ -58,13 +58,22 @@ pub fn net_from_bytes(bytes: &[u8], device: &Device) -> Result<PolicyNet, Policy
         .map_err(|e| PolicyLoadError::Format(e.to_string()))
 }
 
+/// Logits of a row the network does not see: `Stay` first.
+const STAY_FIRST: Preference = [-1.0, -1.0, -1.0, -1.0, 0.0];
+
 /// The learned macro policy over an allocation-free forward pass.
 #[derive(Debug, Clone)]
 pub struct LearnedPolicy {
     net: FastNet,
     table: StateTable,
+    /// Rows of the last batch that ran the network: AGV, mask, batch row,
+    /// and (when some rows were left out) observation.
     agvs: Vec<u32>,
     valid: Vec<[bool; ACTIONS]>,
+    src: Vec<u32>,
+    obs: Vec<f32>,
+    /// Logits per row of the last batch.
+    row_logits: Vec<Preference>,
 }
 
 impl LearnedPolicy {
@@ -111,6 +120,9 @@ impl LearnedPolicy {
             table: StateTable::new(max_agents, hidden),
             agvs: Vec::with_capacity(max_agents),
             valid: Vec::with_capacity(max_agents),
+            src: Vec::with_capacity(max_agents),
+            obs: Vec::with_capacity(max_agents * OBS_LEN),
+            row_logits: vec![[0.0; ACTIONS]; max_agents],
         })
     }
 
@@ -135,6 +147,90 @@ impl LearnedPolicy {
     /// Forgets every AGV's LSTM state.
     pub fn reset_all(&mut self) {
         self.table.reset_all();
+    }
+
+    /// Rows of the last [`MacroPolicy`] batch that ran the network.
+    pub fn evaluated_rows(&self) -> usize {
+        self.agvs.len()
+    }
+
+    /// Logits of the batch's first `n` rows into `row_logits`: from the
+    /// network, except for rows `skip`ped or whose mask admits only `Stay`
+    /// (`Stay` first; their LSTM state holds). `false` when the batch does
+    /// not fit.
+    fn evaluate(&mut self, batch: &MacroBatch<'_>, n: usize, skip: &dyn Fn(u32) -> bool) -> bool {
+        self.agvs.clear();
+        self.valid.clear();
+        self.src.clear();
+        if n > self.max_agents() || batch.obs.len() < n * OBS_LEN {
+            return false;
+        }
+        let mut left_out = false;
+        for (i, row) in batch.rows[..n].iter().enumerate() {
+            let only_stay = row.valid[..MacroAction::Stay as usize].iter().all(|&v| !v);
+            if only_stay || skip(row.agv) || row.agv as usize >= self.max_agents() {
+                self.row_logits[i] = STAY_FIRST;
+                left_out = true;
+                continue;
+            }
+            self.agvs.push(row.agv);
+            self.valid.push(row.valid);
+            self.src.push(i as u32);
+        }
+        let m = self.agvs.len();
+        if m == 0 {
+            return true;
+        }
+        let obs = if left_out {
+            self.obs.clear();
+            for &i in &self.src {
+                self.obs.extend_from_slice(batch.observation(i as usize));
+            }
+            &self.obs[..]
+        } else {
+            &batch.obs[..n * OBS_LEN]
+        };
+        let ran = self.net.forward_on(
+            batch.workers,
+            obs,
+            &self.valid,
+            &self.agvs,
+            &mut self.table,
+            true,
+        );
+        if ran.is_err() {
+            return false;
+        }
+        for (j, &i) in self.src.iter().enumerate() {
+            self.row_logits[i as usize].copy_from_slice(self.net.logits(j));
+        }
+        true
+    }
+
+    /// [`MacroPolicy::rank`] over the rows not `skip`ped (those rank `Stay`
+    /// first and keep their LSTM state).
+    pub fn rank_except(
+        &mut self,
+        batch: &MacroBatch<'_>,
+        out: &mut [MacroAction],
+        prefs: &mut [Preference],
+        skip: &dyn Fn(u32) -> bool,
+    ) {
+        let n = batch.rows.len().min(out.len()).min(prefs.len());
+        let ran = self.evaluate(batch, n, skip);
+        for (i, row) in batch.rows[..n].iter().enumerate() {
+            let l = &self.row_logits[i];
+            out[i] = if ran {
+                masked_argmax(l, &row.valid)
+            } else {
+                MacroAction::Stay
+            };
+            prefs[i] = std::array::from_fn(|k| match (row.valid[k], ran) {
+                (false, _) => f32::NEG_INFINITY,
+                (true, true) => l[k],
+                (true, false) => 0.0,
+            });
+        }
     }
 
     /// Greedy decisions for rows given as slices: fleet indices `agvs`,
@@ -181,42 +277,28 @@ impl MacroPolicy for LearnedPolicy {
         true
     }
 
-    /// Bad batches (too many rows, short observation buffers, unknown AGVs)
-    /// get `Stay` for every row instead of a panic.
+    /// Bad batches (too many rows, short observation buffers) get `Stay`
+    /// for every row instead of a panic; a row of an unknown AGV gets
+    /// `Stay` and the others are decided.
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         let n = batch.rows.len().min(out.len());
-        self.agvs.clear();
-        self.valid.clear();
-        let fits = n <= self.max_agents() && batch.obs.len() >= n * OBS_LEN;
-        if fits {
-            self.agvs.extend(batch.rows[..n].iter().map(|r| r.agv));
-            self.valid.extend(batch.rows[..n].iter().map(|r| r.valid));
+        let ran = self.evaluate(batch, n, &|_| false);
+        for (i, row) in batch.rows[..n].iter().enumerate() {
+            out[i] = if ran {
+                masked_argmax(&self.row_logits[i], &row.valid)
+            } else {
+                MacroAction::Stay
+            };
         }
-        let agvs = std::mem::take(&mut self.agvs);
-        let valid = std::mem::take(&mut self.valid);
-        let ok = fits
-            && self
-                .decide_rows_on(batch.workers, &agvs, &batch.obs[..n * OBS_LEN], &valid, out)
-                .is_ok();
-        if !ok {
-            out[..n].fill(MacroAction::Stay);
-        }
-        self.agvs = agvs;
-        self.valid = valid;
     }
 
     /// Preference: the network's logits, masked actions at minus infinity.
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
-        self.decide(batch, out);
-        let n = batch.rows.len().min(prefs.len());
-        let ran = n <= self.max_agents() && batch.obs.len() >= n * OBS_LEN;
-        for (i, (p, row)) in prefs[..n].iter_mut().zip(batch.rows).enumerate() {
-            *p = std::array::from_fn(|k| match (row.valid[k], ran) {
-                (false, _) => f32::NEG_INFINITY,
-                (true, true) => self.net.logits(i)[k],
-                (true, false) => 0.0,
-            });
-        }
+        self.rank_except(batch, out, prefs, &|_| false);
+    }
+
+    fn network_rows(&self) -> u32 {
+        self.evaluated_rows() as u32
     }
 
     fn reset_agent(&mut self, agv: u32) {
@@ -447,6 +529,68 @@ mod tests {
         out = [MacroAction::Up; 2];
         small.decide(&batch, &mut out);
         assert_eq!(out, [MacroAction::Stay; 2]);
+    }
+
+    #[test]
+    fn rows_left_out_keep_their_state_and_change_no_other_row() {
+        use crate::guidance::GuidanceFields;
+        use crate::policy::BatchRow;
+        use hr_model::map::CoarseMap;
+        let map = CoarseMap::new_free("t", 8, 8).unwrap();
+        let guidance = GuidanceFields::new(&map, 4);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let obs = random_obs(&mut rng, 4);
+        let mut masks = random_masks(&mut rng, 4);
+        for m in &mut masks {
+            m[0] = true;
+        }
+        // Row 3 may only stay; AGV 1 is skipped; AGV 9 is unknown.
+        masks[3] = [false, false, false, false, true];
+        let rows: Vec<BatchRow> = [0, 1, 9, 2]
+            .iter()
+            .zip(&masks)
+            .map(|(&agv, &valid)| BatchRow {
+                agv,
+                pos: 0,
+                goal: 9,
+                dist: 1,
+                waited: 0,
+                stall: 0,
+                valid,
+            })
+            .collect();
+        let batch = MacroBatch {
+            map: &map,
+            guidance: &guidance,
+            rows: &rows,
+            obs: &obs,
+            step: 0,
+            workers: None,
+        };
+        let mut p = LearnedPolicy::load_default(4).unwrap();
+        let (mut out, mut prefs) = ([MacroAction::Up; 4], [[0.0; ACTIONS]; 4]);
+        for _ in 0..2 {
+            p.rank_except(&batch, &mut out, &mut prefs, &|agv| agv == 1);
+        }
+        assert_eq!(p.evaluated_rows(), 1, "only AGV 0 ran the network");
+        assert_eq!(out[1..], [MacroAction::Stay; 3]);
+        for agv in [1, 2] {
+            let (h, c) = p.table.get(agv);
+            assert!(h.iter().chain(c).all(|&v| v == 0.0), "AGV {agv} held");
+        }
+        let mut alone = LearnedPolicy::load_default(4).unwrap();
+        let mut one = [MacroAction::Stay];
+        for _ in 0..2 {
+            alone
+                .decide_rows(&[0], &obs[..OBS_LEN], &masks[..1], &mut one)
+                .unwrap();
+        }
+        assert_eq!(out[0], one[0]);
+        for (k, &l) in alone.net().logits(0).iter().enumerate() {
+            let want = if masks[0][k] { l } else { f32::NEG_INFINITY };
+            assert_eq!(prefs[0][k], want, "action {k}");
+        }
+        assert_eq!(p.table.get(0), alone.table.get(0), "AGV 0 advanced twice");
     }
 
     #[test]
