@@ -308,6 +308,8 @@ pub fn control_main(a: &ControlArgs) -> Result<ExitCode, ControlError> {
         "loop_p50_us": tel.loop_p50_us,
         "loop_p99_us": tel.loop_p99_us,
         "loop_max_us": tel.loop_max_us,
+        "inferences_per_step": tel.inferences as f64 / tel.steps.max(1) as f64,
+        "network_rows_per_step": tel.network_rows as f64 / tel.steps.max(1) as f64,
         "rt": r.rt.as_ref().map(|rt| rt.to_json()),
         "window_allocations": r.window_allocations.map(|w| serde_json::json!({
             "decide": w.decide,

@@ -30,6 +30,10 @@ struct Run {
     loop_p99: u64,
     loop_max: u64,
     window_p99: u64,
+    /// Mean AGVs given to the macro policy, and rows that ran its
+    /// network, per step.
+    inferences: f64,
+    network_rows: f64,
     misses: u64,
     collisions: u64,
     lost: u64,
@@ -65,11 +69,17 @@ fn run(spec: &str, agents: usize, steps: u64, rt: bool) -> Result<Run, String> {
         j[k].as_u64()
             .ok_or_else(|| format!("demo JSON has no number `{k}`"))
     };
+    let f = |k: &str| {
+        j[k].as_f64()
+            .ok_or_else(|| format!("demo JSON has no number `{k}`"))
+    };
     Ok(Run {
         loop_p50: u("loop_p50_us")?,
         loop_p99: u("loop_p99_us")?,
         loop_max: u("loop_max_us")?,
         window_p99: u("step_p99_us")?,
+        inferences: f("inferences_per_step")?,
+        network_rows: f("network_rows_per_step")?,
         misses: u("deadline_misses")?,
         collisions: u("collisions")?,
         lost: u("drivers_lost")?,
@@ -86,8 +96,18 @@ fn main() -> ExitCode {
     let scale = benches::budget_scale();
     let rt = std::env::args().any(|a| a == "--rt");
     println!(
-        "{:<16} {:>6} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10}  result",
-        "map", "AGVs", "drivers", "mode", "p50 us", "p99 us", "max us", "budget us", "window p99"
+        "{:<16} {:>6} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10} {:>9} {:>9}  result",
+        "map",
+        "AGVs",
+        "drivers",
+        "mode",
+        "p50 us",
+        "p99 us",
+        "max us",
+        "budget us",
+        "window p99",
+        "inf/step",
+        "net/step"
     );
     let mut failed = false;
     for (spec, n, steps, budget) in ROWS {
@@ -98,12 +118,14 @@ fn main() -> ExitCode {
                 let ok = r.loop_p99 <= budget && safe;
                 failed |= !ok;
                 println!(
-                    "{spec:<16} {n:>6} {DRIVERS:>7} {:>5} {:>9} {:>9} {:>9} {budget:>10} {:>10}  {}",
+                    "{spec:<16} {n:>6} {DRIVERS:>7} {:>5} {:>9} {:>9} {:>9} {budget:>10} {:>10} {:>9.0} {:>9.0}  {}",
                     "asy",
                     r.loop_p50,
                     r.loop_p99,
                     r.loop_max,
                     r.window_p99,
+                    r.inferences,
+                    r.network_rows,
                     match (ok, safe) {
                         (true, _) => "ok".to_string(),
                         (false, true) => "MISSED".to_string(),

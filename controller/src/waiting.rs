@@ -108,4 +108,48 @@ mod tests {
         w.reset(0);
         assert!(!w.arrived(0));
     }
+
+    /// A resting AGV whose goal's field is still being computed (off the
+    /// loop, a big map) does not stall: the wait is the controller's.
+    #[test]
+    fn the_stall_clock_stands_while_the_field_is_coming() {
+        use crate::dvc::{Controller, ControllerConfig};
+        use hr_model::map::CoarseMap;
+        use shm_types::{AgvCommand, AgvState, state_flags};
+        let map = CoarseMap::new_free("big", 1500, 1500).unwrap();
+        let config = ControllerConfig {
+            guidance_off_thread: true,
+            ..Default::default()
+        };
+        let mut ctl = Controller::builder(map, 1).config(config).build().unwrap();
+        ctl.set_goal(0, 1499 * 1500 + 1499).unwrap();
+        let mut rest = [AgvState {
+            agv_id: 0,
+            x_cells: 5,
+            y_cells: 5,
+            flags: state_flags::LOCALIZED,
+            ..Default::default()
+        }];
+        let mut cmds = [AgvCommand::default()];
+        let mut pending_steps = 0;
+        for t in 0..60_000 {
+            rest[0].step = t;
+            ctl.step(t, &rest, &mut cmds).unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(1));
+            if !ctl.awaiting_guidance(0) {
+                break;
+            }
+            pending_steps += 1;
+            assert_eq!(
+                ctl.stall(0),
+                0,
+                "HR-step {t}: stalled while the field is coming"
+            );
+        }
+        assert!(
+            pending_steps > 1,
+            "a 2.25 M-grid field comes in later than one step"
+        );
+        assert!(!ctl.awaiting_guidance(0), "the field came in");
+    }
 }

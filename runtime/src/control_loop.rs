@@ -426,6 +426,7 @@ fn run_with(
             loop_ns: fleet.loop_ns,
             moving: stats.moving,
             inferences: stats.inferences,
+            network_rows: stats.network_rows,
         });
         if latency_ns > cfg.deadline.as_nanos() as u64 {
             tel.send(Event::DeadlineMiss {

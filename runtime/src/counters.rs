@@ -47,8 +47,10 @@ pub struct Counters {
     pub retransmit_failures: AtomicU64,
     /// Events that did not fit the ring (their counts are still here).
     pub dropped_events: AtomicU64,
-    /// Forward passes of the macro policy.
+    /// AGVs given to the macro policy.
     pub inferences: AtomicU64,
+    /// Of those, rows that ran the network.
+    pub network_rows: AtomicU64,
     /// Tasks completed, as the step hook counts them
     /// ([`StepHook::tasks_completed`](crate::StepHook::tasks_completed)).
     pub tasks_completed: AtomicU64,
@@ -90,6 +92,7 @@ impl Counters {
             retransmit_failures: zero(),
             dropped_events: zero(),
             inferences: zero(),
+            network_rows: zero(),
             tasks_completed: zero(),
             rejected: (0..drivers * REJECTION_KINDS).map(|_| zero()).collect(),
             up: (0..drivers).map(|_| AtomicBool::new(false)).collect(),
@@ -100,10 +103,16 @@ impl Counters {
     #[inline]
     pub fn count(&self, e: &Event) {
         match *e {
-            Event::Step { inferences, .. } => {
+            Event::Step {
+                inferences,
+                network_rows,
+                ..
+            } => {
                 bump(&self.steps);
                 self.inferences
                     .fetch_add(inferences as u64, Ordering::Relaxed);
+                self.network_rows
+                    .fetch_add(network_rows as u64, Ordering::Relaxed);
             }
             Event::DeadlineMiss { .. } => bump(&self.deadline_misses),
             Event::Frame { driver, fault, .. } => self.reject(driver, fault.kind()),

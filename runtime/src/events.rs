@@ -38,8 +38,10 @@ pub enum Event {
         loop_ns: u64,
         /// AGVs moving after the step.
         moving: u32,
-        /// Forward passes of the macro policy in the step.
+        /// AGVs given to the macro policy in the step.
         inferences: u32,
+        /// Of those, rows that ran the network.
+        network_rows: u32,
     },
     /// A step's latency exceeded the deadline.
     DeadlineMiss {

@@ -112,6 +112,10 @@ pub struct TelemetryReport {
     pub retransmit_failures: u64,
     /// Events dropped on a full ring (their counts are in the totals).
     pub dropped_events: u64,
+    /// AGVs given to the macro policy, over all steps.
+    pub inferences: u64,
+    /// Of those, rows that ran the network.
+    pub network_rows: u64,
     /// Rejections by driver and field, exact.
     pub rejections: Vec<Rejections>,
     /// The first faults, formatted (at most [`MAX_KEPT`]).
@@ -169,6 +173,8 @@ impl TelemetryReport {
         self.retransmits = get(&c.retransmits);
         self.retransmit_failures = get(&c.retransmit_failures);
         self.dropped_events = get(&c.dropped_events);
+        self.inferences = get(&c.inferences);
+        self.network_rows = get(&c.network_rows);
         self.rejections = c.rejections();
     }
 }
@@ -318,6 +324,7 @@ mod tests {
                 loop_ns: 0,
                 moving: 1,
                 inferences: 2,
+                network_rows: 1,
             });
         }
         tx.send(Event::DeadlineMiss {
@@ -352,6 +359,7 @@ mod tests {
         tx.finish();
         let r = h.join().unwrap();
         assert_eq!(r.steps, 4);
+        assert_eq!((r.inferences, r.network_rows), (8, 4));
         assert_eq!(r.deadline_misses, 1);
         assert_eq!(r.state_faults, 1);
         assert_eq!(r.frame_faults, 1);

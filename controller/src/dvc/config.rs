@@ -292,6 +292,7 @@ impl ControllerBuilder {
             goal: vec![NONE_ID; n],
             anchors: vec![crate::guidance::Anchor::NONE; n],
             guided: vec![false; n],
+            field_pending: vec![false; n],
             guidance_status: Default::default(),
             views: vec![None; n],
             status: vec![AgvStatus::Invalid; n],

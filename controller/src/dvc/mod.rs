@@ -191,6 +191,8 @@ pub struct Controller {
     anchors: Vec<Anchor>,
     /// Whether each AGV holds a reference on its goal's field.
     guided: Vec<bool>,
+    /// Per AGV: its goal's field is still being computed this step.
+    field_pending: Vec<bool>,
     /// Last step's (pending, degraded) guidance counts.
     guidance_status: GuidanceStatus,
     waits: WaitTracker,
@@ -381,6 +383,7 @@ impl Controller {
         for i in 0..self.n {
             let goal = self.goal[i];
             if goal == NONE_ID {
+                self.field_pending[i] = false;
                 continue;
             }
             if !self.guided[i] && tries > 0 && room {
@@ -388,9 +391,10 @@ impl Controller {
                 self.guided[i] = self.guidance.acquire(&self.map, goal);
                 room = self.guided[i] && self.guidance.can_take();
             }
+            self.field_pending[i] = self.guided[i] && self.guidance.pending(goal);
             if !self.guided[i] {
                 stats.guidance_degraded += 1;
-            } else if self.guidance.pending(goal) {
+            } else if self.field_pending[i] {
                 stats.guidance_pending += 1;
             }
         }
@@ -443,7 +447,10 @@ impl Controller {
     /// Goal distances at every AGV's rear grid (anchors for the step's
     /// guidance queries), then the stall clocks; those stand still while an
     /// AGV is held (paused, faulted), so a fleet-wide pause does not age
-    /// everyone at once.
+    /// everyone at once, and while its goal's field is still coming: that
+    /// wait is the controller's, and its Manhattan stand-in would set a
+    /// best distance the exact one cannot beat (a fleet's start-up handed
+    /// 112 of 1,024 AGVs to the greedy fallback at HR-step 152).
     fn track_progress(&mut self) {
         // Anchors and distances per AGV, in chunks over the workers.
         let (guidance, map) = (&self.guidance, &self.map);
@@ -469,7 +476,10 @@ impl Controller {
             },
         );
         for i in 0..self.n {
-            if self.views[i].is_some() && self.status[i] == AgvStatus::Active {
+            if self.views[i].is_some()
+                && self.status[i] == AgvStatus::Active
+                && !self.field_pending[i]
+            {
                 self.waits.progress(i, self.goal_dist[i]);
             }
         }

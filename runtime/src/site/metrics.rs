@@ -11,7 +11,8 @@
 //! | `hirad_agvs{state}` | newest frame: `moving`, `resting`, `held`, `fault` |
 //! | `hirad_driver_up{driver}` | 1 while a driver is live |
 //! | `hirad_frames_rejected_total{driver,reason}` | rejected frames, elements and states, by field |
-//! | `hirad_inferences_total` | forward passes of the macro policy |
+//! | `hirad_inferences_total` | AGVs given to the macro policy |
+//! | `hirad_network_rows_total` | of those, rows that ran its network |
 //! | `hirad_steps_total` | control steps published |
 
 use super::{LiveFrame, SiteInputs};
@@ -53,8 +54,13 @@ pub fn render(frame: &LiveFrame, inputs: &SiteInputs) -> String {
         ),
         (
             "hirad_inferences",
-            "Forward passes of the macro policy",
+            "AGVs given to the macro policy",
             &c.inferences,
+        ),
+        (
+            "hirad_network_rows",
+            "Rows of the macro policy that ran its network",
+            &c.network_rows,
         ),
         ("hirad_steps", "Control steps published", &c.steps),
     ] {
