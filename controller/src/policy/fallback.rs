@@ -9,13 +9,25 @@
 //! along a 1-wide aisle for 3,500 HR-steps, makespan 4,689 against 1,516
 //! with the hand-over kept for the task).
 //!
-//! A handed-over AGV no longer runs the network (its LSTM state is reset
-//! with its next task anyway): in crowds that is most rows, e.g. 8,559 of
-//! 94,620 rows ran it on room-64-64-8 with 200 AGVs, and the step's p50
-//! fell from 271 to 143 us with the same decisions.
+//! Within [`LAST_MILE`] grids of its goal every AGV follows the greedy
+//! heuristic: the network sees its goal only as the straight-line
+//! direction u, so it circles a goal that lies behind an obstacle (traced
+//! on random:40:0.1, seed 1: AGV 27 circled 5 grids from its goal from
+//! HR-step 110 until the stall hand-over at 260), while the guidance field
+//! knows the way. On the shared MovingAI maps (scenarios 1-3) flowtime fell
+//! in 7 of 8 cells under Asy-DVC and 6 of 8 under Alt-DVC (up to 18%), the
+//! paper's cell random:40:0.1 with 64 AGVs went from a mean makespan of 260
+//! to 214, and lifelong throughput rose 3-4%; room-64-64-8 with 200 AGVs
+//! lost 5-10% flowtime.
+//!
+//! A row the greedy heuristic decides does not run the network (a
+//! handed-over AGV's LSTM state is reset with its next task anyway): in
+//! crowds that is most rows. On room-64-64-8 with 200 AGVs, before the last
+//! mile, 8,559 of 94,620 rows ran it and the step's p50 fell from 271 to
+//! 143 us with the same decisions.
 
 use super::{
-    GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
+    BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
 };
 
 /// Learned policy, greedy fallback for stalled AGVs.
@@ -29,6 +41,9 @@ pub struct LearnedWithFallback {
     /// Per AGV: handed over to the greedy heuristic for the rest of its task.
     stuck: Vec<bool>,
 }
+
+/// Grids to the goal within which the greedy heuristic decides.
+pub const LAST_MILE: u32 = 8;
 
 /// Default stall (HR-steps without a new best distance) before falling back.
 pub const FALLBACK_AFTER: u32 = 150;
@@ -49,17 +64,23 @@ impl LearnedWithFallback {
     }
 
     /// Hands the stalled AGVs among the first `n` rows over to the greedy
-    /// heuristic; whether any row is handed over.
+    /// heuristic; whether any of them is greedy's this step.
     fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) -> bool {
         let mut any = false;
         for r in &batch.rows[..n] {
             if let Some(s) = self.stuck.get_mut(r.agv as usize) {
                 *s |= r.stall >= self.after;
-                any |= *s;
             }
+            any |= greedy_row(&self.stuck, r);
         }
         any
     }
+}
+
+/// Whether the greedy heuristic decides row `r`: handed over, or in the
+/// last mile.
+fn greedy_row(stuck: &[bool], r: &BatchRow) -> bool {
+    stuck.get(r.agv as usize) == Some(&true) || r.dist <= LAST_MILE
 }
 
 impl MacroPolicy for LearnedWithFallback {
@@ -80,8 +101,8 @@ impl MacroPolicy for LearnedWithFallback {
         let n = batch.rows.len().min(self.greedy_out.len());
         let any = self.mark_stalled(batch, n);
         let stuck = &self.stuck;
-        let handed_over = |agv: u32| stuck.get(agv as usize) == Some(&true);
-        self.learned.rank_except(batch, out, prefs, &handed_over);
+        let greedy = |r: &BatchRow| greedy_row(stuck, r);
+        self.learned.rank_except(batch, out, prefs, &greedy);
         if !any {
             return;
         }
@@ -91,7 +112,7 @@ impl MacroPolicy for LearnedWithFallback {
             &mut self.greedy_prefs[..n],
         );
         for (i, row) in batch.rows[..n].iter().enumerate() {
-            if handed_over(row.agv) {
+            if greedy(row) {
                 out[i] = self.greedy_out[i];
                 prefs[i] = self.greedy_prefs[i];
             }
@@ -105,5 +126,58 @@ impl MacroPolicy for LearnedWithFallback {
         if let Some(s) = self.stuck.get_mut(agv as usize) {
             *s = false;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::guidance::GuidanceFields;
+    use crate::observe::{Empty, OBS_LEN, write_observation};
+    use crate::policy::ACTIONS;
+    use hr_model::map::{CoarseMap, GridId};
+
+    /// AGV 0 is `LAST_MILE` grids from its goal, AGV 1 one grid farther
+    /// (a 20-wide corridor, goals at the right end).
+    #[test]
+    fn the_last_mile_is_greedy_and_runs_no_network() {
+        let map = CoarseMap::new_free("corridor", 20, 1).unwrap();
+        let goal: GridId = 19;
+        let mut fields = GuidanceFields::new(&map, 1);
+        fields.acquire(&map, goal);
+        let starts = [goal - LAST_MILE, goal - LAST_MILE - 1];
+        let mut obs = vec![0.0; 2 * OBS_LEN];
+        let rows: Vec<BatchRow> = starts
+            .iter()
+            .zip(obs.chunks_exact_mut(OBS_LEN))
+            .enumerate()
+            .map(|(agv, (&pos, o))| BatchRow {
+                agv: agv as u32,
+                pos,
+                goal,
+                dist: goal - pos,
+                waited: 0,
+                stall: 0,
+                valid: write_observation(&map, &Empty, pos, goal, o),
+            })
+            .collect();
+        let batch = MacroBatch {
+            map: &map,
+            guidance: &fields,
+            rows: &rows,
+            obs: &obs,
+            step: 0,
+            workers: None,
+        };
+        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150);
+        let (mut out, mut prefs) = ([MacroAction::Stay; 2], [[0.0; ACTIONS]; 2]);
+        p.rank(&batch, &mut out, &mut prefs);
+        assert_eq!(p.network_rows(), 1, "only the AGV beyond the last mile");
+        let mut greedy = GreedyGuidancePolicy::new();
+        let (mut g_out, mut g_prefs) = ([MacroAction::Stay; 2], [[0.0; ACTIONS]; 2]);
+        greedy.rank(&batch, &mut g_out, &mut g_prefs);
+        assert_eq!((out[0], prefs[0]), (g_out[0], g_prefs[0]));
+        assert_eq!(out[0], MacroAction::Right);
+        assert_ne!(prefs[1], g_prefs[1], "the network ranks AGV 1");
     }
 }

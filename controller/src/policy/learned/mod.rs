@@ -16,7 +16,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device};
 
-use super::{MacroBatch, MacroPolicy, Preference};
+use super::{BatchRow, MacroBatch, MacroPolicy, Preference};
 use crate::observe::OBS_LEN;
 use crate::policy::{ACTIONS, MacroAction};
 use crate::workers::Workers;
@@ -158,7 +158,12 @@ impl LearnedPolicy {
     /// network, except for rows `skip`ped or whose mask admits only `Stay`
     /// (`Stay` first; their LSTM state holds). `false` when the batch does
     /// not fit.
-    fn evaluate(&mut self, batch: &MacroBatch<'_>, n: usize, skip: &dyn Fn(u32) -> bool) -> bool {
+    fn evaluate(
+        &mut self,
+        batch: &MacroBatch<'_>,
+        n: usize,
+        skip: &dyn Fn(&BatchRow) -> bool,
+    ) -> bool {
         self.agvs.clear();
         self.valid.clear();
         self.src.clear();
@@ -168,7 +173,7 @@ impl LearnedPolicy {
         let mut left_out = false;
         for (i, row) in batch.rows[..n].iter().enumerate() {
             let only_stay = row.valid[..MacroAction::Stay as usize].iter().all(|&v| !v);
-            if only_stay || skip(row.agv) || row.agv as usize >= self.max_agents() {
+            if only_stay || skip(row) || row.agv as usize >= self.max_agents() {
                 self.row_logits[i] = STAY_FIRST;
                 left_out = true;
                 continue;
@@ -214,7 +219,7 @@ impl LearnedPolicy {
         batch: &MacroBatch<'_>,
         out: &mut [MacroAction],
         prefs: &mut [Preference],
-        skip: &dyn Fn(u32) -> bool,
+        skip: &dyn Fn(&BatchRow) -> bool,
     ) {
         let n = batch.rows.len().min(out.len()).min(prefs.len());
         let ran = self.evaluate(batch, n, skip);
@@ -570,7 +575,7 @@ mod tests {
         let mut p = LearnedPolicy::load_default(4).unwrap();
         let (mut out, mut prefs) = ([MacroAction::Up; 4], [[0.0; ACTIONS]; 4]);
         for _ in 0..2 {
-            p.rank_except(&batch, &mut out, &mut prefs, &|agv| agv == 1);
+            p.rank_except(&batch, &mut out, &mut prefs, &|r| r.agv == 1);
         }
         assert_eq!(p.evaluated_rows(), 1, "only AGV 0 ran the network");
         assert_eq!(out[1..], [MacroAction::Stay; 3]);
