@@ -15,7 +15,7 @@
 //! on random:40:0.1, seed 1: AGV 27 circled 5 grids from its goal from
 //! HR-step 110 until the stall hand-over at 260), while the guidance field
 //! knows the way. On the shared MovingAI maps (scenarios 1-3) flowtime fell
-//! in 7 of 8 cells under Asy-DVC and 6 of 8 under Alt-DVC (up to 18%), the
+//! in 7 of 8 cells under Asy-DVC and 6 of 8 under Alt-DVC (up to 19%), the
 //! paper's cell random:40:0.1 with 64 AGVs went from a mean makespan of 260
 //! to 214, and lifelong throughput rose 3-4%; room-64-64-8 with 200 AGVs
 //! lost 5-10% flowtime.
