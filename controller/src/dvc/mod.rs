@@ -118,8 +118,8 @@ enum AgvStatus {
 pub struct StepStats {
     /// AGVs given to the macro policy.
     pub inferences: u32,
-    /// Of those, the rows that ran the network (the others repeated their
-    /// last unchanged decision, or had nothing to decide).
+    /// Of those, the rows that ran the network (the others were decided by
+    /// the greedy heuristic, or could only stay).
     pub network_rows: u32,
     /// AGVs that made a mode decision (at rest or cruising on a center).
     pub decisions: u32,

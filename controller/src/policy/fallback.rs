@@ -36,6 +36,9 @@ pub struct LearnedWithFallback {
     greedy: GreedyGuidancePolicy,
     greedy_out: Vec<MacroAction>,
     greedy_prefs: Vec<Preference>,
+    /// This step's rows the greedy heuristic decides, and their batch rows.
+    greedy_rows: Vec<BatchRow>,
+    greedy_src: Vec<u32>,
     learned_prefs: Vec<Preference>,
     after: u32,
     /// Per AGV: handed over to the greedy heuristic for the rest of its task.
@@ -57,6 +60,8 @@ impl LearnedWithFallback {
             greedy: GreedyGuidancePolicy::new(),
             greedy_out: vec![MacroAction::Stay; n],
             greedy_prefs: vec![[0.0; super::ACTIONS]; n],
+            greedy_rows: Vec::with_capacity(n),
+            greedy_src: Vec::with_capacity(n),
             learned_prefs: vec![[0.0; super::ACTIONS]; n],
             after,
             stuck: vec![false; n],
@@ -64,16 +69,13 @@ impl LearnedWithFallback {
     }
 
     /// Hands the stalled AGVs among the first `n` rows over to the greedy
-    /// heuristic; whether any of them is greedy's this step.
-    fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) -> bool {
-        let mut any = false;
+    /// heuristic.
+    fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) {
         for r in &batch.rows[..n] {
             if let Some(s) = self.stuck.get_mut(r.agv as usize) {
                 *s |= r.stall >= self.after;
             }
-            any |= greedy_row(&self.stuck, r);
         }
-        any
     }
 }
 
@@ -96,26 +98,40 @@ impl MacroPolicy for LearnedWithFallback {
         self.rank(batch, &mut out[..n], &mut prefs[..n]);
         self.learned_prefs = prefs;
     }
-    /// The network runs only for the rows not handed over.
+    /// The network runs only for the rows the greedy heuristic does not
+    /// decide, and the heuristic only for those it does (it ranks each row
+    /// on its own).
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
         let n = batch.rows.len().min(self.greedy_out.len());
-        let any = self.mark_stalled(batch, n);
+        self.mark_stalled(batch, n);
         let stuck = &self.stuck;
         let greedy = |r: &BatchRow| greedy_row(stuck, r);
         self.learned.rank_except(batch, out, prefs, &greedy);
-        if !any {
-            return;
-        }
-        self.greedy.rank(
-            batch,
-            &mut self.greedy_out[..n],
-            &mut self.greedy_prefs[..n],
-        );
+        self.greedy_rows.clear();
+        self.greedy_src.clear();
         for (i, row) in batch.rows[..n].iter().enumerate() {
             if greedy(row) {
-                out[i] = self.greedy_out[i];
-                prefs[i] = self.greedy_prefs[i];
+                self.greedy_rows.push(*row);
+                self.greedy_src.push(i as u32);
             }
+        }
+        let m = self.greedy_rows.len();
+        if m == 0 {
+            return;
+        }
+        let theirs = MacroBatch {
+            rows: &self.greedy_rows,
+            obs: &[],
+            ..*batch
+        };
+        self.greedy.rank(
+            &theirs,
+            &mut self.greedy_out[..m],
+            &mut self.greedy_prefs[..m],
+        );
+        for (j, &i) in self.greedy_src.iter().enumerate() {
+            out[i as usize] = self.greedy_out[j];
+            prefs[i as usize] = self.greedy_prefs[j];
         }
     }
     fn network_rows(&self) -> u32 {

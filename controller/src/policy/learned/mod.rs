@@ -149,11 +149,6 @@ impl LearnedPolicy {
         self.table.reset_all();
     }
 
-    /// Rows of the last [`MacroPolicy`] batch that ran the network.
-    pub fn evaluated_rows(&self) -> usize {
-        self.agvs.len()
-    }
-
     /// Logits of the batch's first `n` rows into `row_logits`: from the
     /// network, except for rows `skip`ped or whose mask admits only `Stay`
     /// (`Stay` first; their LSTM state holds). `false` when the batch does
@@ -223,18 +218,26 @@ impl LearnedPolicy {
     ) {
         let n = batch.rows.len().min(out.len()).min(prefs.len());
         let ran = self.evaluate(batch, n, skip);
+        self.choose(batch, ran, &mut out[..n]);
         for (i, row) in batch.rows[..n].iter().enumerate() {
-            let l = &self.row_logits[i];
-            out[i] = if ran {
-                masked_argmax(l, &row.valid)
-            } else {
-                MacroAction::Stay
-            };
             prefs[i] = std::array::from_fn(|k| match (row.valid[k], ran) {
                 (false, _) => f32::NEG_INFINITY,
-                (true, true) => l[k],
+                (true, true) => self.row_logits[i][k],
                 (true, false) => 0.0,
             });
+        }
+    }
+
+    /// The best unmasked action of each of the last batch's rows (`Stay`
+    /// for all when the batch did not run).
+    fn choose(&self, batch: &MacroBatch<'_>, ran: bool, out: &mut [MacroAction]) {
+        if !ran {
+            out.fill(MacroAction::Stay);
+            return;
+        }
+        // A batch that ran fits the fleet: a logit row per batch row.
+        for ((o, row), l) in out.iter_mut().zip(batch.rows).zip(&self.row_logits) {
+            *o = masked_argmax(l, &row.valid);
         }
     }
 
@@ -288,13 +291,7 @@ impl MacroPolicy for LearnedPolicy {
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         let n = batch.rows.len().min(out.len());
         let ran = self.evaluate(batch, n, &|_| false);
-        for (i, row) in batch.rows[..n].iter().enumerate() {
-            out[i] = if ran {
-                masked_argmax(&self.row_logits[i], &row.valid)
-            } else {
-                MacroAction::Stay
-            };
-        }
+        self.choose(batch, ran, &mut out[..n]);
     }
 
     /// Preference: the network's logits, masked actions at minus infinity.
@@ -303,7 +300,7 @@ impl MacroPolicy for LearnedPolicy {
     }
 
     fn network_rows(&self) -> u32 {
-        self.evaluated_rows() as u32
+        self.agvs.len() as u32
     }
 
     fn reset_agent(&mut self, agv: u32) {
@@ -577,7 +574,7 @@ mod tests {
         for _ in 0..2 {
             p.rank_except(&batch, &mut out, &mut prefs, &|r| r.agv == 1);
         }
-        assert_eq!(p.evaluated_rows(), 1, "only AGV 0 ran the network");
+        assert_eq!(p.network_rows(), 1, "only AGV 0 ran the network");
         assert_eq!(out[1..], [MacroAction::Stay; 3]);
         for agv in [1, 2] {
             let (h, c) = p.table.get(agv);
