@@ -13,7 +13,7 @@
 //! an A* search ([`PairBound`]) the bound of one pair.
 //!
 
-use crate::map::{CoarseMap, Dir, GridId};
+use crate::map::{CoarseMap, Dir, GridId, PaddedBfs};
 use crate::velocity_modes::{DecisionPoint, ModeChoice, Motion};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -92,126 +92,185 @@ pub fn steps_to(map: &CoarseMap, goal: GridId, out: &mut [u32]) {
 }
 
 /// A* search for the bound of single (start, goal) pairs, its scratch
-/// reset only where a search wrote. Every run of k
-/// grids costs `2k + 5` HR-steps, so a trip of length L in R runs costs
-/// `2L + 5R`; the heuristic `2 d(x) + 5 r(x)`, with d the grid distance to
-/// the goal (one BFS per goal) and r the fewest runs ignoring obstacles
-/// (0, 1 on the goal's row or column, else 2), is admissible and
-/// consistent, and tight enough that a search touches a band around the
-/// best trip, not the map (the best-first field [`steps_to`] takes
-/// minutes on a 2,000 x 2,000 map).
+/// reset only where a search wrote. Every run of k grids costs `2k + 5`
+/// HR-steps (checked at construction), so a trip of length L in R runs
+/// costs `2L + 5R`: the search walks states (grid, heading) one grid at a
+/// time, 2 per grid straight on and 5 more to start a run (from rest or
+/// after a turn, which needs a stop). The heuristic `2 d(x) + 5 r`, with d
+/// the grid distance to the goal (one BFS per goal) and r = 0 when the goal
+/// lies straight ahead, else 1, is admissible and consistent; the costs
+/// are small integers, so the open list is a bucket queue by estimate. A
+/// search touches a band around the best trip, not the map (the
+/// best-first field [`steps_to`] takes minutes on a 2,000 x 2,000 map).
 pub struct PairBound {
-    cost: Vec<u32>,
+    /// Best cost per state `4 grid + heading` (`u32::MAX`: unseen).
     best: Vec<u32>,
-    touched: Vec<GridId>,
-    heap: BinaryHeap<Reverse<(u32, u32, GridId)>>,
+    touched: Vec<u32>,
+    /// Open states by estimate, from `base` on.
+    buckets: Vec<Vec<u32>>,
     field: Vec<u16>,
     field_goal: Option<GridId>,
-    queue: Vec<GridId>,
+    bfs: PaddedBfs,
     width: u32,
 }
+
+/// HR-steps per grid of a run, and to start one.
+const PER_GRID: u32 = 2;
+const PER_RUN: u32 = 5;
 
 impl PairBound {
     /// Scratch for searches on `map`.
     pub fn new(map: &CoarseMap) -> PairBound {
-        let cost = run_costs(map);
-        // What makes the heuristic admissible.
+        // What the search's costs are.
         assert!(
-            cost.iter()
+            run_costs(map)
+                .iter()
                 .enumerate()
                 .skip(1)
-                .all(|(k, &c)| c >= 2 * k as u32 + 5)
+                .all(|(k, &c)| c == PER_GRID * k as u32 + PER_RUN)
         );
         PairBound {
-            cost,
-            best: vec![u32::MAX; map.len()],
+            best: vec![u32::MAX; 4 * map.len()],
             touched: Vec::new(),
-            heap: BinaryHeap::new(),
+            buckets: Vec::new(),
             field: vec![u16::MAX; map.len()],
             field_goal: None,
-            queue: vec![0; map.len()],
+            bfs: PaddedBfs::for_map(map),
             width: map.width(),
         }
     }
 
-    fn heuristic(&self, a: GridId, goal: GridId) -> u32 {
-        let d = self.field[a as usize] as u32;
-        let (ra, ca) = (a / self.width, a % self.width);
-        let (rb, cb) = (goal / self.width, goal % self.width);
-        let runs = u32::from(ra != rb) + u32::from(ca != cb);
-        2 * d + 5 * runs
+    /// Estimate at `g` heading `d` (none: at rest).
+    fn heuristic(&self, g: GridId, d: Option<Dir>, goal: GridId) -> u32 {
+        if g == goal {
+            return 0;
+        }
+        let (r, c) = ((g / self.width) as i64, (g % self.width) as i64);
+        let (gr, gc) = ((goal / self.width) as i64, (goal % self.width) as i64);
+        let ahead = d.is_some_and(|d| {
+            let (dr, dc) = d.delta();
+            let (dr, dc) = (i64::from(dr), i64::from(dc));
+            // On the ray from g in d: same line, positive multiple.
+            (gr - r) * dc == (gc - c) * dr && (gr - r) * dr + (gc - c) * dc > 0
+        });
+        PER_GRID * self.field[g as usize] as u32 + if ahead { 0 } else { PER_RUN }
     }
 
     /// Fewest HR-steps from rest on `start` to rest on `goal`, None when
     /// either is an obstacle or off the map, or the goal is unreachable.
-    /// Consecutive searches towards one goal share its BFS.
+    /// Consecutive searches towards one goal share its BFS. `map` is the
+    /// map this search was made for.
     pub fn steps(&mut self, map: &CoarseMap, start: GridId, goal: GridId) -> Option<u32> {
         let valid = |g: GridId| (g as usize) < map.len() && !map.is_blocked(g);
         if !valid(start) || !valid(goal) {
             return None;
         }
         if self.field_goal != Some(goal) {
-            map.bfs_distances(goal, &mut self.field, &mut self.queue);
+            self.bfs.run(goal, &mut self.field);
             self.field_goal = Some(goal);
         }
         if self.field[start as usize] == u16::MAX {
             return None;
         }
-        for &g in &self.touched {
-            self.best[g as usize] = u32::MAX;
+        if start == goal {
+            return Some(0);
+        }
+        for &s in &self.touched {
+            self.best[s as usize] = u32::MAX;
         }
         self.touched.clear();
-        self.heap.clear();
-        self.best[start as usize] = 0;
-        self.touched.push(start);
-        // Equal estimates: the deeper state first.
-        let key = |f: u32, d: u32, g: GridId| Reverse((f, u32::MAX - d, g));
-        self.heap.push(key(self.heuristic(start, goal), 0, start));
-        while let Some(Reverse((_, depth, g))) = self.heap.pop() {
-            let d = u32::MAX - depth;
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        let base = self.heuristic(start, None, goal);
+        let (mut at, mut open) = (0usize, 0usize);
+        for d in Dir::ALL {
+            if let Some(n) = map.free_neighbor(start, d) {
+                open += self.relax(n, d, PER_GRID + PER_RUN, base, goal);
+            }
+        }
+        while open > 0 {
+            // The lowest estimate first (consistent: never below `at`).
+            while self.buckets[at].is_empty() {
+                at += 1;
+            }
+            let state = self.buckets[at].pop().unwrap_or_default();
+            open -= 1;
+            let (g, d) = (state / 4, Dir::ALL[(state % 4) as usize]);
+            let cost = self.best[state as usize];
+            if cost + self.heuristic(g, Some(d), goal) != base + at as u32 {
+                continue; // a stale entry: this state was reached cheaper
+            }
             if g == goal {
-                return Some(d);
+                return Some(cost);
             }
-            if d > self.best[g as usize] {
-                continue;
-            }
-            for dir in Dir::ALL {
-                let mut at = g;
-                let mut k = 0;
-                while let Some(n) = map.free_neighbor(at, dir) {
-                    k += 1;
-                    at = n;
-                    let nd = d + self.cost[k as usize];
-                    if nd < self.best[n as usize] {
-                        if self.best[n as usize] == u32::MAX {
-                            self.touched.push(n);
-                        }
-                        self.best[n as usize] = nd;
-                        self.heap.push(key(nd + self.heuristic(n, goal), nd, n));
-                    }
+            for nd in Dir::ALL {
+                if let Some(n) = map.free_neighbor(g, nd) {
+                    let step = PER_GRID + if nd == d { 0 } else { PER_RUN };
+                    open += self.relax(n, nd, cost + step, base, goal);
                 }
             }
         }
         None
     }
+
+    /// Records `cost` for state (`g`, `d`) if it is the best yet and opens
+    /// it: 1 if opened, else 0.
+    fn relax(&mut self, g: GridId, d: Dir, cost: u32, base: u32, goal: GridId) -> usize {
+        let state = 4 * g + d as u32;
+        if cost >= self.best[state as usize] {
+            return 0;
+        }
+        if self.best[state as usize] == u32::MAX {
+            self.touched.push(state);
+        }
+        self.best[state as usize] = cost;
+        let k = (cost + self.heuristic(g, Some(d), goal) - base) as usize;
+        if self.buckets.len() <= k {
+            self.buckets.resize_with(k + 1, Vec::new);
+        }
+        self.buckets[k].push(state);
+        1
+    }
 }
 
 /// The bounds of a one-shot fleet: the largest (makespan) and the sum
 /// (flowtime) of the per-AGV bounds, None if some goal is unreachable.
+/// The pairs are split over the host's cores (one search each); the
+/// result does not depend on the split.
 pub fn fleet_bounds(
     map: &CoarseMap,
     pairs: impl IntoIterator<Item = (GridId, GridId)>,
 ) -> Option<(u64, u64)> {
     let mut by_goal: Vec<(GridId, GridId)> = pairs.into_iter().map(|(s, g)| (g, s)).collect();
     by_goal.sort_unstable();
-    let mut search = PairBound::new(map);
-    let (mut makespan, mut flowtime) = (0u64, 0u64);
-    for (goal, start) in by_goal {
-        let lb = search.steps(map, start, goal)?;
-        makespan = makespan.max(lb as u64);
-        flowtime += lb as u64;
-    }
-    Some((makespan, flowtime))
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // Small fleets are not worth a thread (a search costs about a BFS).
+    let chunk = by_goal.len().div_ceil(threads).max(64);
+    let bound = |part: &[(GridId, GridId)]| -> Option<(u64, u64)> {
+        let mut search = PairBound::new(map);
+        let (mut makespan, mut flowtime) = (0u64, 0u64);
+        for &(goal, start) in part {
+            let lb = search.steps(map, start, goal)?;
+            makespan = makespan.max(lb as u64);
+            flowtime += lb as u64;
+        }
+        Some((makespan, flowtime))
+    };
+    let parts: Vec<Option<(u64, u64)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = by_goal
+            .chunks(chunk)
+            .skip(1)
+            .map(|part| scope.spawn(move || bound(part)))
+            .collect();
+        let first = bound(by_goal.chunks(chunk).next().unwrap_or(&[]));
+        std::iter::once(first)
+            .chain(handles.into_iter().map(|h| h.join().unwrap_or(None)))
+            .collect()
+    });
+    parts.into_iter().try_fold((0u64, 0u64), |(m, f), p| {
+        p.map(|(pm, pf)| (m.max(pm), f + pf))
+    })
 }
 
 #[cfg(test)]
@@ -281,5 +340,47 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A fleet large enough to be split over threads gets the bounds of
+    /// its pairs one by one: the largest and the sum.
+    #[test]
+    fn split_fleet_bounds_equal_the_pairs_one_by_one() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let map = crate::map::random_map(30, 0.1, 1).unwrap();
+        let free: Vec<GridId> = (0..map.len() as GridId)
+            .filter(|&g| !map.is_blocked(g))
+            .collect();
+        let pairs: Vec<(GridId, GridId)> = (0..300)
+            .map(|_| {
+                (
+                    free[rng.random_range(0..free.len())],
+                    free[rng.random_range(0..free.len())],
+                )
+            })
+            .collect();
+        let mut field = vec![0; map.len()];
+        let (mut makespan, mut flowtime) = (0u64, 0u64);
+        for &(start, goal) in &pairs {
+            steps_to(&map, goal, &mut field);
+            let lb = field[start as usize];
+            assert_ne!(lb, u32::MAX, "{start} -> {goal} on a connected map");
+            makespan = makespan.max(lb as u64);
+            flowtime += lb as u64;
+        }
+        assert_eq!(
+            fleet_bounds(&map, pairs.iter().copied()),
+            Some((makespan, flowtime))
+        );
+        // One unreachable goal spoils the whole fleet, whichever part has it.
+        let mut walled = map.clone();
+        let goal = pairs[250].1;
+        for d in Dir::ALL {
+            if let Some(n) = walled.free_neighbor(goal, d) {
+                walled.set_blocked(n, true);
+            }
+        }
+        assert_eq!(fleet_bounds(&walled, pairs.iter().copied()), None);
     }
 }

@@ -21,7 +21,7 @@
 //! step (and tries its other candidates). Swaps and rotations are thereby
 //! excluded too (their moves are never colinear).
 
-use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId, PaddedBfs};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::NONE_ID;
@@ -31,7 +31,7 @@ use std::collections::HashMap;
 pub struct Pibt {
     map: CoarseMap,
     fields: HashMap<GridId, Vec<u16>>,
-    queue: Vec<GridId>,
+    bfs: PaddedBfs,
     priority: Vec<f64>,
     rng: ChaCha8Rng,
     // Scratch of one plan() call.
@@ -49,7 +49,7 @@ impl Pibt {
         let priority = (0..agents).map(|_| rng.random::<f64>()).collect();
         let cells = map.len();
         Pibt {
-            queue: vec![0; cells],
+            bfs: PaddedBfs::for_map(&map),
             occ_now: vec![NONE_ID; cells],
             owner_next: vec![NONE_ID; cells],
             map,
@@ -71,7 +71,7 @@ impl Pibt {
     pub fn prepare_goal(&mut self, goal: GridId) {
         if !self.fields.contains_key(&goal) {
             let mut field = vec![u16::MAX; self.map.len()];
-            self.map.bfs_distances(goal, &mut field, &mut self.queue);
+            self.bfs.run(goal, &mut field);
             self.fields.insert(goal, field);
         }
     }

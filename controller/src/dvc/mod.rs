@@ -307,7 +307,7 @@ impl Controller {
             return Err(GoalError::BadGoal { agv, goal });
         }
         self.clear_goal(agv);
-        self.guided[i] = self.guidance.acquire(&self.map, goal);
+        self.guided[i] = self.guidance.acquire(goal);
         self.goal[i] = goal;
         self.anchors[i] = Anchor::NONE;
         self.goal_since[i] = self.now + 1;
@@ -351,7 +351,7 @@ impl Controller {
         self.now = t;
         // Fields an operator's map change made stale: a bounded share per
         // step (at most one field on maps above the budget).
-        self.guidance.refresh(&self.map, GUIDANCE_REFRESH_GRIDS);
+        self.guidance.refresh(GUIDANCE_REFRESH_GRIDS);
         self.guidance.install(
             (GUIDANCE_INSTALL_BYTES / GuidanceFields::field_bytes(&self.map).max(1)).max(1),
             GUIDANCE_WAIT,
@@ -388,7 +388,7 @@ impl Controller {
             }
             if !self.guided[i] && tries > 0 && room {
                 tries -= 1;
-                self.guided[i] = self.guidance.acquire(&self.map, goal);
+                self.guided[i] = self.guidance.acquire(goal);
                 room = self.guided[i] && self.guidance.can_take();
             }
             self.field_pending[i] = self.guided[i] && self.guidance.pending(goal);

@@ -48,7 +48,7 @@
 //! claims read the map itself.
 
 use crate::huge::HugeVec;
-use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId, PaddedBfs};
 use rustc_hash::FxHashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use worker::{Job, Worker};
@@ -108,7 +108,9 @@ pub struct GuidanceFields {
     /// Downhill walks so far (anchors recovered from scratch; counted from
     /// the step's parallel phases).
     walks: AtomicU64,
-    queue: Vec<GridId>,
+    /// The inline BFS, its template kept in step with the routing map by
+    /// [`map_changed`](Self::map_changed) (None with a worker).
+    bfs: Option<PaddedBfs>,
     scratch: Vec<u16>,
     width: u32,
     /// Whether a slot's field is computed (else its job is in flight).
@@ -168,7 +170,7 @@ impl GuidanceFields {
             cursor: 0,
             bfs_runs: 0,
             walks: AtomicU64::new(0),
-            queue: vec![0; grids],
+            bfs: Some(PaddedBfs::for_map(map)),
             scratch: vec![0; grids],
             width: map.width(),
             ready: vec![false; capacity],
@@ -189,7 +191,7 @@ impl GuidanceFields {
     /// worker.
     pub fn with_worker(mut self, map: &CoarseMap) -> std::io::Result<GuidanceFields> {
         self.worker = Some(Worker::spawn(map, self.words, self.capacity())?);
-        self.queue = Vec::new();
+        self.bfs = None;
         self.scratch = Vec::new();
         Ok(self)
     }
@@ -303,11 +305,11 @@ impl GuidanceFields {
 
     /// Takes a reference on `goal`'s field, computing it if needed. Returns
     /// false when every slot is referenced (the goal then uses Manhattan).
-    pub fn acquire(&mut self, map: &CoarseMap, goal: GridId) -> bool {
+    pub fn acquire(&mut self, goal: GridId) -> bool {
         if let Some(&s) = self.goal_slot.get(&goal) {
             self.slot_refs[s as usize] += 1;
             if self.stale[s as usize] && self.worker.is_none() {
-                self.recompute(map, s as usize);
+                self.recompute(s as usize);
             }
             return true;
         }
@@ -339,7 +341,7 @@ impl GuidanceFields {
             self.ready[s] = false;
             self.submit(s);
         } else {
-            self.recompute(map, s);
+            self.recompute(s);
         }
         true
     }
@@ -351,14 +353,15 @@ impl GuidanceFields {
     }
 
     /// Computes slot `s`'s field now (inline), or queues it (worker).
-    fn recompute(&mut self, map: &CoarseMap, s: usize) {
+    fn recompute(&mut self, s: usize) {
         if self.worker.is_some() {
             if !self.in_flight[s] {
                 self.submit(s);
             }
             return;
         }
-        map.bfs_distances(self.slot_goal[s], &mut self.scratch, &mut self.queue);
+        let Some(bfs) = &mut self.bfs else { return };
+        bfs.run(self.slot_goal[s], &mut self.scratch);
         pack_residues(
             &self.scratch,
             &mut self.fields[s * self.words..(s + 1) * self.words],
@@ -399,6 +402,9 @@ impl GuidanceFields {
     pub fn map_changed(&mut self, map: &CoarseMap, g: GridId, blocked: bool) {
         if let Some(w) = &self.worker {
             w.set_blocked(g, blocked);
+        }
+        if let Some(bfs) = &mut self.bfs {
+            bfs.set_blocked(g, blocked);
         }
         for s in 0..self.capacity() {
             // A field in flight is checked against the map epoch when in.
@@ -446,7 +452,7 @@ impl GuidanceFields {
     /// Recomputes stale fields, in turn, until `grid_budget` grids of BFS
     /// were spent (at least one field when any is stale). Returns how many
     /// stay stale.
-    pub fn refresh(&mut self, map: &CoarseMap, grid_budget: usize) -> usize {
+    pub fn refresh(&mut self, grid_budget: usize) -> usize {
         let cap = self.capacity();
         let mut spent = 0;
         for _ in 0..cap {
@@ -459,7 +465,7 @@ impl GuidanceFields {
             let s = self.cursor;
             self.cursor = (self.cursor + 1) % cap;
             if self.stale[s] && !self.in_flight[s] {
-                self.recompute(map, s);
+                self.recompute(s);
                 if self.worker.is_none() {
                     spent += self.grids;
                 }
@@ -471,9 +477,12 @@ impl GuidanceFields {
     /// Recomputes every cached field now (tests; the loop uses
     /// [`refresh`](Self::refresh)).
     pub fn rebuild(&mut self, map: &CoarseMap) {
+        if let Some(bfs) = &mut self.bfs {
+            bfs.load(|g| map.is_blocked(g as GridId));
+        }
         for s in 0..self.capacity() {
             if self.slot_goal[s] != GridId::MAX && self.worker.is_none() {
-                self.recompute(map, s);
+                self.recompute(s);
             }
         }
     }

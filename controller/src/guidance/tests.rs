@@ -7,13 +7,13 @@ fn acquire_computes_and_evicts_only_unreferenced() {
     let mut m = CoarseMap::new_free("t", 4, 1).unwrap();
     m.set_blocked(2, true);
     let mut f = GuidanceFields::new(&m, 1);
-    assert!(f.acquire(&m, 0));
+    assert!(f.acquire(0));
     assert_eq!(f.distance(0, 1), 1);
     assert_eq!(f.distance(0, 3), u32::MAX, "behind the wall");
-    assert!(!f.acquire(&m, 3), "the only slot is referenced");
+    assert!(!f.acquire(3), "the only slot is referenced");
     assert_eq!(f.distance(3, 0), 3, "falls back to Manhattan");
     f.release(0);
-    assert!(f.acquire(&m, 3));
+    assert!(f.acquire(3));
     assert_eq!(f.exact(0, 1), None);
     assert_eq!(f.exact(3, 3), Some(0));
 }
@@ -32,7 +32,7 @@ fn map_changes_patch_or_refresh_exactly() {
         .collect();
     let mut f = GuidanceFields::new(&map, goals.len());
     for &g in &goals {
-        assert!(f.acquire(&map, g));
+        assert!(f.acquire(g));
     }
     let start_runs = f.bfs_runs();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
@@ -47,7 +47,7 @@ fn map_changes_patch_or_refresh_exactly() {
         f.map_changed(&map, g, blocked);
         changes += 1;
         if rng.random_bool(0.3) {
-            while f.refresh(&map, 0) > 0 {}
+            while f.refresh(0) > 0 {}
             let mut want = vec![0u16; map.len()];
             let mut q = vec![0; map.len()];
             for &goal in &goals {
@@ -92,7 +92,7 @@ fn two_bit_fields_decode_exactly_around_anchors() {
             if round % 100 == 0 {
                 f.release(goal);
                 goal = free[rng.random_range(0..free.len())];
-                assert!(f.acquire(&map, goal));
+                assert!(f.acquire(goal));
                 map.bfs_distances(goal, &mut want, &mut q);
             }
             // Mostly straight runs of 1..4 grids, sometimes a jump.
@@ -144,15 +144,15 @@ fn refresh_spends_its_budget_and_no_more() {
     let mut m = CoarseMap::new_free("t", 10, 1).unwrap();
     let mut f = GuidanceFields::new(&m, 3);
     for g in [0, 1, 2] {
-        assert!(f.acquire(&m, g));
+        assert!(f.acquire(g));
     }
     // A wall at 5 cuts every goal from the right half.
     m.set_blocked(5, true);
     f.map_changed(&m, 5, true);
     let runs = f.bfs_runs();
-    assert_eq!(f.refresh(&m, 10), 2, "one field of 10 grids per 10");
+    assert_eq!(f.refresh(10), 2, "one field of 10 grids per 10");
     assert_eq!(f.bfs_runs(), runs + 1);
-    assert_eq!(f.refresh(&m, 25), 0);
+    assert_eq!(f.refresh(25), 0);
     assert_eq!(f.distance(0, 7), u32::MAX);
 }
 
@@ -183,7 +183,7 @@ fn worker_fields_equal_inline_fields() {
         .unwrap();
     assert!(off.off_thread());
     for &g in &goals {
-        assert!(inline.acquire(&map, g) && off.acquire(&map, g));
+        assert!(inline.acquire(g) && off.acquire(g));
         assert!(!off.has_field(g) || !off.pending(g));
     }
     install_all(&mut off, &goals);
@@ -211,7 +211,7 @@ fn worker_fields_catch_up_with_map_changes() {
         .unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
     for &g in &goals {
-        assert!(f.acquire(&map, g));
+        assert!(f.acquire(g));
     }
     for _ in 0..200 {
         let g = rng.random_range(0..map.len() as GridId);
@@ -222,11 +222,11 @@ fn worker_fields_catch_up_with_map_changes() {
         map.set_blocked(g, blocked);
         f.map_changed(&map, g, blocked);
         f.install(rng.random_range(0..3), std::time::Duration::ZERO);
-        f.refresh(&map, 0);
+        f.refresh(0);
     }
     for _ in 0..20_000 {
         f.install(usize::MAX, std::time::Duration::ZERO);
-        if f.refresh(&map, usize::MAX) == 0 && goals.iter().all(|&g| !f.pending(g)) {
+        if f.refresh(usize::MAX) == 0 && goals.iter().all(|&g| !f.pending(g)) {
             break;
         }
         std::thread::sleep(std::time::Duration::from_micros(200));

@@ -11,7 +11,7 @@
 //! installs it as stale and asks again.
 
 use super::pack_residues;
-use hr_model::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, GridId, PaddedBfs};
 use rtrb::{Consumer, Producer, RingBuffer};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -157,7 +157,7 @@ fn run(
         };
         let before = map.epoch.load(Ordering::Acquire);
         if template_epoch != Some(before) {
-            bfs.load(&map);
+            bfs.load(|g| map.blocked[g].load(Ordering::Relaxed));
             template_epoch = Some(before);
         }
         bfs.run(job.goal, &mut dist);
@@ -182,132 +182,6 @@ fn run(
                     answer = back;
                     std::thread::sleep(IDLE);
                 }
-            }
-        }
-    }
-}
-
-/// Distance markers of [`PaddedBfs`], above every distance it writes.
-const UNSEEN: u16 = u16::MAX;
-const WALL: u16 = u16::MAX - 1;
-
-/// BFS over the grid with a border of walls, so the inner loop has no
-/// bounds or obstacle tests of its own: a neighbour is enqueued iff it is
-/// still [`UNSEEN`] (2.4x faster than [`CoarseMap::bfs_distances`] on
-/// random:400:0.1, 0.87 against 2.06 ms per field). Distances saturate at
-/// `WALL - 1` (what [`CoarseMap::bfs_distances`] does at `WALL`; only maps
-/// an operator made longer than `MAX_DISTANCE` tell them apart).
-struct PaddedBfs {
-    width: usize,
-    height: usize,
-    /// Walls on the border and at obstacles, [`UNSEEN`] elsewhere.
-    template: Vec<u16>,
-    dist: Vec<u16>,
-    queue: Vec<u32>,
-}
-
-impl PaddedBfs {
-    fn new(width: usize, height: usize) -> PaddedBfs {
-        let padded = (width + 2) * (height + 2);
-        PaddedBfs {
-            width,
-            height,
-            template: vec![WALL; padded],
-            dist: vec![WALL; padded],
-            queue: vec![0; width * height],
-        }
-    }
-
-    /// The obstacles of the shared flags, now.
-    fn load(&mut self, map: &SharedMap) {
-        let pw = self.width + 2;
-        for (r, flags) in map.blocked.chunks(self.width).enumerate() {
-            let row = &mut self.template[(r + 1) * pw + 1..(r + 1) * pw + 1 + self.width];
-            for (t, b) in row.iter_mut().zip(flags) {
-                *t = if b.load(Ordering::Relaxed) {
-                    WALL
-                } else {
-                    UNSEEN
-                };
-            }
-        }
-    }
-
-    /// Distances to `goal` into `out` (one per grid, `u16::MAX` where
-    /// unreachable or blocked), as [`CoarseMap::bfs_distances`] gives them.
-    fn run(&mut self, goal: GridId, out: &mut [u16]) {
-        let (w, pw) = (self.width, self.width + 2);
-        out.fill(u16::MAX);
-        let (r, c) = (goal as usize / w, goal as usize % w);
-        let start = (r + 1) * pw + c + 1;
-        if r >= self.height || self.template[start] == WALL {
-            return;
-        }
-        self.dist.copy_from_slice(&self.template);
-        self.dist[start] = 0;
-        self.queue[0] = start as u32;
-        let (mut head, mut tail) = (0, 1);
-        // Up, down, left, right; the border keeps every index in range.
-        let offsets = [pw.wrapping_neg(), pw, usize::MAX, 1];
-        while head < tail {
-            let p = self.queue[head] as usize;
-            head += 1;
-            let next = (self.dist[p] + 1).min(WALL - 1);
-            for o in offsets {
-                let n = p.wrapping_add(o);
-                if self.dist[n] == UNSEEN {
-                    self.dist[n] = next;
-                    // Each free grid is enqueued once: the queue holds them all.
-                    self.queue[tail] = n as u32;
-                    tail += 1;
-                }
-            }
-        }
-        for (row, o) in out.chunks_mut(w).enumerate() {
-            let d = &self.dist[(row + 1) * pw + 1..(row + 1) * pw + 1 + w];
-            for (o, &d) in o.iter_mut().zip(d) {
-                *o = if d >= WALL { u16::MAX } else { d };
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use hr_model::map::random_map;
-
-    /// Exactly the distances of `CoarseMap::bfs_distances`, on square and
-    /// oblong maps, from every kind of goal, and after an operator block.
-    #[test]
-    fn padded_bfs_equals_the_map_bfs() {
-        let mut maps = vec![random_map(40, 0.2, 3).unwrap()];
-        let mut oblong = CoarseMap::new_free("oblong", 13, 5).unwrap();
-        for g in [14, 15, 16, 40, 53] {
-            oblong.set_blocked(g, true);
-        }
-        maps.push(oblong);
-        for mut map in maps {
-            let shared = |m: &CoarseMap| SharedMap {
-                blocked: m.blocked_mask().into_iter().map(AtomicBool::new).collect(),
-                width: m.width(),
-                height: m.height(),
-                epoch: AtomicU64::new(0),
-            };
-            let mut bfs = PaddedBfs::new(map.width() as usize, map.height() as usize);
-            let (mut want, mut got) = (vec![0; map.len()], vec![0; map.len()]);
-            let mut queue = vec![0; map.len()];
-            for round in 0..2 {
-                bfs.load(&shared(&map));
-                for goal in 0..map.len() as GridId {
-                    map.bfs_distances(goal, &mut want, &mut queue);
-                    bfs.run(goal, &mut got);
-                    assert_eq!(got, want, "{} round {round} goal {goal}", map.name());
-                }
-                let g = (0..map.len() as GridId)
-                    .find(|&g| !map.is_blocked(g))
-                    .unwrap();
-                map.set_blocked(g, true);
             }
         }
     }

@@ -160,7 +160,7 @@ mod tests {
         let map = CoarseMap::new_free("corridor", 20, 1).unwrap();
         let goal: GridId = 19;
         let mut fields = GuidanceFields::new(&map, 1);
-        fields.acquire(&map, goal);
+        fields.acquire(goal);
         let starts = [goal - LAST_MILE, goal - LAST_MILE - 1];
         let mut obs = vec![0.0; 2 * OBS_LEN];
         let rows: Vec<BatchRow> = starts

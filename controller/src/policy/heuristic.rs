@@ -124,7 +124,7 @@ mod tests {
     fn decide_one(valid: [bool; 5], waited: u32) -> MacroAction {
         let m = CoarseMap::new_free("t", 5, 5).unwrap();
         let mut f = GuidanceFields::new(&m, 1);
-        f.acquire(&m, 4); // goal (0,4)
+        f.acquire(4); // goal (0,4)
         let rows = [BatchRow {
             agv: 0,
             pos: 2,

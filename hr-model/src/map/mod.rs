@@ -7,6 +7,7 @@
 mod diameter;
 mod grid;
 pub mod movingai;
+mod padded_bfs;
 pub mod random;
 pub mod spec;
 pub mod stations;
@@ -15,6 +16,7 @@ pub mod warehouse;
 pub use diameter::{MAX_DISTANCE, check_distances};
 pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
 pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
+pub use padded_bfs::PaddedBfs;
 pub use random::{random_map, random_start_goals};
 pub use spec::{MapSpec, MapSpecError};
 pub use stations::{Stations, load_stations};
