@@ -140,19 +140,17 @@ impl PairBound {
         }
     }
 
-    /// Estimate at `g` heading `d` (none: at rest).
-    fn heuristic(&self, g: GridId, d: Option<Dir>, goal: GridId) -> u32 {
+    /// Estimate at `g` heading `d`.
+    fn heuristic(&self, g: GridId, d: Dir, goal: GridId) -> u32 {
         if g == goal {
             return 0;
         }
         let (r, c) = ((g / self.width) as i64, (g % self.width) as i64);
         let (gr, gc) = ((goal / self.width) as i64, (goal % self.width) as i64);
-        let ahead = d.is_some_and(|d| {
-            let (dr, dc) = d.delta();
-            let (dr, dc) = (i64::from(dr), i64::from(dc));
-            // On the ray from g in d: same line, positive multiple.
-            (gr - r) * dc == (gc - c) * dr && (gr - r) * dr + (gc - c) * dc > 0
-        });
+        let (dr, dc) = d.delta();
+        let (dr, dc) = (i64::from(dr), i64::from(dc));
+        // On the ray from g in d: same line, positive multiple.
+        let ahead = (gr - r) * dc == (gc - c) * dr && (gr - r) * dr + (gc - c) * dc > 0;
         PER_GRID * self.field[g as usize] as u32 + if ahead { 0 } else { PER_RUN }
     }
 
@@ -182,7 +180,8 @@ impl PairBound {
         for b in &mut self.buckets {
             b.clear();
         }
-        let base = self.heuristic(start, None, goal);
+        // At rest off the goal a run must start.
+        let base = PER_GRID * self.field[start as usize] as u32 + PER_RUN;
         let (mut at, mut open) = (0usize, 0usize);
         for d in Dir::ALL {
             if let Some(n) = map.free_neighbor(start, d) {
@@ -198,7 +197,7 @@ impl PairBound {
             open -= 1;
             let (g, d) = (state / 4, Dir::ALL[(state % 4) as usize]);
             let cost = self.best[state as usize];
-            if cost + self.heuristic(g, Some(d), goal) != base + at as u32 {
+            if cost + self.heuristic(g, d, goal) != base + at as u32 {
                 continue; // a stale entry: this state was reached cheaper
             }
             if g == goal {
@@ -225,7 +224,7 @@ impl PairBound {
             self.touched.push(state);
         }
         self.best[state as usize] = cost;
-        let k = (cost + self.heuristic(g, Some(d), goal) - base) as usize;
+        let k = (cost + self.heuristic(g, d, goal) - base) as usize;
         if self.buckets.len() <= k {
             self.buckets.resize_with(k + 1, Vec::new);
         }
