@@ -14,6 +14,10 @@
 //! paper's key (velocity, obstacle awareness, local flexibility) still
 //! orders the moving AGVs among themselves (exclusion zones, [`super::asy`]).
 //!
+//! Where a moving AGV holds the grid an AGV ranks best, it waits for it
+//! a while rather than side-stepping ([`MOVER_PATIENCE`]): on the HR-Map
+//! a side-step costs whole stops.
+//!
 //! An AGV whose goal in a dead end (or at its mouth) lies on the way to
 //! another one's deeper goal is deferred ([`crate::dead_ends`]): it ranks
 //! as if home, leaves the dead end and may not go deeper towards its goal,
@@ -40,10 +44,25 @@ use crate::guidance::{Anchor, GuidanceFields};
 use crate::pibt::{Access, CANDIDATES, Ground};
 use crate::policy::{MacroAction, Preference};
 use crate::untangle::{MAX_AGENTS, Member, Order, SMALL_KNOT, TRIGGER_STALL, Untangle};
+use crate::waiting::WaitTracker;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
 use shm_types::NONE_ID;
+
+/// HR-steps an AGV at rest waits for a moving AGV to clear the grid it
+/// ranks best before it takes its next-best one. PIBT takes the next-best
+/// grid at once; on the HR-Map that side-step costs a run start now and
+/// usually a turn back later (5 HR-steps each: AGVs turn only at rest),
+/// while a mover clears its grid within a few HR-steps. Traced on
+/// random:160:0.1 with 1,024 AGVs (seed 1): 30 runs per AGV against 7.9 on
+/// its fewest-turn shortest path, AGVs leaving a 41-grid straight run for
+/// a 4-grid one when an AGV crossed in front. Measured (learned policy,
+/// Asy-DVC): random:160:0.1 with 1,024 AGVs, seeds 1-3, mean makespan
+/// 1,002 -> 860 and flowtime -5%; random:40:0.1 with 64, 214 -> 208; on
+/// the shared MovingAI maps (scenarios 1-3) flowtime fell in 7 of 8 cells
+/// (4-8%), room-64-64-8 with 100 AGVs rose 4%.
+pub const MOVER_PATIENCE: u32 = 15;
 
 /// HR-steps for which the order among AGVs of equal priority stays fixed.
 /// Measured on the shared MovingAI maps (-random-1, learned policy): with
@@ -112,6 +131,7 @@ impl Controller {
             row_of: &self.row_of,
             dead_ends: &self.dead_ends,
             untangle: &self.untangle,
+            waits: &self.waits,
             step: t,
         };
         // Highest priority first.
@@ -284,6 +304,7 @@ struct Terrain<'a> {
     row_of: &'a [u32],
     dead_ends: &'a DeadEnds,
     untangle: &'a Untangle,
+    waits: &'a WaitTracker,
     step: u64,
 }
 
@@ -302,6 +323,32 @@ impl Terrain<'_> {
         match self.goal[agv as usize] {
             NONE_ID => 0,
             goal => self.guidance.near(goal, self.anchors[agv as usize], g),
+        }
+    }
+
+    /// Waits for a mover ([`MOVER_PATIENCE`]): when the best grid of `agv`
+    /// (ranked in `scored`, best first) is held by a moving AGV that does
+    /// not take part and is not leaving it, staying moves up to second
+    /// place, before the next-best grid.
+    fn wait_for_mover(
+        &self,
+        agv: u32,
+        here: GridId,
+        scored: &mut [(f64, u64, GridId); CANDIDATES],
+    ) {
+        let best = scored[0].2;
+        if best == here
+            || best == NONE_ID
+            || self.waits.waited(agv as usize) >= MOVER_PATIENCE
+            || self.access(agv, best) != Access::Closed
+        {
+            return;
+        }
+        let owner = self.claims.owner(best);
+        let moving =
+            owner != NONE_ID && self.views[owner as usize].is_some_and(|v| v.motion.velocity > 0);
+        if moving && let Some(k) = scored.iter().position(|s| s.2 == here) {
+            scored[1..=k].rotate_right(1);
         }
     }
 
@@ -380,6 +427,9 @@ impl Ground for Terrain<'_> {
             }
         }
         scored.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+        if pusher == NONE_ID && row != NONE_ID && !deferred {
+            self.wait_for_mover(agv, here, &mut scored);
+        }
         for (o, s) in out.iter_mut().zip(scored) {
             *o = s.2;
         }
@@ -412,8 +462,74 @@ impl Ground for Terrain<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::radix_sort;
+    use super::*;
+    use hr_model::velocity_modes::{Motion, VelocityMode};
     use rand::{Rng, SeedableRng};
+
+    /// An open 5 x 5 map. AGV 0 rests on (2, 2) with its goal at (0, 4) and
+    /// ranks Up first, then Right; AGV 1 moves right along row 1, its rear
+    /// on (1, 1) and its front on (1, 2), the grid above AGV 0. AGV 0 waits
+    /// for it for `MOVER_PATIENCE` HR-steps, then side-steps Right.
+    #[test]
+    fn an_agv_waits_for_a_mover_in_its_way_then_side_steps() {
+        let map = CoarseMap::new_free("open", 5, 5).unwrap();
+        let id = |r, c| map.id(r, c).unwrap();
+        let mut claims = ClaimTable::new(&map, 2);
+        claims.claim(id(2, 2), 0);
+        claims.claim(id(1, 1), 1);
+        claims.claim(id(1, 2), 1);
+        let view = |rear, heading, motion: Motion| AgvView {
+            rear,
+            heading,
+            offset: 0,
+            motion,
+            stop_distance: motion.stop_distance(),
+        };
+        let cruise = Motion {
+            mode: VelocityMode::Mvv,
+            phase: 1,
+            velocity: 5,
+        };
+        let views = [
+            Some(view(id(2, 2), Dir::Up, Motion::REST)),
+            Some(view(id(1, 1), Dir::Right, cruise)),
+        ];
+        assert!(views[1].unwrap().span() > 0, "the mover holds two grids");
+        let status = [AgvStatus::Active; 2];
+        let goal = [id(0, 4), id(1, 4)];
+        let mut guidance = GuidanceFields::new(&map, 2);
+        guidance.acquire(goal[0]);
+        let anchors = [guidance.locate(goal[0], id(2, 2), Anchor::NONE); 2];
+        let prefs = [[2.0, 1.0, -3.0, -3.0, -5.0]];
+        let row_of = [0, NONE_ID];
+        let dead_ends = DeadEnds::new(&map, 2);
+        let untangle = Untangle::new(&map, 2);
+        let mut waits = WaitTracker::new(2);
+        let ranked = |waits: &WaitTracker| {
+            let mut ground = Terrain {
+                map: &map,
+                claims: &claims,
+                views: &views,
+                status: &status,
+                goal: &goal,
+                anchors: &anchors,
+                guidance: &guidance,
+                prefs: &prefs,
+                row_of: &row_of,
+                dead_ends: &dead_ends,
+                untangle: &untangle,
+                waits,
+                step: 0,
+            };
+            assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
+            ground.candidates(0, NONE_ID)
+        };
+        for _ in 0..MOVER_PATIENCE {
+            assert_eq!(ranked(&waits)[..3], [id(1, 2), id(2, 2), id(2, 3)]);
+            waits.record(0, false, false);
+        }
+        assert_eq!(ranked(&waits)[..2], [id(1, 2), id(2, 3)], "patience spent");
+    }
 
     #[test]
     fn radix_sort_orders_like_a_comparison_sort() {
