@@ -57,11 +57,13 @@ use shm_types::NONE_ID;
 /// while a mover clears its grid within a few HR-steps. Traced on
 /// random:160:0.1 with 1,024 AGVs (seed 1): 30 runs per AGV against 7.9 on
 /// its fewest-turn shortest path, AGVs leaving a 41-grid straight run for
-/// a 4-grid one when an AGV crossed in front. Measured (learned policy,
-/// Asy-DVC): random:160:0.1 with 1,024 AGVs, seeds 1-3, mean makespan
-/// 1,002 -> 860 and flowtime -5%; random:40:0.1 with 64, 214 -> 208; on
-/// the shared MovingAI maps (scenarios 1-3) flowtime fell in 7 of 8 cells
-/// (4-8%), room-64-64-8 with 100 AGVs rose 4%.
+/// a 4-grid one when an AGV crossed in front. A mover coming head-on
+/// through a 1-wide grid is not waited for: it comes to the AGV. Measured
+/// (learned policy, Asy-DVC): random:160:0.1 with 1,024 AGVs, seeds 1-3,
+/// mean makespan 1,002 -> 860 and flowtime -5%; random:40:0.1 with 64,
+/// 214 -> 208; on the shared MovingAI maps (scenarios 1-3) flowtime fell
+/// in 7 of 8 cells (3-8%), room-64-64-8 with 100 AGVs rose 5%; lifelong
+/// warehouse throughput +4-14%.
 pub const MOVER_PATIENCE: u32 = 15;
 
 /// HR-steps for which the order among AGVs of equal priority stays fixed.
@@ -329,7 +331,8 @@ impl Terrain<'_> {
     /// Waits for a mover ([`MOVER_PATIENCE`]): when the best grid of `agv`
     /// (ranked in `scored`, best first) is held by a moving AGV that does
     /// not take part and is not leaving it, staying moves up to second
-    /// place, before the next-best grid.
+    /// place, before the next-best grid. Not for a mover coming head-on
+    /// through a 1-wide grid.
     fn wait_for_mover(
         &self,
         agv: u32,
@@ -344,10 +347,22 @@ impl Terrain<'_> {
         {
             return;
         }
+        let Some(want) = Dir::ALL
+            .into_iter()
+            .find(|&d| self.map.neighbor(here, d) == Some(best))
+        else {
+            return;
+        };
+        // A 1-wide grid (a door, an aisle): a mover coming head-on through
+        // it comes to this AGV instead of passing; stepping aside lets it out.
+        let narrow = [want.left(), want.right()]
+            .into_iter()
+            .all(|side| self.map.free_neighbor(best, side).is_none());
         let owner = self.claims.owner(best);
-        let moving =
-            owner != NONE_ID && self.views[owner as usize].is_some_and(|v| v.motion.velocity > 0);
-        if moving && let Some(k) = scored.iter().position(|s| s.2 == here) {
+        let passing = owner != NONE_ID
+            && self.views[owner as usize]
+                .is_some_and(|v| v.motion.velocity > 0 && !(narrow && v.heading == want.reverse()));
+        if passing && let Some(k) = scored.iter().position(|s| s.2 == here) {
             scored[1..=k].rotate_right(1);
         }
     }
@@ -466,17 +481,23 @@ mod tests {
     use hr_model::velocity_modes::{Motion, VelocityMode};
     use rand::{Rng, SeedableRng};
 
-    /// An open 5 x 5 map. AGV 0 rests on (2, 2) with its goal at (0, 4) and
-    /// ranks Up first, then Right; AGV 1 moves right along row 1, its rear
-    /// on (1, 1) and its front on (1, 2), the grid above AGV 0. AGV 0 waits
-    /// for it for `MOVER_PATIENCE` HR-steps, then side-steps Right.
-    #[test]
-    fn an_agv_waits_for_a_mover_in_its_way_then_side_steps() {
-        let map = CoarseMap::new_free("open", 5, 5).unwrap();
+    /// AGV 0 rests on (2, 2) of a 5 x 5 map (`wall`: row 1 blocked but for
+    /// the door (1, 2)), its goal at (0, 4), and ranks Up first, then
+    /// Right. AGV 1 moves with its rear on `rear`, heading `heading`, and
+    /// its front on (1, 2), the grid above AGV 0. AGV 0's first three
+    /// candidates after it waited `waited` HR-steps, and the grids.
+    fn ranked(wall: bool, rear: (i32, i32), heading: Dir, waited: u32) -> [GridId; 3] {
+        let mut map = CoarseMap::new_free("open", 5, 5).unwrap();
+        if wall {
+            for c in [0, 1, 3, 4] {
+                map.set_blocked(5 + c, true);
+            }
+        }
+        let map = map;
         let id = |r, c| map.id(r, c).unwrap();
         let mut claims = ClaimTable::new(&map, 2);
         claims.claim(id(2, 2), 0);
-        claims.claim(id(1, 1), 1);
+        claims.claim(id(rear.0, rear.1), 1);
         claims.claim(id(1, 2), 1);
         let view = |rear, heading, motion: Motion| AgvView {
             rear,
@@ -492,11 +513,11 @@ mod tests {
         };
         let views = [
             Some(view(id(2, 2), Dir::Up, Motion::REST)),
-            Some(view(id(1, 1), Dir::Right, cruise)),
+            Some(view(id(rear.0, rear.1), heading, cruise)),
         ];
         assert!(views[1].unwrap().span() > 0, "the mover holds two grids");
         let status = [AgvStatus::Active; 2];
-        let goal = [id(0, 4), id(1, 4)];
+        let goal = [id(0, 4), id(4, 2)];
         let mut guidance = GuidanceFields::new(&map, 2);
         guidance.acquire(goal[0]);
         let anchors = [guidance.locate(goal[0], id(2, 2), Anchor::NONE); 2];
@@ -505,30 +526,50 @@ mod tests {
         let dead_ends = DeadEnds::new(&map, 2);
         let untangle = Untangle::new(&map, 2);
         let mut waits = WaitTracker::new(2);
-        let ranked = |waits: &WaitTracker| {
-            let mut ground = Terrain {
-                map: &map,
-                claims: &claims,
-                views: &views,
-                status: &status,
-                goal: &goal,
-                anchors: &anchors,
-                guidance: &guidance,
-                prefs: &prefs,
-                row_of: &row_of,
-                dead_ends: &dead_ends,
-                untangle: &untangle,
-                waits,
-                step: 0,
-            };
-            assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
-            ground.candidates(0, NONE_ID)
-        };
-        for _ in 0..MOVER_PATIENCE {
-            assert_eq!(ranked(&waits)[..3], [id(1, 2), id(2, 2), id(2, 3)]);
+        for _ in 0..waited {
             waits.record(0, false, false);
         }
-        assert_eq!(ranked(&waits)[..2], [id(1, 2), id(2, 3)], "patience spent");
+        let mut ground = Terrain {
+            map: &map,
+            claims: &claims,
+            views: &views,
+            status: &status,
+            goal: &goal,
+            anchors: &anchors,
+            guidance: &guidance,
+            prefs: &prefs,
+            row_of: &row_of,
+            dead_ends: &dead_ends,
+            untangle: &untangle,
+            waits: &waits,
+            step: 0,
+        };
+        assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
+        let c = ground.candidates(0, NONE_ID);
+        [c[0], c[1], c[2]]
+    }
+
+    /// Up (1, 2), here (2, 2), Right (2, 3) on the 5 x 5 map.
+    const UP: GridId = 7;
+    const HERE: GridId = 12;
+    const RIGHT: GridId = 13;
+
+    #[test]
+    fn an_agv_waits_for_a_mover_in_its_way_then_side_steps() {
+        // AGV 1 crosses along row 1, rightwards.
+        for waited in 0..MOVER_PATIENCE {
+            assert_eq!(ranked(false, (1, 1), Dir::Right, waited), [UP, HERE, RIGHT]);
+        }
+        let spent = ranked(false, (1, 1), Dir::Right, MOVER_PATIENCE);
+        assert_eq!(spent[..2], [UP, RIGHT], "patience spent");
+    }
+
+    #[test]
+    fn an_agv_steps_aside_for_a_mover_coming_head_on_through_a_door() {
+        // AGV 1 comes down through the door (1, 2) towards AGV 0.
+        assert_eq!(ranked(true, (0, 2), Dir::Down, 0)[..2], [UP, RIGHT]);
+        // Head-on in the open it is waited for.
+        assert_eq!(ranked(false, (0, 2), Dir::Down, 0), [UP, HERE, RIGHT]);
     }
 
     #[test]
