@@ -18,7 +18,7 @@
 //! A planned mover that halts before starting (FAULT), and every follower
 //! waiting on it, is cancelled for the round.
 
-use super::pibt::{Pibt, dir_between};
+use super::pibt::Pibt;
 use crate::fleet::FleetControl;
 use controller::dvc::{GoalError, StepError, StepStats};
 use hr_model::map::{CoarseMap, Dir, GridId};
@@ -115,7 +115,7 @@ impl PibtFleet {
         }
         for (i, &to) in next.iter().enumerate() {
             let from = self.pos[i];
-            self.moves[i] = match dir_between(&self.map, from, to) {
+            self.moves[i] = match self.map.dir_between(from, to) {
                 Some(dir) if to != from => Move {
                     phase: Phase::Pending,
                     target: to,

@@ -164,7 +164,7 @@ impl Pibt {
     /// leaves in i's direction. An unplanned k is pushed first (it may step
     /// aside in any direction; a sideways step frees `v` only next step).
     fn enter_occupied(&mut self, i: usize, v: GridId, k: usize) -> bool {
-        let dir = dir_between(&self.map, self.pos[i], v);
+        let dir = self.map.dir_between(self.pos[i], v);
         if self.next[k] == NONE_ID {
             // While k's subtree is planned, both of i's vertices are locked:
             // nobody may follow i into a vertex it might not leave after all.
@@ -179,7 +179,7 @@ impl Pibt {
                 return false;
             }
         }
-        if dir_between(&self.map, v, self.next[k]) == dir && dir.is_some() {
+        if self.map.dir_between(v, self.next[k]) == dir && dir.is_some() {
             self.assign(i, v);
             return true;
         }
@@ -212,13 +212,6 @@ impl Pibt {
     }
 }
 
-/// The direction from `a` to its 4-neighbour `b` (None if not adjacent).
-pub fn dir_between(map: &CoarseMap, a: GridId, b: GridId) -> Option<Dir> {
-    Dir::ALL
-        .into_iter()
-        .find(|&d| map.neighbor(a, d) == Some(b))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -236,13 +229,13 @@ mod tests {
                 }
                 assert_ne!(next[i], next[j], "vertex conflict");
                 if next[i] == pos[j] && next[i] != pos[i] {
-                    let di = dir_between(map, pos[i], next[i]);
-                    let dj = dir_between(map, pos[j], next[j]);
+                    let di = map.dir_between(pos[i], next[i]);
+                    let dj = map.dir_between(pos[j], next[j]);
                     assert_eq!(di, dj, "following must be colinear");
                 }
             }
             if next[i] != pos[i] {
-                assert!(dir_between(map, pos[i], next[i]).is_some());
+                assert!(map.dir_between(pos[i], next[i]).is_some());
             }
         }
     }

@@ -255,9 +255,7 @@ impl Controller {
     pub(super) fn coordinated_move(&self, i: usize) -> Option<Dir> {
         let v = self.views[i]?;
         let next = self.inheritance.next(i as u32)?;
-        Dir::ALL
-            .into_iter()
-            .find(|&d| self.map.neighbor(v.rear, d) == Some(next))
+        self.map.dir_between(v.rear, next)
     }
 }
 
@@ -347,10 +345,7 @@ impl Terrain<'_> {
         {
             return;
         }
-        let Some(want) = Dir::ALL
-            .into_iter()
-            .find(|&d| self.map.neighbor(here, d) == Some(best))
-        else {
+        let Some(want) = self.map.dir_between(here, best) else {
             return;
         };
         // A 1-wide grid (a door, an aisle): a mover coming head-on through
@@ -484,8 +479,8 @@ mod tests {
     /// AGV 0 rests on (2, 2) of a 5 x 5 map (`wall`: row 1 blocked but for
     /// the door (1, 2)), its goal at (0, 4), and ranks Up first, then
     /// Right. AGV 1 moves with its rear on `rear`, heading `heading`, and
-    /// its front on (1, 2), the grid above AGV 0. AGV 0's first three
-    /// candidates after it waited `waited` HR-steps, and the grids.
+    /// its front on (1, 2), the grid above AGV 0. Returns AGV 0's first
+    /// three candidates after it waited `waited` HR-steps.
     fn ranked(wall: bool, rear: (i32, i32), heading: Dir, waited: u32) -> [GridId; 3] {
         let mut map = CoarseMap::new_free("open", 5, 5).unwrap();
         if wall {
@@ -493,7 +488,6 @@ mod tests {
                 map.set_blocked(5 + c, true);
             }
         }
-        let map = map;
         let id = |r, c| map.id(r, c).unwrap();
         let mut claims = ClaimTable::new(&map, 2);
         claims.claim(id(2, 2), 0);

@@ -209,6 +209,12 @@ impl CoarseMap {
         let (dr, dc) = d.delta();
         self.id(r + dr * k as i32, c + dc * k as i32)
     }
+    /// The direction from `a` to its 4-neighbour `b` (None if not adjacent).
+    pub fn dir_between(&self, a: GridId, b: GridId) -> Option<Dir> {
+        Dir::ALL
+            .into_iter()
+            .find(|&d| self.neighbor(a, d) == Some(b))
+    }
     /// Free (on-map, non-obstacle) neighbour of `g` in direction `d`.
     #[inline]
     pub fn free_neighbor(&self, g: GridId, d: Dir) -> Option<GridId> {
