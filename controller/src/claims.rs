@@ -107,6 +107,12 @@ impl ClaimTable {
         self.owner[g as usize]
     }
 
+    /// Claimed grids among the `len` (at most 64) from `g`: bit i for
+    /// grid `g + i`.
+    pub fn taken_bits(&self, g: GridId, len: usize) -> u64 {
+        hr_model::map::bit_span(&self.taken, g as usize, len)
+    }
+
     /// True when `g` is unclaimed or claimed by `me`.
     pub fn free_for(&self, g: GridId, me: u32) -> bool {
         let o = self.owner(g);

@@ -117,6 +117,11 @@ impl ZoneIndex {
             }
         }
     }
+    /// Grids some zone covers among the `len` (at most 64) from `g`: bit
+    /// i for grid `g + i`.
+    pub fn covered_bits(&self, g: GridId, len: usize) -> u64 {
+        hr_model::map::bit_span(&self.covered, g as usize, len)
+    }
     /// Top (key, owner) at `g`, if any zone covers it.
     pub fn top(&self, g: GridId) -> Option<(PriorityKey, u32)> {
         if !self.covered.contains(g as usize) {

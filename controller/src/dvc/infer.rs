@@ -106,7 +106,7 @@ impl Controller {
                         at: row.pos,
                         key: keys[row.agv as usize],
                     };
-                    observe::write_observation(map, &view, row.pos, row.goal, out);
+                    observe::write_window_and_guidance(map, &view, row.pos, row.goal, out);
                 }
             });
     }
@@ -153,6 +153,12 @@ impl Occupancy for ObsView<'_> {
         self.zones
             .top(g)
             .is_some_and(|(k, owner)| owner != self.me && k > self.key)
+    }
+    fn maybe_other_agv(&self, g: GridId, len: usize) -> u64 {
+        self.claims.taken_bits(g, len)
+    }
+    fn maybe_higher_priority_zone(&self, g: GridId, len: usize) -> u64 {
+        self.zones.covered_bits(g, len)
     }
 }
 

@@ -14,10 +14,7 @@ impl GuidanceFields {
 
     /// The slot of `goal` if its field is computed.
     fn slot(&self, goal: GridId) -> Option<usize> {
-        self.goal_slot
-            .get(&goal)
-            .map(|&s| s as usize)
-            .filter(|&s| self.ready[s])
+        self.slot_of(goal).filter(|&s| self.ready[s])
     }
 
     /// The anchor of `goal` at `grid`, reusing `prev` (the last anchor of

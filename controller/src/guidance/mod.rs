@@ -49,7 +49,6 @@
 
 use crate::huge::HugeVec;
 use hr_model::map::{CoarseMap, Dir, GridId, PaddedBfs};
-use rustc_hash::FxHashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use worker::{Job, Worker};
 
@@ -97,7 +96,8 @@ pub struct GuidanceFields {
     /// Version of each slot's current computation (unique, never 0).
     slot_version: Vec<u32>,
     next_version: u32,
-    goal_slot: FxHashMap<GridId, u32>,
+    /// Slot + 1 per goal grid (0: none), flat by grid id.
+    goal_slot: Vec<u32>,
     /// Slots whose field predates a map change that affects it.
     stale: Vec<bool>,
     stale_count: usize,
@@ -149,12 +149,12 @@ impl GuidanceFields {
     pub fn new(map: &CoarseMap, capacity: usize) -> GuidanceFields {
         let grids = map.len();
         let words = grids.div_ceil(PER_WORD);
-        // At most `capacity` goals live at once; room for twice that keeps
-        // the table at most half full, so the tombstones of evictions are
-        // cleaned by rehashing in place, never by growing (no allocation
-        // in the step). A grid-indexed table would cost 4 bytes per grid.
-        let mut goal_slot = FxHashMap::default();
-        goal_slot.reserve(2 * capacity);
+        // Flat by grid, as every per-grid table here: every query of the
+        // step looks its goal up (2-4 per AGV), and a hash probe was 4% of
+        // the step at 2,048 AGVs. 4 bytes per grid is 16 MB on a 2,000 x
+        // 2,000 site, against 1 MB per field, and zero-filled pages only
+        // become memory where goals are.
+        let goal_slot = vec![0; grids];
         GuidanceFields {
             grids,
             words,
@@ -203,9 +203,7 @@ impl GuidanceFields {
 
     /// Whether `goal` holds a slot whose field is still being computed.
     pub fn pending(&self, goal: GridId) -> bool {
-        self.goal_slot
-            .get(&goal)
-            .is_some_and(|&s| !self.ready[s as usize])
+        self.slot_of(goal).is_some_and(|s| !self.ready[s])
     }
 
     /// Takes finished fields from the worker (at most `max` of them, each
@@ -304,12 +302,16 @@ impl GuidanceFields {
     }
 
     /// Takes a reference on `goal`'s field, computing it if needed. Returns
-    /// false when every slot is referenced (the goal then uses Manhattan).
+    /// false when every slot is referenced or `goal` is off the map (the goal
+    /// then uses Manhattan).
     pub fn acquire(&mut self, goal: GridId) -> bool {
-        if let Some(&s) = self.goal_slot.get(&goal) {
-            self.slot_refs[s as usize] += 1;
-            if self.stale[s as usize] && self.worker.is_none() {
-                self.recompute(s as usize);
+        if goal as usize >= self.grids {
+            return false;
+        }
+        if let Some(s) = self.slot_of(goal) {
+            self.slot_refs[s] += 1;
+            if self.stale[s] && self.worker.is_none() {
+                self.recompute(s);
             }
             return true;
         }
@@ -328,11 +330,11 @@ impl GuidanceFields {
         self.used = self.used.max(s + 1);
         let old = self.slot_goal[s];
         if old != GridId::MAX {
-            self.goal_slot.remove(&old);
+            self.goal_slot[old as usize] = 0;
         }
         self.slot_goal[s] = goal;
         self.slot_refs[s] = 1;
-        self.goal_slot.insert(goal, s as u32);
+        self.goal_slot[goal as usize] = s as u32 + 1;
         if self.stale[s] {
             self.stale[s] = false;
             self.stale_count -= 1;
@@ -378,11 +380,17 @@ impl GuidanceFields {
     /// Drops a reference taken by [`acquire`](Self::acquire). The field stays
     /// cached until its slot is needed.
     pub fn release(&mut self, goal: GridId) {
-        if let Some(&s) = self.goal_slot.get(&goal)
-            && self.slot_refs[s as usize] > 0
+        if let Some(s) = self.slot_of(goal)
+            && self.slot_refs[s] > 0
         {
-            self.slot_refs[s as usize] -= 1;
+            self.slot_refs[s] -= 1;
         }
+    }
+
+    /// The slot holding `goal`, its field computed or not.
+    fn slot_of(&self, goal: GridId) -> Option<usize> {
+        let s = self.goal_slot.get(goal as usize)?.checked_sub(1)?;
+        Some(s as usize)
     }
 
     fn residue(&self, s: usize, g: GridId) -> u8 {

@@ -186,6 +186,12 @@ impl CoarseMap {
         );
         self.blocked.contains(g)
     }
+    /// Static obstacles among the `len` (at most 64) grids from `g`: bit i
+    /// for grid `g + i`, 0 past the map's end.
+    #[inline]
+    pub fn blocked_bits(&self, g: GridId, len: usize) -> u64 {
+        super::bit_span(&self.blocked, g as usize, len)
+    }
     /// True for an on-map, obstacle-free grid.
     #[inline]
     pub fn is_free(&self, row: i32, col: i32) -> bool {

@@ -4,6 +4,7 @@
 //! Sources: MovingAI `.map`/`.scen` files ([`movingai`]), the paper's random
 //! worlds ([`random`]) and Warehouse Layout-A ([`warehouse`]).
 
+mod bits;
 mod diameter;
 mod grid;
 pub mod movingai;
@@ -13,6 +14,7 @@ pub mod spec;
 pub mod stations;
 pub mod warehouse;
 
+pub use bits::{bit_span, low_bits};
 pub use diameter::{MAX_DISTANCE, check_distances};
 pub use grid::{CoarseMap, Dir, GridId, HrView, MapError};
 pub use movingai::{StartGoal, load_map, load_scenario, parse_map, parse_scenario};
