@@ -125,18 +125,11 @@ pub fn write_window_and_guidance(
                 |x| occ.higher_priority_zone(grid(x)),
             );
         }
-        let i = wy * WINDOW;
-        for (x, o) in out[i..i + WINDOW].iter_mut().enumerate() {
-            *o = (obstacle >> x & 1) as f32;
-        }
-        for (x, o) in out[plane + i..plane + i + WINDOW].iter_mut().enumerate() {
-            *o = (agv >> x & 1) as f32;
-        }
-        for (x, o) in out[2 * plane + i..2 * plane + i + WINDOW]
-            .iter_mut()
-            .enumerate()
-        {
-            *o = (zone >> x & 1) as f32;
+        for (channel, bits) in [obstacle, agv, zone].into_iter().enumerate() {
+            let row = &mut out[channel * plane + wy * WINDOW..][..WINDOW];
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = (bits >> x & 1) as f32;
+            }
         }
     }
     let g = guidance(map, pos, goal);

@@ -243,3 +243,12 @@ fn worker_fields_catch_up_with_map_changes() {
         }
     }
 }
+
+#[test]
+fn a_goal_off_the_map_gets_no_field() {
+    let m = CoarseMap::new_free("t", 3, 3).unwrap();
+    let mut f = GuidanceFields::new(&m, 2);
+    assert!(!f.acquire(9), "grid 9 is past a 3 x 3 map");
+    assert!(!f.has_field(9) && !f.pending(9));
+    assert!(f.acquire(8));
+}
