@@ -75,7 +75,13 @@ fn exp_approx(x: f32) -> f32 {
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let bits = ((k as i32).wrapping_add(127) as u32).wrapping_shl(23);
+    // 2^k built from k's bits: adding 1.5 * 2^23 puts the integer k
+    // (|k| <= 127 after the clamp) in the low mantissa bits, exactly. Plain
+    // float and integer lanes, so it vectorises; a saturating `k as i32`
+    // did not and cost a scalar conversion per element.
+    const SHIFTER: f32 = 12_582_912.0;
+    let ki = (k + SHIFTER).to_bits().wrapping_sub(SHIFTER.to_bits());
+    let bits = ki.wrapping_add(127).wrapping_shl(23);
     p * f32::from_bits(bits)
 }
 
@@ -145,49 +151,85 @@ pub(super) fn simd_available() -> bool {
     }
 }
 
-/// Writes the (index, value) pairs of the non-zero (or NaN) entries of `row`
-/// into `out` (at least as long as `row`) and returns their number.
-#[inline(always)]
-pub(super) fn nonzeros(simd: bool, row: &[f32], out: &mut [(u16, f32)]) -> usize {
-    if out.len() < row.len() {
-        return 0;
-    }
-    let mut count = 0;
-    let mut start = 0;
-    #[cfg(target_arch = "x86_64")]
-    if simd {
-        // SAFETY: AVX2 present; `out` holds `row.len()` pairs (checked).
-        (count, start) = unsafe { avx2::nonzeros(row, out) };
-    }
-    let _ = simd;
-    for (i, &v) in row.iter().enumerate().skip(start) {
-        if v != 0.0 {
-            out[count] = (i as u16, v);
-            count += 1;
+/// The non-zero (or NaN) entries of a row, in increasing index: the input
+/// of the sparse first layer.
+pub(super) struct Nonzeros<const N: usize> {
+    idx: [u32; N],
+    val: [f32; N],
+    count: usize,
+}
+
+impl<const N: usize> Nonzeros<N> {
+    pub(super) fn new() -> Nonzeros<N> {
+        Nonzeros {
+            idx: [0; N],
+            val: [0.0; N],
+            count: 0,
         }
     }
-    count
+
+    /// Takes the non-zero entries of `row` (at most `N` long; longer rows
+    /// keep none).
+    #[inline(always)]
+    pub(super) fn read(&mut self, simd: bool, row: &[f32]) {
+        self.count = 0;
+        if row.len() > N {
+            return;
+        }
+        let mut start = 0;
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: AVX2 present; both arrays hold N >= row.len() entries.
+            (self.count, start) = unsafe { avx2::nonzeros(row, &mut self.idx, &mut self.val) };
+        }
+        let _ = simd;
+        for (i, &v) in row.iter().enumerate().skip(start) {
+            if v != 0.0 {
+                self.idx[self.count] = i as u32;
+                self.val[self.count] = v;
+                self.count += 1;
+            }
+        }
+    }
+
+    fn idx(&self) -> &[u32] {
+        &self.idx[..self.count]
+    }
+
+    fn val(&self) -> &[f32] {
+        &self.val[..self.count]
+    }
 }
 
 /// out = bias + sum over `nz` of v * w[i] (rows of width `out.len()`), one
-/// FMA per term in the order of `nz`.
+/// FMA per term in increasing i.
 #[inline(always)]
-pub(super) fn sparse_rows(simd: bool, nz: &[(u16, f32)], w: &[f32], bias: &[f32], out: &mut [f32]) {
+pub(super) fn sparse_rows<const N: usize>(
+    simd: bool,
+    nz: &Nonzeros<N>,
+    w: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+) {
     let width = out.len();
     out.copy_from_slice(bias);
+    let (idx, val) = (nz.idx(), nz.val());
     #[cfg(target_arch = "x86_64")]
     if simd
         && width.is_multiple_of(64)
-        && nz.iter().all(|&(i, _)| (i as usize + 1) * width <= w.len())
+        && idx
+            .last()
+            .is_none_or(|&i| (i as usize + 1) * width <= w.len())
     {
         for j in (0..width).step_by(64) {
-            // SAFETY: AVX2/FMA present; every row slice is in bounds (checked).
-            unsafe { avx2::sparse_tile(nz, w, width, j, out) };
+            // SAFETY: AVX2/FMA present; indices increase, so the last row
+            // slice in bounds (checked) means every one is.
+            unsafe { avx2::sparse_tile(idx, val, w, width, j, out) };
         }
         return;
     }
     let _ = simd;
-    for &(i, v) in nz {
+    for (&i, &v) in idx.iter().zip(val) {
         let i = i as usize;
         if let Some(row) = w.get(i * width..(i + 1) * width) {
             axpy_fused(v, row, out);
@@ -254,48 +296,78 @@ mod avx2 {
     use super::Mat;
     use std::arch::x86_64::*;
 
-    /// Non-zero pairs of the first `8 * (row.len() / 8)` entries: returns their
-    /// number and the first entry not examined.
+    /// The positions of the set bits of each 8-bit mask, packed 4 bits
+    /// each (lowest first; the unused nibbles 0): the lane permutation that
+    /// moves a block's non-zero lanes to its front.
+    const PACK: [u32; 256] = {
+        let mut t = [0u32; 256];
+        let mut m = 0;
+        while m < 256 {
+            let (mut k, mut n) = (0, 0);
+            while k < 8 {
+                if m >> k & 1 == 1 {
+                    t[m] |= (k as u32) << (4 * n);
+                    n += 1;
+                }
+                k += 1;
+            }
+            m += 1;
+        }
+        t
+    };
+
+    /// Non-zero entries of the first `8 * (row.len() / 8)` entries, a block
+    /// of 8 at a time: its non-zero lanes are packed to the front by one
+    /// permutation and all 8 lanes stored, `count` advancing by the
+    /// non-zero ones (no branch per entry). Returns their number and the
+    /// first entry not examined.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn nonzeros(row: &[f32], out: &mut [(u16, f32)]) -> (usize, usize) {
+    pub(super) unsafe fn nonzeros(row: &[f32], idx: &mut [u32], val: &mut [f32]) -> (usize, usize) {
         let mut count = 0;
         let blocks = row.len() / 8;
-        // SAFETY: loads stay within `row`; at most row.len() pairs are
-        // written and `out` holds that many (checked by the caller).
+        // SAFETY: loads stay within `row`. The stores cover count..count + 8
+        // with count <= 8 * b, so they end by 8 * blocks <= row.len(), which
+        // both outputs hold (checked by the caller).
         unsafe {
             let zero = _mm256_setzero_ps();
+            let shifts = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
+            let nibble = _mm256_set1_epi32(0xF);
             for b in 0..blocks {
                 let v = _mm256_loadu_ps(row.as_ptr().add(8 * b));
-                let mut bits = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, zero)) as u32;
-                while bits != 0 {
-                    let i = 8 * b + bits.trailing_zeros() as usize;
-                    *out.get_unchecked_mut(count) = (i as u16, *row.get_unchecked(i));
-                    count += 1;
-                    bits &= bits - 1;
-                }
+                let m = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(v, zero)) as usize;
+                let packed = _mm256_set1_epi32(PACK[m] as i32);
+                let perm = _mm256_and_si256(_mm256_srlv_epi32(packed, shifts), nibble);
+                let ids = _mm256_add_epi32(perm, _mm256_set1_epi32(8 * b as i32));
+                _mm256_storeu_ps(
+                    val.as_mut_ptr().add(count),
+                    _mm256_permutevar8x32_ps(v, perm),
+                );
+                _mm256_storeu_si256(idx.as_mut_ptr().add(count).cast(), ids);
+                count += m.count_ones() as usize;
             }
         }
         (count, 8 * blocks)
     }
 
-    /// out[j..j + 64] += sum over `nz` of v * w[i * width + j..][..64].
+    /// out[j..j + 64] += sum over the entries of v * w[i * width + j..][..64].
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn sparse_tile(
-        nz: &[(u16, f32)],
+        idx: &[u32],
+        val: &[f32],
         w: &[f32],
         width: usize,
         j: usize,
         out: &mut [f32],
     ) {
         // SAFETY (whole body): the caller checked (i + 1) * width <= w.len()
-        // for every i in nz, j + 64 <= width = out.len().
+        // for every i in idx, j + 64 <= width = out.len().
         unsafe {
             let op = out.as_mut_ptr().add(j);
             let mut acc = [_mm256_setzero_ps(); 8];
             for (q, a) in acc.iter_mut().enumerate() {
                 *a = _mm256_loadu_ps(op.add(8 * q));
             }
-            for &(i, v) in nz {
+            for (&i, &v) in idx.iter().zip(val) {
                 let wp = w.as_ptr().add(i as usize * width + j);
                 let vv = _mm256_set1_ps(v);
                 for (q, a) in acc.iter_mut().enumerate() {
@@ -397,6 +469,88 @@ mod avx2 {
                         s = (*ap.add(r * a.ld + p)).mul_add(*bp.add(p * n + jj), s);
                     }
                     *cr = s;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The former construction of 2^k, by a saturating conversion.
+    fn exp_by_conversion(x: f32) -> f32 {
+        const LOG2E: f32 = std::f32::consts::LOG2_E;
+        const LN2_HI: f32 = 0.693_145_75;
+        const LN2_LO: f32 = 1.428_606_8e-6;
+        let x = x.clamp(-87.0, 88.0);
+        let k = (x * LOG2E + 0.5).floor();
+        let r = (x - k * LN2_HI) - k * LN2_LO;
+        let p = 1.0
+            + r * (1.0
+                + r * (0.5
+                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+        let bits = ((k as i32).wrapping_add(127) as u32).wrapping_shl(23);
+        p * f32::from_bits(bits)
+    }
+
+    #[test]
+    fn exp_builds_two_to_the_k_as_the_conversion_did() {
+        let mut xs: Vec<f32> = (-2000..=2000).map(|i| i as f32 * 0.05).collect();
+        xs.extend([
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -0.0,
+            f32::MAX,
+            f32::MIN,
+            -87.0,
+            88.0,
+            -86.99,
+        ]);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        xs.extend((0..20_000).map(|_| rng.random_range(-100.0f32..100.0)));
+        for x in xs {
+            let (a, b) = (exp_approx(x), exp_by_conversion(x));
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "exp({x}): {a} against {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_packed_scan_keeps_what_the_entry_by_entry_scan_keeps() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for len in 0..70 {
+            for density in [0.0, 0.1, 0.5, 1.0] {
+                let row: Vec<f32> = (0..len)
+                    .map(|_| match rng.random_range(0..10) {
+                        _ if !rng.random_bool(density) => 0.0,
+                        0 => f32::NAN,
+                        1 => -0.0,
+                        _ => rng.random_range(-2.0..2.0),
+                    })
+                    .collect();
+                let want: Vec<(u32, u32)> = row
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &v)| v != 0.0)
+                    .map(|(i, &v)| (i as u32, v.to_bits()))
+                    .collect();
+                for simd in [false, simd_available()] {
+                    let mut nz = Nonzeros::<70>::new();
+                    nz.read(simd, &row);
+                    let got: Vec<(u32, u32)> = nz
+                        .idx()
+                        .iter()
+                        .zip(nz.val())
+                        .map(|(&i, &v)| (i, v.to_bits()))
+                        .collect();
+                    assert_eq!(got, want, "row {row:?}, simd {simd}");
                 }
             }
         }

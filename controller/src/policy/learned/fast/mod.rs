@@ -25,7 +25,7 @@ use crate::observe::{OBS_LEN, WINDOW_LEN};
 use crate::policy::{ACTIONS, MacroAction};
 use crate::workers::{Disjoint, Workers};
 use kernels::{
-    Mat, axpy, cell_update, gemm_acc, nonzeros, relu_in_place, simd_available, sparse_rows,
+    Mat, Nonzeros, axpy, cell_update, gemm_acc, relu_in_place, simd_available, sparse_rows,
 };
 use weights::HEAD_COLS;
 
@@ -387,14 +387,14 @@ fn core_body(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]]
 #[inline(always)]
 fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &mut [f32]) {
     let wh = w.dims.w_hidden;
-    let mut nz = [(0u16, 0.0f32); WINDOW_LEN];
+    let mut nz = Nonzeros::<WINDOW_LEN>::new();
     for (row, out) in obs
         .chunks_exact(OBS_LEN)
         .zip(enc1.chunks_exact_mut(wh))
         .take(n)
     {
-        let count = nonzeros(simd, &row[..WINDOW_LEN], &mut nz);
-        sparse_rows(simd, &nz[..count], &w.w1, &w.b1, out);
+        nz.read(simd, &row[..WINDOW_LEN]);
+        sparse_rows(simd, &nz, &w.w1, &w.b1, out);
         relu_in_place(out);
     }
 }
