@@ -66,12 +66,11 @@ const STAY_FIRST: Preference = [-1.0, -1.0, -1.0, -1.0, 0.0];
 pub struct LearnedPolicy {
     net: FastNet,
     table: StateTable,
-    /// Rows of the last batch that ran the network: AGV, mask, batch row,
-    /// and (when some rows were left out) observation.
+    /// Rows of the last batch that ran the network: AGV, mask and batch
+    /// row (whose observation the network reads in place).
     agvs: Vec<u32>,
     valid: Vec<[bool; ACTIONS]>,
     src: Vec<u32>,
-    obs: Vec<f32>,
     /// Logits per row of the last batch.
     row_logits: Vec<Preference>,
 }
@@ -121,7 +120,6 @@ impl LearnedPolicy {
             agvs: Vec::with_capacity(max_agents),
             valid: Vec::with_capacity(max_agents),
             src: Vec::with_capacity(max_agents),
-            obs: Vec::with_capacity(max_agents * OBS_LEN),
             row_logits: vec![[0.0; ACTIONS]; max_agents],
         })
     }
@@ -181,23 +179,27 @@ impl LearnedPolicy {
         if m == 0 {
             return true;
         }
-        let obs = if left_out {
-            self.obs.clear();
-            for &i in &self.src {
-                self.obs.extend_from_slice(batch.observation(i as usize));
-            }
-            &self.obs[..]
+        // Rows left out: the others read their observations in place.
+        let ran = if left_out {
+            self.net.forward_picked(
+                batch.workers,
+                &batch.obs[..n * OBS_LEN],
+                &self.src,
+                &self.valid,
+                &self.agvs,
+                &mut self.table,
+                true,
+            )
         } else {
-            &batch.obs[..n * OBS_LEN]
+            self.net.forward_on(
+                batch.workers,
+                &batch.obs[..n * OBS_LEN],
+                &self.valid,
+                &self.agvs,
+                &mut self.table,
+                true,
+            )
         };
-        let ran = self.net.forward_on(
-            batch.workers,
-            obs,
-            &self.valid,
-            &self.agvs,
-            &mut self.table,
-            true,
-        );
         if ran.is_err() {
             return false;
         }

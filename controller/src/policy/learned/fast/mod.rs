@@ -195,13 +195,50 @@ impl FastNet {
         table: &mut StateTable,
         commit: bool,
     ) -> Result<(), BatchError> {
+        self.check(agvs.len(), obs, valid)?;
+        self.run_rows(workers, ObsRows::all(obs), valid, agvs, table, commit)
+    }
+
+    /// [`FastNet::forward_on`] for rows that are some of `obs`'s: row `j`
+    /// of the batch reads observation `pick[j]` (no copy of the rows).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_picked(
+        &mut self,
+        workers: Option<&Workers>,
+        obs: &[f32],
+        pick: &[u32],
+        valid: &[[bool; ACTIONS]],
+        agvs: &[u32],
+        table: &mut StateTable,
+        commit: bool,
+    ) -> Result<(), BatchError> {
         let n = agvs.len();
-        self.check(n, obs, valid)?;
+        self.check_size(n)?;
+        let held = obs.len() / OBS_LEN;
+        if pick.len() != n || valid.len() != n || pick.iter().any(|&k| k as usize >= held) {
+            return Err(BatchError::Lengths);
+        }
+        let rows = ObsRows {
+            obs: &obs[..held * OBS_LEN],
+            pick: Some(pick),
+        };
+        self.run_rows(workers, rows, valid, agvs, table, commit)
+    }
+
+    fn run_rows(
+        &mut self,
+        workers: Option<&Workers>,
+        obs: ObsRows<'_>,
+        valid: &[[bool; ACTIONS]],
+        agvs: &[u32],
+        table: &mut StateTable,
+        commit: bool,
+    ) -> Result<(), BatchError> {
         if let Some(&bad) = agvs.iter().find(|&&a| a as usize >= table.agents()) {
             return Err(BatchError::Agent(bad));
         }
         self.gather(agvs, table);
-        self.core_on(workers, n, obs, valid);
+        self.core_on(workers, agvs.len(), obs, valid);
         if commit {
             self.scatter(agvs, table);
         }
@@ -226,17 +263,22 @@ impl FastNet {
         }
         self.h[..n * hd].copy_from_slice(h0);
         self.c[..n * hd].copy_from_slice(c0);
-        self.core(n, obs, valid);
+        self.core_on(None, n, ObsRows::all(obs), valid);
         Ok(())
     }
 
-    fn check(&self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) -> Result<(), BatchError> {
+    fn check_size(&self, n: usize) -> Result<(), BatchError> {
         if n > self.max_batch {
             return Err(BatchError::TooLarge {
                 rows: n,
                 max: self.max_batch,
             });
         }
+        Ok(())
+    }
+
+    fn check(&self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) -> Result<(), BatchError> {
+        self.check_size(n)?;
         if obs.len() != n * OBS_LEN || valid.len() != n {
             return Err(BatchError::Lengths);
         }
@@ -275,10 +317,6 @@ impl FastNet {
         }
     }
 
-    fn core(&mut self, n: usize, obs: &[f32], valid: &[[bool; ACTIONS]]) {
-        self.core_on(None, n, obs, valid);
-    }
-
     /// The network over rows `0..n`, split into chunks of [`CHUNK_ROWS`]
     /// over `workers` when there are enough rows. Every row's arithmetic is
     /// the same either way (rows never mix), so are its outputs.
@@ -286,7 +324,7 @@ impl FastNet {
         &mut self,
         workers: Option<&Workers>,
         n: usize,
-        obs: &[f32],
+        obs: ObsRows<'_>,
         valid: &[[bool; ACTIONS]],
     ) {
         let d = self.w.dims;
@@ -303,7 +341,7 @@ impl FastNet {
                 value: &mut self.value[..n],
                 head: &mut self.head[..n * HEAD_COLS],
             };
-            core(w, simd, &obs[..n * OBS_LEN], &valid[..n], rows);
+            core(w, simd, obs.range(0, n), &valid[..n], rows);
             return;
         };
         let parts = [
@@ -332,14 +370,40 @@ impl FastNet {
             };
             let lo = k * CHUNK_ROWS;
             let hi = (lo + CHUNK_ROWS).min(n);
-            core(
-                w,
-                simd,
-                &obs[lo * OBS_LEN..hi * OBS_LEN],
-                &valid[lo..hi],
-                rows,
-            );
+            core(w, simd, obs.range(lo, hi), &valid[lo..hi], rows);
         });
+    }
+}
+
+/// The observations of a run of batch rows: consecutive rows of `obs`, or
+/// the rows `pick` names (checked to be in `obs` before any is read).
+#[derive(Clone, Copy)]
+struct ObsRows<'a> {
+    obs: &'a [f32],
+    pick: Option<&'a [u32]>,
+}
+
+impl<'a> ObsRows<'a> {
+    fn all(obs: &'a [f32]) -> ObsRows<'a> {
+        ObsRows { obs, pick: None }
+    }
+
+    /// Batch rows `lo..hi`.
+    fn range(self, lo: usize, hi: usize) -> ObsRows<'a> {
+        match self.pick {
+            Some(p) => ObsRows {
+                obs: self.obs,
+                pick: Some(&p[lo..hi]),
+            },
+            None => ObsRows::all(&self.obs[lo * OBS_LEN..hi * OBS_LEN]),
+        }
+    }
+
+    /// Observation of batch row `j` (of this run).
+    #[inline(always)]
+    fn row(&self, j: usize) -> &'a [f32] {
+        let k = self.pick.map_or(j, |p| p[j] as usize);
+        &self.obs[k * OBS_LEN..(k + 1) * OBS_LEN]
     }
 }
 
@@ -358,7 +422,7 @@ struct Rows<'a> {
     head: &'a mut [f32],
 }
 
-fn core(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
+fn core(w: &FastWeights, simd: bool, obs: ObsRows<'_>, valid: &[[bool; ACTIONS]], b: Rows<'_>) {
     #[cfg(target_arch = "x86_64")]
     if simd {
         // SAFETY: the CPU supports AVX2 and FMA (checked by `simd_available`).
@@ -370,12 +434,18 @@ fn core(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]], b: 
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn core_avx2(w: &FastWeights, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
+unsafe fn core_avx2(w: &FastWeights, obs: ObsRows<'_>, valid: &[[bool; ACTIONS]], b: Rows<'_>) {
     core_body(w, true, obs, valid, b);
 }
 
 #[inline(always)]
-fn core_body(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]], b: Rows<'_>) {
+fn core_body(
+    w: &FastWeights,
+    simd: bool,
+    obs: ObsRows<'_>,
+    valid: &[[bool; ACTIONS]],
+    b: Rows<'_>,
+) {
     let n = valid.len();
     encode_window(w, simd, n, obs, b.enc1);
     encode_rest(w, simd, n, obs, b.enc1, b.x);
@@ -385,14 +455,11 @@ fn core_body(w: &FastWeights, simd: bool, obs: &[f32], valid: &[[bool; ACTIONS]]
 
 /// enc1 = relu(b1 + sum over non-zero inputs of x_i w1[i]).
 #[inline(always)]
-fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &mut [f32]) {
+fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: ObsRows<'_>, enc1: &mut [f32]) {
     let wh = w.dims.w_hidden;
     let mut nz = Nonzeros::<WINDOW_LEN>::new();
-    for (row, out) in obs
-        .chunks_exact(OBS_LEN)
-        .zip(enc1.chunks_exact_mut(wh))
-        .take(n)
-    {
+    for (j, out) in enc1.chunks_exact_mut(wh).take(n).enumerate() {
+        let row = obs.row(j);
         nz.read(simd, &row[..WINDOW_LEN]);
         sparse_rows(simd, &nz, &w.w1, &w.b1, out);
         relu_in_place(out);
@@ -402,14 +469,18 @@ fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &mut 
 /// x = [relu(enc1 w2 + b2), relu(u u1 + bu)], in rows of the LSTM's fused
 /// input [x, h] (h is written there by [`lstm`]).
 #[inline(always)]
-fn encode_rest(w: &FastWeights, simd: bool, n: usize, obs: &[f32], enc1: &[f32], xs: &mut [f32]) {
+fn encode_rest(
+    w: &FastWeights,
+    simd: bool,
+    n: usize,
+    obs: ObsRows<'_>,
+    enc1: &[f32],
+    xs: &mut [f32],
+) {
     let d = w.dims;
     let (xd, ld) = (d.x(), d.xh());
-    for (row, x) in obs
-        .chunks_exact(OBS_LEN)
-        .zip(xs.chunks_exact_mut(ld))
-        .take(n)
-    {
+    for (j, x) in xs.chunks_exact_mut(ld).take(n).enumerate() {
+        let row = obs.row(j);
         x[..d.w_out].copy_from_slice(&w.b2);
         let ue = &mut x[d.w_out..xd];
         ue.copy_from_slice(&w.bu);
@@ -511,4 +582,64 @@ pub fn masked_argmax(logits: &[f32], valid: &[bool; ACTIONS]) -> MacroAction {
         }
     }
     best.map_or(MacroAction::Stay, |(a, _)| MacroAction::from_index(a))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::learned::{DEFAULT_WEIGHTS, net_from_bytes};
+    use burn::tensor::Device;
+    use rand::seq::SliceRandom;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn picked_rows_give_what_their_copies_give() {
+        let net = net_from_bytes(DEFAULT_WEIGHTS, &Device::flex()).unwrap();
+        let w = FastWeights::from_net(&net).unwrap();
+        let (held, n) = (150, 100);
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let obs: Vec<f32> = (0..held * OBS_LEN)
+            .map(|k| match k % OBS_LEN {
+                k if k < WINDOW_LEN => f32::from(rng.random_bool(0.2)),
+                _ => rng.random_range(-1.0..1.0),
+            })
+            .collect();
+        let mut pick: Vec<u32> = (0..held as u32).collect();
+        pick.shuffle(&mut rng);
+        pick.truncate(n);
+        let copied: Vec<f32> = pick
+            .iter()
+            .flat_map(|&k| obs[k as usize * OBS_LEN..(k as usize + 1) * OBS_LEN].to_vec())
+            .collect();
+        let valid = vec![[true; ACTIONS]; n];
+        let agvs: Vec<u32> = (0..n as u32).rev().collect();
+        // Enough rows for chunks over a helper, and on one thread.
+        let workers = Workers::new(1).unwrap();
+        for on in [None, Some(&workers)] {
+            let (mut a, mut b) = (FastNet::new(w.clone(), n), FastNet::new(w.clone(), n));
+            let hd = a.hidden();
+            let (mut ta, mut tb) = (StateTable::new(n, hd), StateTable::new(n, hd));
+            for _ in 0..3 {
+                a.forward_on(on, &copied, &valid, &agvs, &mut ta, true)
+                    .unwrap();
+                b.forward_picked(on, &obs, &pick, &valid, &agvs, &mut tb, true)
+                    .unwrap();
+                for i in 0..n {
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(a.logits(i)), bits(b.logits(i)), "row {i}");
+                    assert_eq!(bits(a.state(i).0), bits(b.state(i).0), "row {i}");
+                }
+            }
+        }
+        let mut far = pick.clone();
+        far[7] = held as u32;
+        let mut net = FastNet::new(w, n);
+        let mut table = StateTable::new(n, net.hidden());
+        assert_eq!(
+            net.forward_picked(None, &obs, &far, &valid, &agvs, &mut table, true),
+            Err(BatchError::Lengths),
+            "a pick past the observations is refused"
+        );
+    }
 }
