@@ -261,8 +261,7 @@ impl FastNet {
         if h0.len() != n * hd || c0.len() != n * hd {
             return Err(BatchError::Lengths);
         }
-        self.h[..n * hd].copy_from_slice(h0);
-        self.c[..n * hd].copy_from_slice(c0);
+        self.put_states(h0.chunks_exact(hd).zip(c0.chunks_exact(hd)));
         self.core_on(None, n, ObsRows::all(obs), valid);
         Ok(())
     }
@@ -300,11 +299,22 @@ impl FastNet {
     }
 
     fn gather(&mut self, agvs: &[u32], table: &StateTable) {
-        let hd = self.hidden();
-        for (i, &a) in agvs.iter().enumerate() {
-            let (h, c) = table.get(a as usize);
-            self.h[i * hd..(i + 1) * hd].copy_from_slice(h);
-            self.c[i * hd..(i + 1) * hd].copy_from_slice(c);
+        self.put_states(agvs.iter().map(|&a| table.get(a as usize)));
+    }
+
+    /// The rows' LSTM states in: h straight into the h part of each row of
+    /// the fused input [x, h] (where the gate product reads it), c into `c`.
+    fn put_states<'a>(&mut self, states: impl Iterator<Item = (&'a [f32], &'a [f32])>) {
+        let d = self.w.dims;
+        let (hd, xd, ld) = (d.hidden, d.x(), d.xh());
+        for ((xh, c), (h0, c0)) in self
+            .x
+            .chunks_exact_mut(ld)
+            .zip(self.c.chunks_exact_mut(hd))
+            .zip(states)
+        {
+            xh[xd..].copy_from_slice(h0);
+            c.copy_from_slice(c0);
         }
     }
 
@@ -502,8 +512,9 @@ fn encode_rest(
     }
 }
 
-/// gates = bx + [x, h] [wx; wh], one fused product; then the cell update
-/// in place.
+/// gates = bx + [x, h] [wx; wh], one fused product (h is already in each
+/// row, put there by [`FastNet::put_states`]); then the cell update, the
+/// new h and c into `h` and `c`.
 #[inline(always)]
 fn lstm(
     w: &FastWeights,
@@ -515,15 +526,9 @@ fn lstm(
     c: &mut [f32],
 ) {
     let d = w.dims;
-    let (g, hd, xd, ld) = (d.gates(), d.hidden, d.x(), d.xh());
-    for ((row, xh), h) in gates
-        .chunks_exact_mut(g)
-        .zip(xh.chunks_exact_mut(ld))
-        .zip(h.chunks_exact(hd))
-        .take(n)
-    {
+    let (g, hd, ld) = (d.gates(), d.hidden, d.xh());
+    for row in gates.chunks_exact_mut(g).take(n) {
         row.copy_from_slice(&w.bx);
-        xh[xd..].copy_from_slice(h);
     }
     gemm_acc(simd, Mat::new(xh, n, ld, ld), &w.wxh, g, gates, g);
     for ((gr, h), c) in gates
