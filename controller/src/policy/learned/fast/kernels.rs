@@ -75,14 +75,18 @@ fn exp_approx(x: f32) -> f32 {
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    // 2^k built from k's bits: adding 1.5 * 2^23 puts the integer k
-    // (|k| <= 127 after the clamp) in the low mantissa bits, exactly. Plain
-    // float and integer lanes, so it vectorises; a saturating `k as i32`
-    // did not and cost a scalar conversion per element.
+    p * two_to_the(k)
+}
+
+/// 2^k for an integer k in -126..=127 (exp's range after the clamp), from
+/// k's bits: adding 1.5 * 2^23 puts k in the low mantissa bits, exactly.
+/// Plain float and integer lanes, so it vectorises; a saturating
+/// `k as i32` did not and cost a scalar conversion per element.
+#[inline(always)]
+fn two_to_the(k: f32) -> f32 {
     const SHIFTER: f32 = 12_582_912.0;
     let ki = (k + SHIFTER).to_bits().wrapping_sub(SHIFTER.to_bits());
-    let bits = ki.wrapping_add(127).wrapping_shl(23);
-    p * f32::from_bits(bits)
+    f32::from_bits(ki.wrapping_add(127).wrapping_shl(23))
 }
 
 #[inline(always)]
@@ -481,45 +485,23 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// The former construction of 2^k, by a saturating conversion.
-    fn exp_by_conversion(x: f32) -> f32 {
-        const LOG2E: f32 = std::f32::consts::LOG2_E;
-        const LN2_HI: f32 = 0.693_145_75;
-        const LN2_LO: f32 = 1.428_606_8e-6;
-        let x = x.clamp(-87.0, 88.0);
-        let k = (x * LOG2E + 0.5).floor();
-        let r = (x - k * LN2_HI) - k * LN2_LO;
-        let p = 1.0
-            + r * (1.0
-                + r * (0.5
-                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-        let bits = ((k as i32).wrapping_add(127) as u32).wrapping_shl(23);
-        p * f32::from_bits(bits)
-    }
-
     #[test]
-    fn exp_builds_two_to_the_k_as_the_conversion_did() {
-        let mut xs: Vec<f32> = (-2000..=2000).map(|i| i as f32 * 0.05).collect();
-        xs.extend([
-            f32::NAN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            -0.0,
-            f32::MAX,
-            f32::MIN,
-            -87.0,
-            88.0,
-            -86.99,
-        ]);
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        xs.extend((0..20_000).map(|_| rng.random_range(-100.0f32..100.0)));
-        for x in xs {
-            let (a, b) = (exp_approx(x), exp_by_conversion(x));
-            assert!(
-                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
-                "exp({x}): {a} against {b}"
+    fn two_to_the_k_is_what_the_conversion_gave() {
+        // Every k exp can reach (x clamped to -87..=88), and the
+        // conversion's own construction of 2^k.
+        for k in -126..=127 {
+            let by_conversion = f32::from_bits((((k as f32) as i32 + 127) as u32) << 23);
+            assert_eq!(
+                two_to_the(k as f32).to_bits(),
+                by_conversion.to_bits(),
+                "k {k}"
             );
+            assert_eq!(two_to_the(k as f32), 2f32.powi(k), "k {k}");
         }
+        let ks = [-87.0f32, 88.0].map(|x| (x * std::f32::consts::LOG2_E + 0.5).floor());
+        assert_eq!(ks, [-126.0, 127.0], "the clamp keeps k in range");
+        assert!(exp_approx(f32::NAN).is_nan());
+        assert_eq!(exp_approx(0.0), 1.0);
     }
 
     #[test]
