@@ -163,12 +163,10 @@ impl LearnedPolicy {
         if n > self.max_agents() || batch.obs.len() < n * OBS_LEN {
             return false;
         }
-        let mut left_out = false;
         for (i, row) in batch.rows[..n].iter().enumerate() {
             let only_stay = row.valid[..MacroAction::Stay as usize].iter().all(|&v| !v);
             if only_stay || skip(row) || row.agv as usize >= self.max_agents() {
                 self.row_logits[i] = STAY_FIRST;
-                left_out = true;
                 continue;
             }
             self.agvs.push(row.agv);
@@ -179,27 +177,16 @@ impl LearnedPolicy {
         if m == 0 {
             return true;
         }
-        // Rows left out: the others read their observations in place.
-        let ran = if left_out {
-            self.net.forward_picked(
-                batch.workers,
-                &batch.obs[..n * OBS_LEN],
-                &self.src,
-                &self.valid,
-                &self.agvs,
-                &mut self.table,
-                true,
-            )
-        } else {
-            self.net.forward_on(
-                batch.workers,
-                &batch.obs[..n * OBS_LEN],
-                &self.valid,
-                &self.agvs,
-                &mut self.table,
-                true,
-            )
-        };
+        // The rows that run read their observations in place.
+        let ran = self.net.forward_picked(
+            batch.workers,
+            &batch.obs[..n * OBS_LEN],
+            &self.src,
+            &self.valid,
+            &self.agvs,
+            &mut self.table,
+            true,
+        );
         if ran.is_err() {
             return false;
         }

@@ -477,7 +477,7 @@ fn encode_window(w: &FastWeights, simd: bool, n: usize, obs: ObsRows<'_>, enc1: 
 }
 
 /// x = [relu(enc1 w2 + b2), relu(u u1 + bu)], in rows of the LSTM's fused
-/// input [x, h] (h is written there by [`lstm`]).
+/// input [x, h] (h is put there by [`FastNet::put_states`]).
 #[inline(always)]
 fn encode_rest(
     w: &FastWeights,
