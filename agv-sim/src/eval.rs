@@ -242,6 +242,7 @@ pub fn eval_main(
             "inferences": r.inferences,
             "network_rows": r.network_rows,
             "followed": r.followed,
+            "turned_in": r.turned_in,
             "claim_conflicts": r.claim_conflicts,
             "guidance_degraded_max": r.guidance_degraded_max,
             "makespan_lb_steps": b.makespan_lb_steps,

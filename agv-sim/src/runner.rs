@@ -108,6 +108,8 @@ pub struct EpisodeReport {
     pub yielded: u64,
     /// Grids granted by platoon following.
     pub followed: u64,
+    /// Of those, grids entered at right angles to the leader's way.
+    pub turned_in: u64,
     /// Overlapping claims the controller found (0 unless a vehicle
     /// disobeyed).
     pub claim_conflicts: u64,
@@ -315,6 +317,7 @@ impl<'a, C: FleetControl> Episode<'a, C> {
         self.report.network_rows += stats.network_rows as u64;
         self.report.yielded += stats.yielded as u64;
         self.report.followed += stats.followed as u64;
+        self.report.turned_in += stats.turned_in as u64;
         self.report.claim_conflicts += stats.claim_conflicts as u64;
         self.report.invalid_states += stats.invalid_states as u64;
         self.report.guidance_degraded_max =

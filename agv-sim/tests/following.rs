@@ -2,7 +2,8 @@
 //! in a one-wide corridor moves off with its followers granted their
 //! leaders' grids early, faster than with following off, and the safety
 //! monitor sees nothing at any HR-step, with the vehicles late, the states
-//! stale and the fleet split over drivers.
+//! stale and the fleet split over drivers. A queue round a corner turns in
+//! behind its leaders there, as safely.
 
 use agv_sim::runner::{Episode, EpisodeLimits, EpisodeReport};
 use agv_sim::tasks::OneShotTasks;
@@ -17,8 +18,29 @@ fn queue(len: u32, n: u32) -> (CoarseMap, Vec<(GridId, GridId)>) {
     (map, pairs)
 }
 
+/// `n` AGVs queued along the top row of an L-shaped corridor, `len` grids
+/// each way, each going round the corner and down the right column, order
+/// kept: every one stops on the corner to turn, and the next one waits
+/// for that grid from the side.
+fn round_the_corner(len: u32, n: u32) -> (CoarseMap, Vec<(GridId, GridId)>) {
+    let blocked = (0..len * len)
+        .map(|g| g >= len && g % len != len - 1)
+        .collect();
+    let map = CoarseMap::from_blocked("corner", len, len, blocked).unwrap();
+    let pairs = (0..n).map(|k| (k, (len - n + k) * len + len - 1)).collect();
+    (map, pairs)
+}
+
 fn run(following: Following, latency: u32, s: Scheduler) -> EpisodeReport {
-    let (map, pairs) = queue(24, 8);
+    run_on(queue(24, 8), following, latency, s)
+}
+
+fn run_on(
+    (map, pairs): (CoarseMap, Vec<(GridId, GridId)>),
+    following: Following,
+    latency: u32,
+    s: Scheduler,
+) -> EpisodeReport {
     let config = ControllerConfig {
         scheduler: s,
         following,
@@ -62,6 +84,35 @@ fn a_corridor_queue_moves_off_sooner_with_following() {
 }
 
 #[test]
+fn a_queue_round_a_corner_turns_in_behind_its_leaders() {
+    for s in [Scheduler::Asy, Scheduler::Alt] {
+        for latency in 0..=FOLLOW_MAX_LATENCY {
+            let on = run_on(
+                round_the_corner(12, 6),
+                Following::WithinDrivers(1),
+                latency,
+                s,
+            );
+            let off = run_on(round_the_corner(12, 6), Following::Off, latency, s);
+            // One HR-step of latency leaves the follower a one-step window
+            // (the leader's last before its next center), which this queue
+            // misses; only the safety checks of `run_on` apply then.
+            if latency > 0 {
+                continue;
+            }
+            assert!(on.turned_in > 0, "{s}: nobody turned in");
+            assert_eq!(off.turned_in, 0);
+            assert!(
+                on.flowtime_steps < off.flowtime_steps,
+                "{s}: flowtime {} with following, {} without",
+                on.flowtime_steps,
+                off.flowtime_steps
+            );
+        }
+    }
+}
+
+#[test]
 fn above_the_latency_limit_nobody_follows() {
     let r = run(
         Following::WithinDrivers(1),
@@ -69,6 +120,7 @@ fn above_the_latency_limit_nobody_follows() {
         Scheduler::Asy,
     );
     assert_eq!(r.followed, 0);
+    assert_eq!(r.turned_in, 0);
 }
 
 #[test]

@@ -27,7 +27,21 @@
 //! claim on the shared grid refuses ([`crate::claims::ClaimTable::hand_over`]).
 //!
 //! For Mvx behind an Mvx leader this lets a follower start 3 HR-steps
-//! after its leader instead of 7. The rule is off with a clearance margin,
+//! after its leader instead of 7.
+//!
+//! **Turning in behind** ([`may_turn_in_behind`]): the same bounds let a
+//! follower resting beside grid g take it while a leader still leaves it
+//! at right angles, the move of every pushed AGV that steps aside in a
+//! crowd (PIBT's chains, [`crate::pibt`]) and of every queue round a
+//! corner. Their centers are `hypot(leader past g, follower short of g)`
+//! apart, which grows with both, so the leader's slowest and the
+//! follower's fastest motion bound it from below at every instant; both
+//! move linearly within a step, and the minimum of that quadratic over the
+//! step is checked exactly ([`clears_corner`]). The follower's grant ends
+//! on g. Behind an Mvx leader it starts 2 HR-steps before the leader
+//! reaches its next center.
+//!
+//! The rule is off with a clearance margin,
 //! where every grid near another AGV's claims stays closed, and above a
 //! latency tolerance of [`crate::dvc::FOLLOW_MAX_LATENCY`] HR-steps, where
 //! late vehicles turn it into conflicts (measured there).
@@ -135,6 +149,101 @@ pub fn keeps_distance(follower: Fastest, leader: Slowest) -> bool {
     false
 }
 
+/// Whether squared distances `x^2 + y^2` stay at least one grid's square
+/// while `x` and `y` move linearly from `x0, y0` to `x1, y1` within one
+/// HR-step: the exact minimum of that convex quadratic over the step.
+fn apart_throughout(x0: i64, x1: i64, y0: i64, y1: i64) -> bool {
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    let a = dx * dx + dy * dy;
+    let b = 2 * (x0 * dx + y0 * dy);
+    let c = x0 * x0 + y0 * y0;
+    let ends = c >= C * C && x1 * x1 + y1 * y1 >= C * C;
+    // Interior minimum at s = -b / 2a when 0 < s < 1: c - b^2 / 4a.
+    let inside = a > 0 && b < 0 && -b < 2 * a;
+    ends && (!inside || 4 * a * c - b * b >= 4 * a * C * C)
+}
+
+/// Whether a follower turning in behind its leader stays a grid away from
+/// it: the leader leaves grid `g` along one lane (`leader.pos` is how far
+/// past `g`'s center it is), the follower comes to `g` along the lane at
+/// right angles and stops on `g`'s center at the latest (`follower.limit`).
+/// Their distance is `hypot(leader past g, follower short of g)`, which
+/// grows with both, so the leader's slowest and the follower's fastest
+/// motion bound it from below at every instant (linear within a step on
+/// each lane, checked exactly by [`apart_throughout`]).
+pub fn clears_corner(follower: Fastest, leader: Slowest) -> bool {
+    let (mut f, mut l) = (follower, leader);
+    if l.pos < 0 || f.pos + i64::from(min_stop_distance(f.v)) > f.limit {
+        return false;
+    }
+    for _ in 0..HORIZON {
+        if f.v == 0 && f.pos == f.limit {
+            return l.pos >= C; // the follower is done and the leader never backs
+        }
+        let (x0, y0) = (l.pos, f.limit - f.pos);
+        let Some(fp) = f.advance() else { return false };
+        if !apart_throughout(x0, l.advance(), y0, f.limit - fp) {
+            return false;
+        }
+    }
+    false
+}
+
+/// Whether `follower`, at rest or moving along `d` and stopping on `g`'s
+/// center at the latest, stays a grid from `leader`, which leaves `g` at
+/// right angles to `d` ([`clears_corner`]): a pushed AGV stepping aside
+/// and its pusher taking its grid. Staleness as for [`may_follow`].
+pub fn may_turn_in_behind(
+    map: &CoarseMap,
+    follower: &AgvView,
+    d: Dir,
+    g: GridId,
+    leader: &AgvView,
+    stale: Staleness,
+) -> bool {
+    let dl = leader.heading;
+    if (d != dl.left() && d != dl.right())
+        || (follower.motion.velocity > 0 && follower.heading != d)
+    {
+        return false;
+    }
+    let (f, r) = (
+        LanePoint::of(map, follower.rear, follower.offset, d),
+        LanePoint::of(map, g, 0, d),
+    );
+    let (l, at) = (
+        LanePoint::of(map, leader.rear, leader.offset, dl),
+        LanePoint::of(map, g, 0, dl),
+    );
+    if f.lane != r.lane || r.along < f.along || l.lane != at.lane || l.along < at.along {
+        return false;
+    }
+    let Some(fastest) = stale_fastest(f.along, follower.motion.velocity, r.along, stale) else {
+        return false;
+    };
+    clears_corner(
+        fastest,
+        Slowest {
+            pos: l.along - at.along,
+            v: leader.motion.velocity,
+        },
+    )
+}
+
+/// The follower's fastest motion from a state that may be `stale`.
+fn stale_fastest(pos: i64, v: u8, limit: i64, stale: Staleness) -> Option<Fastest> {
+    let mut fastest = Fastest { pos, v, limit };
+    match stale {
+        Staleness::AtMost(k) => {
+            for _ in 0..k {
+                fastest.advance()?;
+            }
+        }
+        Staleness::Unknown => (fastest.pos, fastest.v) = (limit, 0),
+    }
+    Some(fastest)
+}
+
 /// How old a follower's state may be when the check runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Staleness {
@@ -169,21 +278,9 @@ pub fn may_follow(
     if f.lane != l.lane || r.lane != l.lane || r.along < f.along {
         return false;
     }
-    let mut fastest = Fastest {
-        pos: f.along,
-        v: follower.motion.velocity,
-        limit: r.along,
+    let Some(fastest) = stale_fastest(f.along, follower.motion.velocity, r.along, stale) else {
+        return false;
     };
-    match stale {
-        Staleness::AtMost(k) => {
-            for _ in 0..k {
-                if fastest.advance().is_none() {
-                    return false;
-                }
-            }
-        }
-        Staleness::Unknown => (fastest.pos, fastest.v) = (r.along, 0),
-    }
     keeps_distance(
         fastest,
         Slowest {
@@ -293,9 +390,113 @@ mod tests {
         assert!(!follows(3, view(3, 1, mvx(1))));
     }
 
+    #[test]
+    fn a_follower_turns_in_behind_an_mvx_leader_two_steps_before_it_arrives() {
+        // 3 x 3: the leader leaves the middle grid 4 for 5 (Right); the
+        // follower rests below it on 7 and wants 4 (Up).
+        let map = CoarseMap::new_free("t", 3, 3).unwrap();
+        let below = AgvView {
+            heading: Dir::Up,
+            ..view(7, 0, Motion::REST)
+        };
+        let turns_in =
+            |f: &AgvView, d, leader: &AgvView| may_turn_in_behind(&map, f, d, 4, leader, FRESH);
+        let offsets = [1, 3, 5, 7, 9];
+        let ok: Vec<bool> = (1..=5)
+            .map(|p| turns_in(&below, Dir::Up, &view(4, offsets[p - 1], mvx(p as u8))))
+            .collect();
+        assert_eq!(ok, [false, false, false, true, true]);
+        let leaving = view(4, 7, mvx(4));
+        // A leader leaving the other way at right angles is as good.
+        let leftwards = AgvView {
+            heading: Dir::Left,
+            ..leaving
+        };
+        assert!(turns_in(&below, Dir::Up, &leftwards));
+        // Not at right angles, a leader still coming to the grid, a
+        // follower moving another way or off the lane through the grid.
+        let coming = view(3, 7, mvx(4));
+        assert!(!turns_in(&below, Dir::Up, &coming));
+        let along = AgvView {
+            heading: Dir::Down,
+            ..view(1, 7, mvx(4))
+        };
+        assert!(!turns_in(&below, Dir::Up, &along));
+        let sideways = AgvView {
+            heading: Dir::Right,
+            ..view(7, 1, mvx(1))
+        };
+        assert!(!turns_in(&sideways, Dir::Up, &leaving));
+        let off_lane = AgvView {
+            heading: Dir::Up,
+            ..view(6, 0, Motion::REST)
+        };
+        assert!(!turns_in(&off_lane, Dir::Up, &leaving));
+        // A follower whose state may be any age counts as on the grid.
+        assert!(!may_turn_in_behind(
+            &map,
+            &below,
+            Dir::Up,
+            4,
+            &leaving,
+            Staleness::Unknown
+        ));
+    }
+
+    /// The least of `x^2 + y^2` while both move linearly from `(x0, y0)`
+    /// to `(x1, y1)`, sampled finely (an independent estimate).
+    fn sampled_min(x0: i64, x1: i64, y0: i64, y1: i64) -> f64 {
+        (0..=4096)
+            .map(|k| {
+                let s = k as f64 / 4096.0;
+                let (x, y) = (
+                    x0 as f64 + s * (x1 - x0) as f64,
+                    y0 as f64 + s * (y1 - y0) as f64,
+                );
+                x * x + y * y
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The next velocity of a vehicle that wants `dv` from `v` at `pos`
+    /// and may not rest off a center.
+    fn legal_leader(pos: i64, v: u8, dv: i8) -> u8 {
+        let n = (i16::from(v) + i16::from(dv)).clamp(0, MAX_VELOCITY as i16) as u8;
+        match n == 0 && (pos % C != 0 || v > 1) {
+            true => 1.max(v.saturating_sub(1)),
+            false => n,
+        }
+    }
+
+    /// The firmware: the fastest of the wanted velocity and slower ones
+    /// (|dv| <= 1) that can still stop at `limit`.
+    fn legal_follower(pos: i64, v: u8, dv: i8, limit: i64) -> u8 {
+        let want = (i16::from(v) + i16::from(dv)).clamp(0, MAX_VELOCITY as i16) as u8;
+        (v.saturating_sub(1)..=want.max(v.saturating_sub(1)))
+            .rev()
+            .find(|&w| pos + i64::from(w) + i64::from(min_stop_distance(w)) <= limit)
+            .unwrap_or(0)
+    }
+
     use proptest::prelude::*;
 
     proptest! {
+        /// The exact minimum agrees with a fine sampling of the step.
+        #[test]
+        fn the_exact_minimum_over_a_step_is_what_sampling_finds(
+            x0 in -20i64..=20, x1 in -20i64..=20, y0 in -20i64..=20, y1 in -20i64..=20,
+        ) {
+            let m = sampled_min(x0, x1, y0, y1);
+            let exact = apart_throughout(x0, x1, y0, y1);
+            // Sampling overestimates the minimum by at most a hair.
+            if m < (C * C) as f64 - 0.01 {
+                prop_assert!(!exact, "min {m} but apart");
+            }
+            if m >= (C * C) as f64 + 0.01 {
+                prop_assert!(exact, "min {m} but not apart");
+            }
+        }
+
         /// Any legal motions of both (|dv| <= 1, v <= 5, no rest off a
         /// center, the follower never past its limit): once the rule admits
         /// a follower, the two never come within a grid.
@@ -313,22 +514,40 @@ mod tests {
             prop_assume!(keeps_distance(follower, leader));
             let (mut lp, mut lv, mut fp, mut fv) = (lead, lv, 0i64, fv);
             for (dl, df) in moves {
-                let mut nl = (i16::from(lv) + i16::from(dl)).clamp(0, MAX_VELOCITY as i16) as u8;
-                if nl == 0 && (lp % C != 0 || lv > 1) {
-                    nl = 1.max(lv.saturating_sub(1)); // no rest off a center
-                }
-                lv = nl;
+                lv = legal_leader(lp, lv, dl);
                 lp += i64::from(lv);
-                let want = (i16::from(fv) + i16::from(df)).clamp(0, MAX_VELOCITY as i16) as u8;
-                // The firmware: the fastest of want, slower ones, that can
-                // still stop at the limit.
-                fv = (fv.saturating_sub(1)..=want.max(fv.saturating_sub(1)))
-                    .rev()
-                    .find(|&v| fp + i64::from(v) + i64::from(min_stop_distance(v)) <= limit)
-                    .unwrap_or(0);
+                fv = legal_follower(fp, fv, df, limit);
                 fp += i64::from(fv);
                 prop_assert!(fp <= limit);
                 prop_assert!(lp - fp >= C, "gap {} (leader {lp}, follower {fp})", lp - fp);
+            }
+        }
+
+        /// The same at right angles: the leader `past` cells beyond the
+        /// shared grid's center on its lane, the follower `short` cells
+        /// before it on the crossing lane and stopping there; their
+        /// centers stay a grid apart throughout every HR-step.
+        #[test]
+        fn a_follower_turned_in_behind_never_comes_within_a_grid(
+            past in 0i64..=12,
+            lv in 0u8..=MAX_VELOCITY,
+            short in 0i64..=10,
+            fv in 0u8..=3,
+            moves in proptest::collection::vec((-1i8..=1, -1i8..=1), 40),
+        ) {
+            let leader = Slowest { pos: past, v: lv };
+            let follower = Fastest { pos: -short, v: fv, limit: 0 };
+            prop_assume!(clears_corner(follower, leader));
+            let (mut lp, mut lv, mut fp, mut fv) = (past, lv, -short, fv);
+            for (dl, df) in moves {
+                let (l0, f0) = (lp, fp);
+                lv = legal_leader(lp, lv, dl);
+                lp += i64::from(lv);
+                fv = legal_follower(fp, fv, df, 0);
+                fp += i64::from(fv);
+                prop_assert!(fp <= 0);
+                let m = sampled_min(l0, lp, f0, fp);
+                prop_assert!(m >= (C * C) as f64, "distance^2 {m}: leader {l0}->{lp}, follower {f0}->{fp}");
             }
         }
     }

@@ -6,10 +6,12 @@
 //! other through it: both states valid this step, on one lane, the leader
 //! ahead and heading along it, and the follower, up to the farthest grid
 //! it may still drive to (its stopping span and outstanding grants), a
-//! grid behind the leader's slowest motion ([`follow::may_follow`]). The
-//! grid then goes to the follower, so that the leader, already past it,
-//! is never granted it back. A grant path of the leader's that runs back
-//! through the grid (a turn at rest) rules the pair out.
+//! grid behind the leader's slowest motion ([`follow::may_follow`]); or
+//! the follower turns in behind the leader, coming at right angles to the
+//! leader's way and stopping on the grid ([`follow::may_turn_in_behind`]).
+//! The grid then goes to the follower, so that the leader, already past
+//! it, is never granted it back. A grant path of the leader's that runs
+//! back through the grid (a turn at rest) rules the pair out.
 //!
 //! A real conflict still claims the rest of each span, and nobody follows
 //! into a grid whose owner is in conflict: the other party may be on it.
@@ -113,34 +115,57 @@ impl Controller {
         [(a, va, b, vb), (b, vb, a, va)]
             .into_iter()
             .find(|(f, vf, l, vl)| {
+                let stale = self.staleness(*f);
                 let d = vl.heading;
-                let reach = self.reach(*f, vf, d, g);
-                self.leads_through(*l, vl, g)
-                    && follow::may_follow(&self.map, vf, d, reach, vl, self.staleness(*f))
+                let lane = || {
+                    let reach = self.reach(*f, vf, d, g);
+                    follow::may_follow(&self.map, vf, d, reach, vl, stale)
+                };
+                // At right angles: the way it drives, or from rest to `g`.
+                let corner = || {
+                    let d = match vf.motion.velocity {
+                        0 => self.map.dir_between(vf.rear, g),
+                        _ => Some(vf.heading),
+                    };
+                    d.is_some_and(|d| {
+                        self.reach(*f, vf, d, g) == g
+                            && follow::may_turn_in_behind(&self.map, vf, d, g, vl, stale)
+                    })
+                };
+                self.leads_through(*l, vl, g) && (lane() || corner())
             })
             .map(|(f, ..)| f)
     }
 
-    /// Whether AGV `i` may be granted `g`, which another AGV claims, along
-    /// `d` as that AGV's follower: the owner moves away along `d`, and
-    /// [`follow::may_follow`] holds up to `g`.
-    pub(super) fn may_follow_into(&self, i: usize, g: GridId, d: Dir) -> bool {
+    /// How AGV `i` may be granted `g`, which another AGV claims, along `d`
+    /// as that AGV's follower, if it may: the owner moves away, along `d`
+    /// with [`follow::may_follow`] holding up to `g`, or at right angles
+    /// with [`follow::may_turn_in_behind`] holding for `i` starting from
+    /// rest next to `g` and stopping there.
+    pub(super) fn may_follow_into(&self, i: usize, g: GridId, d: Dir) -> Option<Behind> {
         let owner = self.claims.owner(g);
         if owner == NONE_ID || owner as usize == i || !self.may_pair(i as u32, owner) {
-            return false;
+            return None;
         }
         // A conflict's grid may hide its other party: never followed into.
         if self.status[owner as usize] == AgvStatus::Conflict {
-            return false;
+            return None;
         }
-        let (Some(vf), Some(vl)) = (self.views[i], self.views[owner as usize]) else {
-            return false;
-        };
+        let (vf, vl) = (self.views[i]?, self.views[owner as usize]?);
+        if vl.motion.velocity == 0
+            || !self.only_along(i, &vf, d)
+            || !self.leads_through(owner, &vl, g)
+        {
+            return None;
+        }
+        let stale = self.staleness(i as u32);
         let reach = self.reach(i as u32, &vf, d, g);
-        vl.motion.velocity > 0
-            && self.only_along(i, &vf, d)
-            && self.leads_through(owner, &vl, g)
-            && follow::may_follow(&self.map, &vf, d, reach, &vl, self.staleness(i as u32))
+        if follow::may_follow(&self.map, &vf, d, reach, &vl, stale) {
+            return Some(Behind::Lane);
+        }
+        let next_to = vf.motion.velocity == 0 && self.map.grid_ahead(vf.rear, d, 1) == Some(g);
+        (next_to && reach == g && follow::may_turn_in_behind(&self.map, &vf, d, g, &vl, stale))
+            .then_some(Behind::Corner)
     }
 
     /// How far behind its vehicle the state of `agv` may be: an active
@@ -197,6 +222,15 @@ impl Controller {
         }
         best.1
     }
+}
+
+/// How a follower enters a grid its leader still claims.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Behind {
+    /// Along the leader's lane: it may go on past the grid.
+    Lane,
+    /// At right angles to it: its grant ends on the grid.
+    Corner,
 }
 
 /// AGVs `i` and `other` claim one grid and may not share it: both STOP.

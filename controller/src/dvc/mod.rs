@@ -134,6 +134,9 @@ pub struct StepStats {
     /// Grids granted to a follower while its leader still claimed them
     /// (platoon following, [`crate::follow`]).
     pub followed: u32,
+    /// Of those, grids entered at right angles to the leader's way
+    /// ([`crate::follow::may_turn_in_behind`]).
+    pub turned_in: u32,
     /// AGVs with nonzero velocity after this step.
     pub moving: u32,
     /// AGVs waiting at rest for their goal's guidance field (being

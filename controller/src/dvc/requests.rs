@@ -4,6 +4,7 @@
 //! scheme cuts the request by priority, and the hard claim check grants
 //! what is left.
 
+use super::claim::Behind;
 use super::{AgvStatus, Controller, StepStats};
 use crate::guidance::Anchor;
 use crate::micro::{self, DistancesAhead};
@@ -145,7 +146,22 @@ impl Controller {
             dist[k as usize] = dist_of(g);
             // Beyond the first grid, one another resting AGV was given is
             // not ours either.
-            open &= (self.claims.clear_for(g, i as u32) || self.may_follow_into(i, g, d))
+            let clear = self.claims.clear_for(g, i as u32);
+            let behind = match clear {
+                true => None,
+                false => self.may_follow_into(i, g, d),
+            };
+            // Turned in behind a leader, a move stops on the leader's grid:
+            // taken only where it could not go on past it now anyway (a
+            // stop there and a new start cost more than waiting for the
+            // run: measured, README).
+            let corner = behind == Some(Behind::Corner);
+            let past_open = || {
+                self.map
+                    .grid_ahead(from, d, k + 1)
+                    .is_some_and(|n| !self.map.is_blocked(n) && self.claims.clear_for(n, i as u32))
+            };
+            open &= (clear || behind == Some(Behind::Lane) || (corner && !past_open()))
                 && self
                     .inheritance
                     .reserved_by(g)
@@ -153,6 +169,7 @@ impl Controller {
             if open {
                 free = k;
             }
+            open &= !corner;
         }
         (free, dist)
     }
@@ -178,9 +195,14 @@ impl Controller {
         for &g in &r.grids[..r.granted as usize] {
             if self.claims.clear_for(g, i as u32) {
                 self.claims.claim(g, i as u32);
-            } else if self.may_follow_into(i, g, r.dir) {
+            } else if let Some(behind) = self.may_follow_into(i, g, r.dir) {
                 self.claims.hand_over(g, i as u32);
                 stats.followed += 1;
+                if behind == Behind::Corner {
+                    stats.turned_in += 1;
+                    granted += 1;
+                    break; // its grant ends there
+                }
             } else {
                 break;
             }
