@@ -1,7 +1,8 @@
 //! Completeness in tight spaces: small dense instances that only a
 //! coordinated fleet solves (corridor swaps through a side pocket, rings
 //! that must rotate through their one gap, a dead-end bay full of AGVs that
-//! must empty while others want in). Every instance that a fleet without
+//! must empty while others want in, two crowds swapping rooms through one
+//! door). Every instance that a fleet without
 //! swaps in place can solve at all ([`solvable`]) must end with every AGV
 //! home within a stated bound, with the safety monitor clean over every
 //! HR-step, for the greedy and the learned policy ranking.
@@ -174,6 +175,42 @@ fn dead_end_bay(rng: &mut ChaCha8Rng) -> Instance {
     (map, pairs)
 }
 
+/// Two `room` x `room` rooms side by side, the wall between them open at
+/// one door; a crowd in each room goes to the other one, both ways at once
+/// through the door ([`controller::door_flow`]).
+fn rooms_through_one_door(rng: &mut ChaCha8Rng) -> Instance {
+    let room = rng.random_range(4..=5usize);
+    let door = rng.random_range(0..room);
+    let rows: Vec<String> = (0..room)
+        .map(|r| {
+            (0..2 * room + 1)
+                .map(|c| if c == room && r != door { '#' } else { '.' })
+                .collect()
+        })
+        .collect();
+    let rows: Vec<&str> = rows.iter().map(|s| s.as_str()).collect();
+    let map = map_from(&rows);
+    let mut side = |right: bool| -> Vec<GridId> {
+        let mut g: Vec<GridId> = (0..room * room)
+            .map(|k| {
+                let c = k % room + if right { room + 1 } else { 0 };
+                map.id((k / room) as i32, c as i32).unwrap()
+            })
+            .collect();
+        g.shuffle(rng);
+        g
+    };
+    let (mut left, mut right) = (side(false), side(true));
+    let (goals_left, goals_right) = (side(false), side(true));
+    let per_room = rng.random_range(3..=room + 1);
+    let mut pairs = Vec::new();
+    for k in 0..per_room {
+        pairs.push((left.pop().unwrap(), goals_right[k]));
+        pairs.push((right.pop().unwrap(), goals_left[k]));
+    }
+    (map, pairs)
+}
+
 /// Configurations [`solvable`] may search per instance: every corridor
 /// instance fits; the bays do not, and are solvable by construction (their
 /// room is open and holds far more grids than AGVs).
@@ -224,6 +261,11 @@ fn corridor_swaps_through_a_side_pocket_finish() {
 #[test]
 fn rings_with_one_gap_rotate() {
     family("ring rotation", ring_rotation, 12);
+}
+
+#[test]
+fn crowds_swap_rooms_through_one_door() {
+    family("rooms through one door", rooms_through_one_door, 10);
 }
 
 #[test]

@@ -15,12 +15,14 @@
 //! - [`pibt`]: priority inheritance with backtracking over AGVs at rest.
 //! - [`dead_ends`]: goals in dead ends, filled deepest first.
 //! - [`untangle`]: knots PIBT cannot resolve, solved by joint search.
+//! - [`door_flow`]: crossings of 1-wide grids batched by direction.
 //! - [`waiting`]: waiting and stall times (aging, the learned fallback).
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
 
 pub mod claims;
 pub mod dead_ends;
+pub mod door_flow;
 pub mod dvc;
 pub mod exclusion;
 pub mod follow;

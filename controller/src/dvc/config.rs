@@ -8,6 +8,7 @@ use super::scheme::Scheme;
 use super::{AgvStatus, Controller, alt, asy};
 use crate::claims::ClaimTable;
 use crate::dead_ends::DeadEnds;
+use crate::door_flow::DoorFlow;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
@@ -317,6 +318,7 @@ impl ControllerBuilder {
             goal_since: vec![0; n],
             order: Vec::with_capacity(n),
             order_scratch: Vec::with_capacity(n),
+            door_flow: DoorFlow::new(map.len()),
             now: 0,
             config: self.config,
             policy,

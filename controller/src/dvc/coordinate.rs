@@ -9,10 +9,13 @@
 //! there or without one), PIBT's clock, so that the longest-travelling AGV
 //! eventually goes first until it arrives, and one pushed off its goal
 //! ranks low and does not fight back; ties by a per-AGV order redrawn
-//! every [`TIE_EPOCH_STEPS`]. A pushed AGV ranks its grids by its own goal
-//! distance and gets out of its pusher's way ([`Terrain::evasion`]). The
-//! paper's key (velocity, obstacle awareness, local flexibility) still
-//! orders the moving AGVs among themselves (exclusion zones, [`super::asy`]).
+//! every [`TIE_EPOCH_STEPS`]. Above them rank the AGVs whose best move
+//! goes with the flow through a 1-wide grid ([`crate::door_flow`]), and
+//! above those a knot's plan ([`crate::untangle`]). A pushed AGV ranks its
+//! grids by its own goal distance and gets out of its pusher's way
+//! ([`Terrain::evasion`]). The paper's key (velocity, obstacle awareness,
+//! local flexibility) still orders the moving AGVs among themselves
+//! (exclusion zones, [`super::asy`]).
 //!
 //! Where a moving AGV holds the grid an AGV ranks best, it waits for it
 //! a while rather than side-stepping ([`MOVER_PATIENCE`]): on the HR-Map
@@ -110,6 +113,12 @@ impl Controller {
             let mut elapsed = (t - self.goal_since[i].min(t)).min(u32::MAX as u64 - 1);
             if self.untangle.order(i as u32) != Order::Free {
                 elapsed = u32::MAX as u64; // a knot's plan goes first
+            } else if self
+                .best_dir(i)
+                .is_some_and(|d| self.door_flow.with_flow(&self.map, v.rear, d, t))
+            {
+                // Then the flow through a door, by age among its AGVs.
+                elapsed = (elapsed | 1 << 30).min(u32::MAX as u64 - 1);
             }
             // The order among equals (PIBT's random tie-break) is fixed for
             // an epoch: a position-dependent one would let the top AGV change
@@ -140,6 +149,12 @@ impl Controller {
         for k in (0..self.order.len()).rev() {
             let agv = self.order[k].1;
             self.inheritance.solve(agv, &mut ground);
+        }
+        for k in 0..self.order.len() {
+            let i = self.order[k].1 as usize;
+            if let (Some(v), Some(d)) = (self.views[i], self.coordinated_move(i)) {
+                self.door_flow.entered(&self.map, v.rear, d, t);
+            }
         }
         // A cornered AGV inherits its pusher's age until it arrives.
         for &(c, p) in self.inheritance.cornered() {
@@ -249,6 +264,18 @@ impl Controller {
         if !started {
             self.untangle.give_up(t);
         }
+    }
+
+    /// The move participant `i`'s policy ranks best, if it was asked and
+    /// that is a move.
+    fn best_dir(&self, i: usize) -> Option<Dir> {
+        let row = self.row_of[i];
+        if row == NONE_ID || self.goal[i] == NONE_ID {
+            return None;
+        }
+        let p = &self.prefs[row as usize];
+        let best = (0..p.len()).max_by(|&a, &b| p[a].total_cmp(&p[b]))?;
+        MacroAction::from_index(best).dir()
     }
 
     /// The direction coordination chose for participant `i`, if it moves.

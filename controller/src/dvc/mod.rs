@@ -65,6 +65,7 @@ pub use config::{
 
 use crate::claims::ClaimTable;
 use crate::dead_ends::DeadEnds;
+use crate::door_flow::DoorFlow;
 use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::{Anchor, GuidanceFields};
@@ -239,6 +240,8 @@ pub struct Controller {
     /// scratch for sorting them.
     order: Vec<(u64, u32)>,
     order_scratch: Vec<(u64, u32)>,
+    /// The direction of the last entry into each 1-wide grid.
+    door_flow: DoorFlow,
     /// HR-step being decided (or last decided).
     now: u64,
 }
