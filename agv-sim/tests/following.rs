@@ -65,6 +65,16 @@ fn run_on(
     r
 }
 
+/// Flowtime with following below flowtime without.
+fn assert_sooner(on: &EpisodeReport, off: &EpisodeReport, what: &str) {
+    assert!(
+        on.flowtime_steps < off.flowtime_steps,
+        "{what}: flowtime {} with following, {} without",
+        on.flowtime_steps,
+        off.flowtime_steps
+    );
+}
+
 #[test]
 fn a_corridor_queue_moves_off_sooner_with_following() {
     for s in [Scheduler::Asy, Scheduler::Alt] {
@@ -73,12 +83,7 @@ fn a_corridor_queue_moves_off_sooner_with_following() {
             let off = run(Following::Off, latency, s);
             assert!(on.followed > 0, "{s} K={latency}: followers were granted");
             assert_eq!(off.followed, 0);
-            assert!(
-                on.flowtime_steps < off.flowtime_steps,
-                "{s} K={latency}: flowtime {} with following, {} without",
-                on.flowtime_steps,
-                off.flowtime_steps
-            );
+            assert_sooner(&on, &off, &format!("{s} K={latency}"));
         }
     }
 }
@@ -102,12 +107,7 @@ fn a_queue_round_a_corner_turns_in_behind_its_leaders() {
             }
             assert!(on.turned_in > 0, "{s}: nobody turned in");
             assert_eq!(off.turned_in, 0);
-            assert!(
-                on.flowtime_steps < off.flowtime_steps,
-                "{s}: flowtime {} with following, {} without",
-                on.flowtime_steps,
-                off.flowtime_steps
-            );
+            assert_sooner(&on, &off, &s.to_string());
         }
     }
 }
