@@ -269,8 +269,9 @@ impl Controller {
     /// The move participant `i`'s policy ranks best, if it was asked and
     /// that is a move.
     fn best_dir(&self, i: usize) -> Option<Dir> {
-        let row = self.row_of[i];
-        if row == NONE_ID || self.goal[i] == NONE_ID {
+        let (row, goal) = (self.row_of[i], self.goal[i]);
+        let home = self.views[i].is_some_and(|v| v.rear == goal);
+        if row == NONE_ID || goal == NONE_ID || home || self.dead_ends.deferred(goal) {
             return None;
         }
         let p = &self.prefs[row as usize];
