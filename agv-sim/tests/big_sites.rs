@@ -29,6 +29,12 @@ fn same_commands(world: &World, configs: &[ControllerConfig], steps: u64) {
     let mut first = vec![AgvCommand::default(); n];
     let mut other = vec![AgvCommand::default(); n];
     for t in 0..steps {
+        // Fields made off the loop are all in before each step, whatever
+        // the worker thread's scheduling on a loaded machine (the step's
+        // own wait is 10 ms): the comparison is of decisions, not timing.
+        for run in runs.iter_mut() {
+            assert!(run.1.await_guidance(std::time::Duration::from_secs(60)));
+        }
         runs[0].1.step(t, &states, &mut first).unwrap();
         for (k, run) in runs.iter_mut().enumerate().skip(1) {
             run.1.step(t, &states, &mut other).unwrap();

@@ -285,6 +285,23 @@ impl Controller {
     pub fn awaiting_guidance(&self, agv: u32) -> bool {
         self.goal(agv).is_some_and(|g| self.guidance.pending(g))
     }
+    /// Blocks until no AGV awaits its guidance field, or `timeout` passes;
+    /// returns whether none does. For start-up, before the real-time loop
+    /// (never from inside it): the first steps then find every field in,
+    /// however slow the worker thread is scheduled.
+    pub fn await_guidance(&mut self, timeout: std::time::Duration) -> bool {
+        let until = std::time::Instant::now() + timeout;
+        loop {
+            self.guidance.install(usize::MAX, std::time::Duration::ZERO);
+            if (0..self.n as u32).all(|i| !self.awaiting_guidance(i)) {
+                return true;
+            }
+            if std::time::Instant::now() >= until {
+                return false;
+            }
+            std::thread::yield_now();
+        }
+    }
     /// How many AGVs waited for or went without a guidance field last step.
     pub fn guidance_status(&self) -> GuidanceStatus {
         self.guidance_status
