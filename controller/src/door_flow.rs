@@ -55,15 +55,13 @@ impl DoorFlow {
     /// Whether `g` is 1-wide: free along one axis, blocked across it.
     pub fn one_wide(map: &CoarseMap, g: GridId) -> bool {
         let free = |d: Dir| map.free_neighbor(g, d).is_some();
-        let (ud, lr) = (
-            free(Dir::Up) && free(Dir::Down),
-            free(Dir::Left) && free(Dir::Right),
+        let (up, down, left, right) = (
+            free(Dir::Up),
+            free(Dir::Down),
+            free(Dir::Left),
+            free(Dir::Right),
         );
-        let (u_or_d, l_or_r) = (
-            free(Dir::Up) || free(Dir::Down),
-            free(Dir::Left) || free(Dir::Right),
-        );
-        !map.is_blocked(g) && ((ud && !l_or_r) || (lr && !u_or_d))
+        !map.is_blocked(g) && ((up && down && !left && !right) || (left && right && !up && !down))
     }
 
     /// An AGV decided at HR-step `t` to move from `from` along `d`: kept

@@ -193,20 +193,21 @@ impl Controller {
         let r = &self.requests[i];
         let mut granted = 0;
         for &g in &r.grids[..r.granted as usize] {
-            if self.claims.clear_for(g, i as u32) {
+            let behind = if self.claims.clear_for(g, i as u32) {
                 self.claims.claim(g, i as u32);
+                None
             } else if let Some(behind) = self.may_follow_into(i, g, r.dir) {
                 self.claims.hand_over(g, i as u32);
                 stats.followed += 1;
-                if behind == Behind::Corner {
-                    stats.turned_in += 1;
-                    granted += 1;
-                    break; // its grant ends there
-                }
+                Some(behind)
             } else {
                 break;
-            }
+            };
             granted += 1;
+            if behind == Some(Behind::Corner) {
+                stats.turned_in += 1;
+                break; // its grant ends there
+            }
         }
         let r = &mut self.requests[i];
         if granted < r.grids.len() as u8 {
