@@ -157,14 +157,18 @@ impl Learner {
         let lp = log_softmax(logits.clone(), 1);
         let p = softmax(logits, 1);
         let opt = bool2(ro.opt.clone(), [n, ACTIONS], dev);
-        let bc = -(lp
+        // Weighted mean over steps: revisited grids weigh 1 + loop_weight.
+        let wsum: f32 = ro.weight.iter().sum();
+        let bc = -((lp
             .clone()
             .mask_fill(opt.bool_not(), -1.0e9)
             .exp()
             .sum_dim(1)
             + 1e-30)
             .log()
-            .mean();
+            * float2(ro.weight.clone(), [n, 1], dev))
+        .sum()
+        .div_scalar(wsum.max(1e-9));
         let entropy = -(p.clone() * lp.clone()).sum_dim(1).mean();
         let (adv, onehot, count) = advantages(ro);
         let lp_a = (lp * float2(onehot, [n, ACTIONS], dev)).sum_dim(1);
