@@ -8,6 +8,7 @@ use crate::scenario::{self, Workload};
 use agv_driver::faults::{FaultConfig, check_tolerated, parse_fraction};
 use clap::Args;
 use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
+use controller::policy::guide_path::GuidePathConfig;
 use hr_model::fleet_args::FleetArgs;
 use std::path::Path;
 use std::process::ExitCode;
@@ -64,6 +65,10 @@ pub struct EvalArgs {
     /// claim on the grid it leaves is released (the rule before it).
     #[arg(long)]
     pub no_following: bool,
+    /// Greedy rows descend the free-flow field alone: no congestion-aware
+    /// guide paths (`controller::policy::guide_path`, the rule before them).
+    #[arg(long)]
+    pub free_flow: bool,
 }
 
 impl EvalArgs {
@@ -127,7 +132,11 @@ pub fn run_eval_recorded(
     };
     let ctl = Controller::builder(sc.map.clone(), f.agents)
         .config(config)
-        .policy(a.policy.make(f.agents)?)
+        .policy(a.policy.make_with_traffic(
+            f.agents,
+            None,
+            (!a.free_flow).then(GuidePathConfig::default),
+        )?)
         .build()?;
     let one_shot = sc.workload.is_one_shot();
     let mut sink = match record {

@@ -1,9 +1,13 @@
 //! Alt-DVC (pairwise priority, inference for all) and Asy-DVC (grid-indexed
 //! priority, pruned inference) are two implementations of the same decision
 //! rule: with a stateless policy they must command exactly the same motion.
+//! The greedy heuristic without guide paths is one; its guide paths are
+//! state planned for the AGVs each scheduler asks, in its order
+//! (`controller::policy::guide_path`), so they are off here.
 
 use agv_driver::vehicle::{integrate, rest_state};
 use controller::dvc::{Controller, Scheduler};
+use controller::policy::GreedyGuidancePolicy;
 use hr_model::map::random::{random_map, random_start_goals};
 use shm_types::{AgvCommand, heading};
 
@@ -15,6 +19,7 @@ fn lockstep_equal(size: u32, density: f64, agents: usize, seed: u64, steps: u64)
         .map(|s| {
             let mut c = Controller::builder(map.clone(), agents)
                 .scheduler(s)
+                .policy(Box::new(GreedyGuidancePolicy::new().with_guide_paths(None)))
                 .build()
                 .unwrap();
             for (i, p) in pairs.iter().enumerate() {

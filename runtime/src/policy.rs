@@ -3,6 +3,7 @@
 //! `eval`, the suites) picks from the same list.
 
 use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::guide_path::GuidePathConfig;
 use controller::policy::learned::PolicyLoadError;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use std::path::Path;
@@ -32,6 +33,16 @@ impl PolicyName {
         agents: usize,
         weights: Option<&Path>,
     ) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
+        self.make_with_traffic(agents, weights, Some(GuidePathConfig::default()))
+    }
+    /// [`make_with`](Self::make_with) with the greedy heuristic's
+    /// congestion-aware guide paths set (`None`: the free-flow field).
+    pub fn make_with_traffic(
+        self,
+        agents: usize,
+        weights: Option<&Path>,
+        traffic: Option<GuidePathConfig>,
+    ) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
         let net = || match weights {
             Some(p) => LearnedPolicy::load_file(p, agents),
             None => LearnedPolicy::load_default(agents),
@@ -44,9 +55,11 @@ impl PolicyName {
                         reason: "--weights is for the learned policies; greedy has none".into(),
                     });
                 }
-                None => Box::new(GreedyGuidancePolicy::new()),
+                None => Box::new(GreedyGuidancePolicy::new().with_guide_paths(traffic)),
             },
-            PolicyName::Learned => Box::new(LearnedWithFallback::new(net()?, FALLBACK_AFTER)),
+            PolicyName::Learned => {
+                Box::new(LearnedWithFallback::new(net()?, FALLBACK_AFTER).with_guide_paths(traffic))
+            }
             PolicyName::LearnedOnly => Box::new(net()?),
         })
     }

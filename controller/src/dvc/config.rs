@@ -261,9 +261,10 @@ impl ControllerBuilder {
             return Err(BuildError::Clearance(self.config.clearance_grids));
         }
         let map = self.map;
-        let policy = self
+        let mut policy = self
             .policy
             .unwrap_or_else(|| Box::new(GreedyGuidancePolicy::new()));
+        policy.prepare(&map, n);
         let grants = GrantLog::new(n, self.config.command_latency_steps);
         let obs_len = if policy.needs_observations() {
             n * OBS_LEN

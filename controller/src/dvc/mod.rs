@@ -342,6 +342,7 @@ impl Controller {
     /// Removes the goal of `agv`: it rests (and still steps aside when blocking).
     pub fn clear_goal(&mut self, agv: u32) {
         if let Some(g) = self.goal(agv) {
+            self.policy.reset_agent(agv);
             if self.guided[agv as usize] {
                 self.guidance.release(g);
             }

@@ -68,6 +68,13 @@ impl LearnedWithFallback {
         }
     }
 
+    /// The greedy heuristic's guide paths set ([`super::guide_path`];
+    /// `None`: the free-flow field alone).
+    pub fn with_guide_paths(mut self, traffic: Option<super::guide_path::GuidePathConfig>) -> Self {
+        self.greedy = GreedyGuidancePolicy::new().with_guide_paths(traffic);
+        self
+    }
+
     /// Hands the stalled AGVs among the first `n` rows over to the greedy
     /// heuristic.
     fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) {
@@ -137,8 +144,12 @@ impl MacroPolicy for LearnedWithFallback {
     fn network_rows(&self) -> u32 {
         self.learned.network_rows()
     }
+    fn prepare(&mut self, map: &hr_model::map::CoarseMap, max_agents: usize) {
+        self.greedy.prepare(map, max_agents);
+    }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);
+        self.greedy.reset_agent(agv);
         if let Some(s) = self.stuck.get_mut(agv as usize) {
             *s = false;
         }

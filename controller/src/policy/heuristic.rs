@@ -3,15 +3,21 @@
 //! neighbours, with a wait counter against deadlock. It waits while its best
 //! neighbour is held by another AGV; after `patience` HR-steps it detours to
 //! the best free neighbour, with a deterministic per-AGV jitter so two AGVs
-//! blocking each other do not mirror each other forever.
+//! blocking each other do not mirror each other forever. Each AGV follows
+//! a congestion-aware guide path ([`super::guide_path`]) where it has one:
+//! its next grid ranks first.
 
+use super::guide_path::{GuidePathConfig, GuidePaths};
 use super::{MacroAction, MacroBatch, MacroPolicy, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Greedy descent of the guidance field with patience.
-#[derive(Debug, Clone)]
 pub struct GreedyGuidancePolicy {
     patience: u32,
+    /// Congestion-aware guide paths ([`super::guide_path`]); `None`: the
+    /// free-flow field alone.
+    traffic: Option<GuidePathConfig>,
+    paths: Option<GuidePaths>,
 }
 
 impl Default for GreedyGuidancePolicy {
@@ -24,11 +30,22 @@ impl GreedyGuidancePolicy {
     /// Default patience: 25 HR-steps, longer than the controller's yielding
     /// (12) plus one Mvx move, so a parked blocker steps aside first.
     pub fn new() -> GreedyGuidancePolicy {
-        GreedyGuidancePolicy { patience: 25 }
+        Self::with_patience(25)
     }
     /// Custom patience.
     pub fn with_patience(patience: u32) -> GreedyGuidancePolicy {
-        GreedyGuidancePolicy { patience }
+        GreedyGuidancePolicy {
+            patience,
+            traffic: Some(GuidePathConfig::default()),
+            paths: None,
+        }
+    }
+    /// Guide paths with these costs, or none (`None`: descend the
+    /// free-flow field alone).
+    pub fn with_guide_paths(mut self, traffic: Option<GuidePathConfig>) -> GreedyGuidancePolicy {
+        self.traffic = traffic;
+        self.paths = None;
+        self
     }
 }
 
@@ -86,6 +103,24 @@ impl MacroPolicy for GreedyGuidancePolicy {
                     -(d as f32) - 0.25 + tie
                 };
             }
+        }
+        if let Some(paths) = &mut self.paths {
+            paths.new_step();
+            for ((row, p), o) in batch.rows.iter().zip(prefs.iter_mut()).zip(out.iter_mut()) {
+                paths.steer(batch.map, row, o, p);
+            }
+        }
+    }
+    fn prepare(&mut self, map: &CoarseMap, max_agents: usize) {
+        if let Some(cfg) = self.traffic
+            && !self.paths.as_ref().is_some_and(|p| p.fits(map, max_agents))
+        {
+            self.paths = Some(GuidePaths::new(map, max_agents, cfg));
+        }
+    }
+    fn reset_agent(&mut self, agv: u32) {
+        if let Some(paths) = &mut self.paths {
+            paths.reset(agv);
         }
     }
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {

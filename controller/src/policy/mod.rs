@@ -14,6 +14,7 @@ use hr_model::map::{CoarseMap, GridId};
 
 pub mod action;
 pub mod fallback;
+pub mod guide_path;
 pub mod heuristic;
 pub mod learned;
 
@@ -99,6 +100,10 @@ pub trait MacroPolicy: Send {
     fn network_rows(&self) -> u32 {
         0
     }
-    /// Forget per-AGV memory (LSTM state) of `agv`, e.g. on a new task.
+    /// Forget per-AGV memory (LSTM state, guide path) of `agv`, e.g. on a
+    /// new task.
     fn reset_agent(&mut self, _agv: u32) {}
+    /// Sizes per-AGV and per-grid buffers for `max_agents` AGVs on `map`
+    /// (the controller calls it once, at start-up).
+    fn prepare(&mut self, _map: &CoarseMap, _max_agents: usize) {}
 }

@@ -1,0 +1,485 @@
+//! Congestion-aware guide paths (after Chen et al., AAAI 2024, "Traffic
+//! Flow Optimisation for Lifelong Multi-Agent Path Finding"): every AGV the
+//! greedy heuristic routes follows a guide path to its goal, found by A*
+//! over (grid, heading) with the HR-Map's costs (a grid at cruise, a stop
+//! per turn: AGVs turn only at rest) plus the traffic already planned: the
+//! other guide paths through a grid (vertex flow) and those over the same
+//! edge the other way (contraflow). The heuristic then ranks the path's
+//! next grid first. The free-flow field makes every AGV take the same
+//! aisle, and two streams meeting head-on in a 1-wide aisle cost pushes,
+//! stop by stop; contraflow sends the second stream down another aisle.
+//!
+//! Only the greedy rows beyond the last mile follow guide paths: AGVs
+//! handed over after a stall, in crowds most rows (the network reads its
+//! own window). In the last mile the field alone decides: guide paths
+//! there cost the paper's random:40:0.1 cell (64 AGVs, seeds 1-8) 7% of
+//! its makespan, and the shared MovingAI maps gained nearly as much
+//! without them (README). An AGV stalled for [`GIVE_UP_STALL`] HR-steps
+//! drops its path too. A path is planned when the AGV's goal changes and again when
+//! it is found off its path (pushed aside): at most [`PATH_CAP`] grids are
+//! kept and count as traffic, and reaching their end plans again. Planning
+//! runs inside the step over buffers sized at start-up, at most
+//! `expansions_per_step` A* expansions per HR-step in all (a row left
+//! without a path keeps the plain greedy ranking and is planned on a later
+//! step). Flows are flat arrays by grid and by grid and direction: O(1)
+//! per edge.
+
+use super::fallback::LAST_MILE;
+use super::{BatchRow, MacroAction, Preference};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+/// Grids of a guide path kept per AGV.
+pub const PATH_CAP: usize = 128;
+
+/// Grids ahead of its last known place on its path where an AGV is looked
+/// for (it may pass several grid centers between two decisions).
+const LOOK_AHEAD: usize = 24;
+
+const NONE: u32 = u32::MAX;
+
+/// HR-steps without a new best goal distance after which an AGV stops
+/// following guide paths and descends the free-flow field, as knots are
+/// taken up ([`crate::untangle::TRIGGER_STALL`]): a path planned anew
+/// after every push can send two AGVs in a door back and forth for good
+/// (seen once in 48 MovingAI runs: room-64-64-8, 400 AGVs, for 3,000
+/// HR-steps), while the field and the knot search are complete.
+pub const GIVE_UP_STALL: u32 = 2 * crate::untangle::TRIGGER_STALL;
+
+/// Costs of the guide-path search, in HR-steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GuidePathConfig {
+    /// A grid at cruise speed.
+    pub grid: u32,
+    /// A turn: a stop and a new run start.
+    pub turn: u32,
+    /// Each other guide path through the grid entered.
+    pub vertex: u32,
+    /// Each other guide path over the same edge the other way.
+    pub contraflow: u32,
+    /// A* expansions per HR-step over all rows.
+    pub expansions_per_step: u32,
+}
+
+impl Default for GuidePathConfig {
+    /// Measured on the shared MovingAI maps (six scenarios, README,
+    /// "Congestion-aware guide paths").
+    fn default() -> Self {
+        GuidePathConfig {
+            grid: 2,
+            turn: 5,
+            vertex: 1,
+            contraflow: 4,
+            expansions_per_step: 32_768,
+        }
+    }
+}
+
+/// Guide paths of a fleet and the traffic they plan.
+pub struct GuidePaths {
+    cfg: GuidePathConfig,
+    /// `PATH_CAP` entries per AGV.
+    paths: Vec<GridId>,
+    len: Vec<u16>,
+    /// Index of the AGV's last known grid on its path.
+    at: Vec<u16>,
+    goal: Vec<GridId>,
+    /// Guide paths through each grid (their parts not yet travelled).
+    load: Vec<u16>,
+    /// Guide paths leaving grid g in direction d, at `4 g + d`.
+    flow: Vec<u16>,
+    search: Search,
+    budget: u32,
+    planned: u64,
+    deferred: u64,
+}
+
+/// A* buffers by state `4 grid + heading`.
+struct Search {
+    g: Vec<u32>,
+    parent: Vec<u32>,
+    touched: Vec<u32>,
+    /// (f, larger g first, state).
+    heap: BinaryHeap<Reverse<(u32, u32, u32)>>,
+}
+
+impl GuidePaths {
+    /// Buffers for `agents` AGVs on `map`.
+    pub fn new(map: &CoarseMap, agents: usize, cfg: GuidePathConfig) -> GuidePaths {
+        let states = map.len() * 4;
+        // Each expansion pushes at most 4 states.
+        let pushes = (cfg.expansions_per_step as usize + 1) * 4;
+        GuidePaths {
+            cfg,
+            paths: vec![0; agents * PATH_CAP],
+            len: vec![0; agents],
+            at: vec![0; agents],
+            goal: vec![GridId::MAX; agents],
+            load: vec![0; map.len()],
+            flow: vec![0; states],
+            search: Search {
+                g: vec![NONE; states],
+                parent: vec![NONE; states],
+                touched: Vec::with_capacity(pushes.min(states)),
+                heap: BinaryHeap::with_capacity(pushes),
+            },
+            budget: cfg.expansions_per_step,
+            planned: 0,
+            deferred: 0,
+        }
+    }
+
+    /// Whether these buffers fit `agents` AGVs on `map`.
+    pub fn fits(&self, map: &CoarseMap, agents: usize) -> bool {
+        self.load.len() == map.len() && self.len.len() >= agents
+    }
+
+    /// Paths planned so far, and plans put off for want of this step's
+    /// expansions.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.planned, self.deferred)
+    }
+
+    /// Guide paths through `grid` (their parts not yet travelled).
+    pub fn load(&self, grid: GridId) -> u16 {
+        self.load[grid as usize]
+    }
+
+    /// The guide path of `agv` from its last known grid on.
+    pub fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
+        let a = agv as usize;
+        (self.at[a] as usize..self.len[a] as usize).map(move |k| self.grid(a, k))
+    }
+
+    /// Starts a new HR-step's expansion budget.
+    pub fn new_step(&mut self) {
+        self.budget = self.cfg.expansions_per_step;
+    }
+
+    /// Forgets the path of `agv` (a new task, or none).
+    pub fn reset(&mut self, agv: u32) {
+        let a = agv as usize;
+        if a < self.len.len() {
+            self.release(a, self.len[a] as usize);
+            self.goal[a] = GridId::MAX;
+        }
+    }
+
+    /// Grid of path entry `k` of `a` (entries are A* states, `4 grid +
+    /// heading`: the heading is the direction of the move into the grid).
+    fn grid(&self, a: usize, k: usize) -> GridId {
+        self.paths[a * PATH_CAP + k] / 4
+    }
+
+    /// Direction of the move from path entry `k` of `a` to entry `k + 1`.
+    fn heading(&self, a: usize, k: usize) -> Dir {
+        Dir::ALL[(self.paths[a * PATH_CAP + k + 1] % 4) as usize]
+    }
+
+    /// Adds (`+1`) or removes (`-1`) the path grids `from..to` of `a` to
+    /// or from the traffic.
+    fn count(&mut self, a: usize, from: usize, to: usize, add: bool) {
+        let len = self.len[a] as usize;
+        let bump = |x: &mut u16| {
+            *x = if add {
+                x.saturating_add(1)
+            } else {
+                x.saturating_sub(1)
+            }
+        };
+        for k in from..to {
+            let v = self.grid(a, k) as usize;
+            bump(&mut self.load[v]);
+            if k + 1 < len {
+                let e = v * 4 + self.heading(a, k) as usize;
+                bump(&mut self.flow[e]);
+            }
+        }
+    }
+
+    /// Takes the path grids before index `to` of `a` out of the traffic.
+    fn release(&mut self, a: usize, to: usize) {
+        let from = self.at[a] as usize;
+        if to > from {
+            self.count(a, from, to, false);
+        }
+        self.at[a] = to.min(u16::MAX as usize) as u16;
+        if to >= self.len[a] as usize {
+            self.len[a] = 0;
+            self.at[a] = 0;
+        }
+    }
+
+    /// Plans a path for `a` from `from` to `goal` against the traffic;
+    /// false when this step's expansions ran out first.
+    fn plan(&mut self, map: &CoarseMap, a: usize, from: GridId, goal: GridId) -> bool {
+        self.release(a, self.len[a] as usize);
+        self.goal[a] = goal;
+        let end = self.search(map, from, goal);
+        let Some(end) = end else {
+            self.deferred += 1;
+            return false;
+        };
+        self.planned += 1;
+        // Walk back from the goal; keep the first PATH_CAP grids.
+        let mut n = 0;
+        let mut s = end;
+        while s != NONE {
+            n += 1;
+            s = self.search.parent[s as usize];
+        }
+        let keep = n.min(PATH_CAP);
+        let base = a * PATH_CAP;
+        let mut s = end;
+        for k in (0..n).rev() {
+            if k < keep {
+                self.paths[base + k] = s;
+            }
+            s = self.search.parent[s as usize];
+        }
+        self.len[a] = keep as u16;
+        self.at[a] = 0;
+        self.count(a, 0, keep, true);
+        true
+    }
+
+    /// A* over (grid, heading); the goal's state, its parents in
+    /// `search.parent`.
+    fn search(&mut self, map: &CoarseMap, from: GridId, goal: GridId) -> Option<u32> {
+        let Search {
+            g,
+            parent,
+            touched,
+            heap,
+        } = &mut self.search;
+        for &s in touched.iter() {
+            g[s as usize] = NONE;
+            parent[s as usize] = NONE;
+        }
+        touched.clear();
+        heap.clear();
+        let cfg = self.cfg;
+        let (gr, gc) = map.row_col(goal);
+        let h = |v: GridId| {
+            let (r, c) = map.row_col(v);
+            cfg.grid * ((r - gr).unsigned_abs() + (c - gc).unsigned_abs())
+        };
+        // At rest on `from` the AGV may set off in any direction.
+        for d in 0..4 {
+            let s = from * 4 + d;
+            g[s as usize] = 0;
+            touched.push(s);
+            heap.push(Reverse((h(from), u32::MAX, s)));
+        }
+        while let Some(Reverse((f, _, s))) = heap.pop() {
+            let (v, heading) = (s / 4, s % 4);
+            let gs = g[s as usize];
+            if f > gs.saturating_add(h(v)) {
+                continue; // a stale entry
+            }
+            if v == goal {
+                return Some(s);
+            }
+            if self.budget == 0 || touched.len() + 4 > touched.capacity() {
+                return None;
+            }
+            self.budget -= 1;
+            for d in Dir::ALL {
+                let Some(n) = map.free_neighbor(v, d) else {
+                    continue;
+                };
+                let turn = if d as u32 != heading && v != from {
+                    cfg.turn
+                } else {
+                    0
+                };
+                let contra = u32::from(self.flow[n as usize * 4 + d.reverse() as usize]);
+                let cost = cfg.grid
+                    + turn
+                    + cfg.vertex * u32::from(self.load[n as usize])
+                    + cfg.contraflow * contra;
+                let t = n * 4 + d as u32;
+                let ng = gs.saturating_add(cost);
+                if ng < g[t as usize] {
+                    if g[t as usize] == NONE {
+                        touched.push(t);
+                    }
+                    g[t as usize] = ng;
+                    parent[t as usize] = s;
+                    heap.push(Reverse((ng.saturating_add(h(n)), u32::MAX - ng, t)));
+                }
+            }
+        }
+        None
+    }
+
+    /// Ranks the next grid of `row`'s guide path first in `p` (and sets
+    /// `out` to it), planning the path first where it is missing, stale or
+    /// left behind. Masked moves stay masked.
+    pub fn steer(
+        &mut self,
+        map: &CoarseMap,
+        row: &BatchRow,
+        out: &mut MacroAction,
+        p: &mut Preference,
+    ) {
+        let a = row.agv as usize;
+        if a >= self.len.len() {
+            return;
+        }
+        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+            self.release(a, self.len[a] as usize);
+            return;
+        }
+        let on_path = |me: &Self| {
+            let (at, len) = (me.at[a] as usize, me.len[a] as usize);
+            (at..len.min(at + LOOK_AHEAD)).find(|&k| me.grid(a, k) == row.pos)
+        };
+        let found = if self.goal[a] == row.goal && self.len[a] > 0 {
+            on_path(self).filter(|&k| k + 1 < self.len[a] as usize)
+        } else {
+            None
+        };
+        match found {
+            Some(k) => self.release(a, k),
+            None => {
+                if !self.plan(map, a, row.pos, row.goal) {
+                    return;
+                }
+            }
+        }
+        let at = self.at[a] as usize;
+        if at + 1 >= self.len[a] as usize {
+            return;
+        }
+        let d = self.heading(a, at);
+        let act = MacroAction::from_dir(d) as usize;
+        if p[act] == f32::NEG_INFINITY {
+            return;
+        }
+        let best = (0..p.len())
+            .filter(|&k| k != act)
+            .map(|k| p[k])
+            .fold(f32::NEG_INFINITY, f32::max);
+        if p[act] <= best {
+            p[act] = best + 0.5;
+        }
+        *out = MacroAction::from_dir(d);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(agv: u32, pos: GridId, goal: GridId) -> BatchRow {
+        BatchRow {
+            agv,
+            pos,
+            goal,
+            dist: 99,
+            waited: 0,
+            stall: 0,
+            valid: [true; 5],
+        }
+    }
+
+    fn free(m: &CoarseMap) -> impl Iterator<Item = GridId> {
+        0..m.len() as GridId
+    }
+
+    #[test]
+    fn a_path_turns_once_on_open_ground_and_leaves_no_traffic_when_reset() {
+        let m = CoarseMap::new_free("t", 6, 6).unwrap();
+        let mut gp = GuidePaths::new(&m, 1, GuidePathConfig::default());
+        assert!(gp.plan(&m, 0, 0, 35));
+        let p: Vec<_> = gp.path(0).collect();
+        assert_eq!((p.len(), p[0], p[10]), (11, 0, 35), "{p:?}");
+        let turns = (1..10)
+            .filter(|&k| gp.heading(0, k - 1) != gp.heading(0, k))
+            .count();
+        assert_eq!(turns, 1, "{p:?}");
+        assert!(p.iter().all(|&g| gp.load(g) == 1));
+        gp.reset(0);
+        assert!(free(&m).all(|g| gp.load(g) == 0));
+        assert!(gp.flow.iter().all(|&f| f == 0));
+    }
+
+    #[test]
+    fn contraflow_sends_the_second_stream_down_another_row() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, r) = (2 * 9, 2 * 9 + 8);
+        let mut gp = GuidePaths::new(&m, 2, GuidePathConfig::default());
+        assert!(gp.plan(&m, 0, l, r) && gp.plan(&m, 1, r, l));
+        let (first, second): (Vec<_>, Vec<_>) = (gp.path(0).collect(), gp.path(1).collect());
+        assert_eq!(first.len(), 9, "the straight run: {first:?}");
+        let shared = second.iter().filter(|g| first.contains(g)).count();
+        assert_eq!(shared, 2, "only start and goal: {first:?} {second:?}");
+        // Without traffic costs both take the straight run.
+        let cfg = GuidePathConfig {
+            vertex: 0,
+            contraflow: 0,
+            ..GuidePathConfig::default()
+        };
+        let mut gp = GuidePaths::new(&m, 2, cfg);
+        assert!(gp.plan(&m, 0, l, r) && gp.plan(&m, 1, r, l));
+        assert_eq!(gp.path(1).count(), 9);
+    }
+
+    #[test]
+    fn steer_ranks_the_next_path_grid_first_and_replans_off_the_path() {
+        let m = CoarseMap::new_free("t", 6, 6).unwrap();
+        let mut gp = GuidePaths::new(&m, 1, GuidePathConfig::default());
+        let mut out = MacroAction::Stay;
+        let mut p = [0.0, 0.0, 0.0, 0.0, 1.0];
+        gp.steer(&m, &row(0, 0, 35), &mut out, &mut p);
+        assert_eq!(out, MacroAction::from_dir(gp.heading(0, 0)));
+        assert_eq!(p[out as usize], 1.5);
+        // One grid on: the same path, its first grid out of the traffic.
+        let next = gp.path(0).nth(1).unwrap();
+        gp.steer(&m, &row(0, next, 35), &mut out, &mut p);
+        assert_eq!((gp.load(0), gp.load(next), gp.counts()), (0, 1, (1, 0)));
+        // Pushed to (1, 1), off either L-shaped path: a new one from there.
+        gp.steer(&m, &row(0, 7, 35), &mut out, &mut p);
+        let new: Vec<_> = gp.path(0).collect();
+        assert_eq!((new[0], new.len(), gp.counts()), (7, 9, (2, 0)));
+        assert!(free(&m).all(|g| gp.load(g) == u16::from(new.contains(&g))));
+        // Within the last mile, or stalled too long: no path, no traffic.
+        for r in [
+            BatchRow {
+                dist: LAST_MILE,
+                ..row(0, 7, 35)
+            },
+            BatchRow {
+                stall: GIVE_UP_STALL,
+                ..row(0, 7, 35)
+            },
+        ] {
+            gp.steer(&m, &row(0, 7, 35), &mut out, &mut p);
+            assert_eq!(gp.path(0).count(), 9);
+            let mut q = [0.0, 0.0, 0.0, 0.0, 1.0];
+            gp.steer(&m, &r, &mut out, &mut q);
+            assert_eq!((gp.path(0).count(), q), (0, [0.0, 0.0, 0.0, 0.0, 1.0]));
+            assert!(free(&m).all(|g| gp.load(g) == 0));
+        }
+    }
+
+    #[test]
+    fn a_search_past_the_step_budget_is_put_off() {
+        let m = CoarseMap::new_free("t", 30, 30).unwrap();
+        let cfg = GuidePathConfig {
+            expansions_per_step: 10,
+            ..GuidePathConfig::default()
+        };
+        let mut gp = GuidePaths::new(&m, 1, cfg);
+        let (mut out, mut p) = (MacroAction::Stay, [0.0; 5]);
+        gp.steer(&m, &row(0, 0, 899), &mut out, &mut p);
+        assert_eq!((out, p, gp.counts()), (MacroAction::Stay, [0.0; 5], (0, 1)));
+        assert_eq!(gp.path(0).count(), 0);
+        // A short one still fits a new step.
+        gp.new_step();
+        gp.steer(&m, &row(0, 0, 2), &mut out, &mut p);
+        assert_eq!((out, gp.counts()), (MacroAction::Right, (1, 1)));
+    }
+}
