@@ -15,14 +15,15 @@
 //! there cost the paper's random:40:0.1 cell (64 AGVs, seeds 1-8) 7% of
 //! its makespan, and the shared MovingAI maps gained nearly as much
 //! without them (README). An AGV stalled for [`GIVE_UP_STALL`] HR-steps
-//! drops its path too. A path is planned when the AGV's goal changes and again when
-//! it is found off its path (pushed aside): at most [`PATH_CAP`] grids are
-//! kept and count as traffic, and reaching their end plans again. Planning
-//! runs inside the step over buffers sized at start-up, at most
-//! `expansions_per_step` A* expansions per HR-step in all (a row left
-//! without a path keeps the plain greedy ranking and is planned on a later
-//! step). Flows are flat arrays by grid and by grid and direction: O(1)
-//! per edge.
+//! drops its path too. A path is planned when the AGV's goal changes and
+//! again when it is found off its path (pushed aside): at most
+//! [`PATH_CAP`] grids are kept and count as traffic, and reaching their
+//! end plans again. Planning runs inside the step over buffers sized at
+//! start-up, at most `expansions_per_step` A* expansions per HR-step in
+//! all, whatever the fleet (a row left without a path keeps the plain
+//! greedy ranking and is planned on a later step). Flows are flat arrays
+//! by grid and by grid and direction: O(1) per edge, so Asy-DVC stays O(n)
+//! per HR-step.
 
 use super::fallback::LAST_MILE;
 use super::{BatchRow, MacroAction, Preference};
@@ -40,11 +41,12 @@ const LOOK_AHEAD: usize = 24;
 const NONE: u32 = u32::MAX;
 
 /// HR-steps without a new best goal distance after which an AGV stops
-/// following guide paths and descends the free-flow field, as knots are
-/// taken up ([`crate::untangle::TRIGGER_STALL`]): a path planned anew
-/// after every push can send two AGVs in a door back and forth for good
-/// (seen once in 48 MovingAI runs: room-64-64-8, 400 AGVs, for 3,000
-/// HR-steps), while the field and the knot search are complete.
+/// following guide paths and descends the free-flow field: twice the
+/// stall that takes up knots ([`crate::untangle::TRIGGER_STALL`]; at 300
+/// the MovingAI maps lost 2% makespan and 1% flowtime, README). A path
+/// planned anew after every push can send two AGVs in a door back and
+/// forth for good (seen once in 48 MovingAI runs: room-64-64-8, 400 AGVs,
+/// for 3,000 HR-steps), while the field and the knot search are complete.
 pub const GIVE_UP_STALL: u32 = 2 * crate::untangle::TRIGGER_STALL;
 
 /// Costs of the guide-path search, in HR-steps.
@@ -108,7 +110,8 @@ impl GuidePaths {
     /// Buffers for `agents` AGVs on `map`.
     pub fn new(map: &CoarseMap, agents: usize, cfg: GuidePathConfig) -> GuidePaths {
         let states = map.len() * 4;
-        // Each expansion pushes at most 4 states.
+        // A search pushes its 4 start states and at most 4 per expansion,
+        // within one HR-step's expansions: neither buffer reallocates.
         let pushes = (cfg.expansions_per_step as usize + 1) * 4;
         GuidePaths {
             cfg,
@@ -281,7 +284,7 @@ impl GuidePaths {
             if v == goal {
                 return Some(s);
             }
-            if self.budget == 0 || touched.len() + 4 > touched.capacity() {
+            if self.budget == 0 {
                 return None;
             }
             self.budget -= 1;
