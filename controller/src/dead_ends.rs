@@ -198,6 +198,12 @@ impl DeadEnds {
         goal != NONE_ID && self.pending_below[goal as usize] > 0
     }
 
+    /// Whether an AGV heading for `goal` may not move from `from` to its
+    /// neighbour `to`: it is deferred and the move is [`closed`](Self::closed).
+    pub fn bars(&self, goal: GridId, from: GridId, to: GridId) -> bool {
+        self.deferred(goal) && self.closed(goal, from, to)
+    }
+
     /// Whether a deferred AGV heading for `goal` may not move from `from`
     /// to its neighbour `to`: deeper along the way to its goal, or below
     /// it.

@@ -479,9 +479,8 @@ impl Ground for Terrain<'_> {
             return Access::Closed;
         }
         let goal = self.goal[agv as usize];
-        if self.dead_ends.deferred(goal)
-            && let Some(v) = self.views[agv as usize]
-            && self.dead_ends.closed(goal, v.rear, g)
+        if let Some(v) = self.views[agv as usize]
+            && self.dead_ends.bars(goal, v.rear, g)
         {
             return Access::Closed;
         }

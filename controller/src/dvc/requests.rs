@@ -136,7 +136,6 @@ impl Controller {
         dist[0] = dist_of(from);
         let mut free = 0;
         let mut open = true;
-        let deferred = self.dead_ends.deferred(goal);
         let mut prev = from;
         for k in 1..=3u32 {
             let Some(g) = self.map.grid_ahead(from, d, k) else {
@@ -147,7 +146,7 @@ impl Controller {
             }
             // A deferred AGV goes no deeper into its dead end, on a run
             // either (coordination closes only the run's first grid).
-            open &= !(deferred && self.dead_ends.closed(goal, prev, g));
+            open &= !self.dead_ends.bars(goal, prev, g);
             prev = g;
             dist[k as usize] = dist_of(g);
             // Beyond the first grid, one another resting AGV was given is

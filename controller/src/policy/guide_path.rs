@@ -118,7 +118,7 @@ impl GuidePaths {
             paths: vec![0; agents * PATH_CAP],
             len: vec![0; agents],
             at: vec![0; agents],
-            goal: vec![GridId::MAX; agents],
+            goal: vec![NONE; agents],
             load: vec![0; map.len()],
             flow: vec![0; states],
             search: Search {
@@ -165,7 +165,7 @@ impl GuidePaths {
         let a = agv as usize;
         if a < self.len.len() {
             self.release(a, self.len[a] as usize);
-            self.goal[a] = GridId::MAX;
+            self.goal[a] = NONE;
         }
     }
 
@@ -207,7 +207,7 @@ impl GuidePaths {
         if to > from {
             self.count(a, from, to, false);
         }
-        self.at[a] = to.min(u16::MAX as usize) as u16;
+        self.at[a] = to as u16; // to <= len <= PATH_CAP
         if to >= self.len[a] as usize {
             self.len[a] = 0;
             self.at[a] = 0;
@@ -335,40 +335,34 @@ impl GuidePaths {
             self.release(a, self.len[a] as usize);
             return;
         }
-        let on_path = |me: &Self| {
-            let (at, len) = (me.at[a] as usize, me.len[a] as usize);
-            (at..len.min(at + LOOK_AHEAD)).find(|&k| me.grid(a, k) == row.pos)
-        };
-        let found = if self.goal[a] == row.goal && self.len[a] > 0 {
-            on_path(self).filter(|&k| k + 1 < self.len[a] as usize)
-        } else {
-            None
-        };
+        // Still on its path (not at its last kept grid): drop what is behind.
+        let (at, len) = (self.at[a] as usize, self.len[a] as usize);
+        let found = (self.goal[a] == row.goal)
+            .then(|| (at..len.min(at + LOOK_AHEAD)).find(|&k| self.grid(a, k) == row.pos))
+            .flatten()
+            .filter(|&k| k + 1 < len);
         match found {
             Some(k) => self.release(a, k),
-            None => {
-                if !self.plan(map, a, row.pos, row.goal) {
-                    return;
-                }
-            }
+            None if !self.plan(map, a, row.pos, row.goal) => return,
+            None => {}
         }
         let at = self.at[a] as usize;
         if at + 1 >= self.len[a] as usize {
             return;
         }
-        let d = self.heading(a, at);
-        let act = MacroAction::from_dir(d) as usize;
-        if p[act] == f32::NEG_INFINITY {
+        let next = MacroAction::from_dir(self.heading(a, at));
+        let i = next as usize;
+        if p[i] == f32::NEG_INFINITY {
             return;
         }
         let best = (0..p.len())
-            .filter(|&k| k != act)
+            .filter(|&k| k != i)
             .map(|k| p[k])
             .fold(f32::NEG_INFINITY, f32::max);
-        if p[act] <= best {
-            p[act] = best + 0.5;
+        if p[i] <= best {
+            p[i] = best + 0.5;
         }
-        *out = MacroAction::from_dir(d);
+        *out = next;
     }
 }
 
