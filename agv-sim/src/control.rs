@@ -374,6 +374,7 @@ mod tests {
                 workers: 2,
                 rt: true,
                 no_following: true,
+                guide_planning: Some(crate::policy::GuidePlanning::OffStep),
                 rt_priority: 42,
                 rt_cpu: Some(1),
                 web: Some("127.0.0.1:8080".parse().unwrap()),

@@ -2,7 +2,7 @@
 //! lockstep) through [`crate::runner`], printed as text and optionally JSON.
 
 use crate::bounds::Bounds;
-use crate::policy::PolicyName;
+use crate::policy::{GuidePlanning, PolicyName};
 use crate::runner::{Episode, EpisodeLimits, EpisodeReport};
 use crate::scenario::{self, Workload};
 use agv_driver::faults::{FaultConfig, check_tolerated, parse_fraction};
@@ -65,10 +65,18 @@ pub struct EvalArgs {
     /// claim on the grid it leaves is released (the rule before it).
     #[arg(long)]
     pub no_following: bool,
-    /// Greedy rows descend the free-flow field alone: no congestion-aware
-    /// guide paths (`controller::policy::guide_path`, the rule before them).
+    /// No congestion-aware guide paths (`controller::policy::guide_path`,
+    /// the rule before them): greedy rows descend the free-flow field and
+    /// the network's u points at the goal.
     #[arg(long)]
     pub free_flow: bool,
+    /// Where guide paths are planned (`controller::policy::guide_planner`).
+    #[arg(long, value_enum, default_value_t = GuidePlanning::Lockstep)]
+    pub planning: GuidePlanning,
+    /// Guide-path entries ahead of a network row where its guidance vector
+    /// u points (0: at its goal, as the network was trained).
+    #[arg(long, default_value_t = 2, value_name = "N")]
+    pub waypoint_ahead: u32,
 }
 
 impl EvalArgs {
@@ -135,7 +143,11 @@ pub fn run_eval_recorded(
         .policy(a.policy.make_with_traffic(
             f.agents,
             None,
-            (!a.free_flow).then(GuidePathConfig::default),
+            (!a.free_flow).then_some(GuidePathConfig {
+                planning: a.planning.into(),
+                waypoint_ahead: a.waypoint_ahead,
+                ..GuidePathConfig::default()
+            }),
         )?)
         .build()?;
     let one_shot = sc.workload.is_one_shot();

@@ -76,6 +76,8 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         clearance: 0,
         no_following: false,
         free_flow: false,
+        planning: crate::policy::GuidePlanning::Lockstep,
+        waypoint_ahead: 2,
     };
     let r = run_eval(&eval)?;
     let sr2 = r.success as f64 / r.agents as f64;

@@ -50,7 +50,7 @@ fn p99_us(
     let ctl = Controller::builder(sc.map.clone(), agents)
         .scheduler(scheduler)
         .workers(workers)
-        .policy(Policy::Learned.make(agents))
+        .policy(Policy::Shipped.make(agents))
         .build()
         .unwrap();
     let starts = sc.starts.clone();

@@ -48,6 +48,8 @@ fn run(spec: &str, agents: usize, steps: u64, rt: bool) -> Result<Run, String> {
         .args(["--agents", &agents.to_string()])
         .args(["--drivers", &DRIVERS.to_string()])
         .args(["--steps", &steps.to_string()])
+        // The real-time loop's planning: the step never waits for it.
+        .args(["--guide-planning", "off-step"])
         .env("RUST_LOG", "warn")
         .output()
         .map_err(|e| format!("cannot start the demo: {e}"))?;

@@ -5,7 +5,9 @@
 use agv_sim::runner::Episode;
 use agv_sim::scenario::{self, Scenario};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, MacroPolicy};
+use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::guide_path::{GuidePathConfig, Planning};
+use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use hr_model::map::spec::MapSpec;
 use shm_types::{AgvCommand, AgvState};
 
@@ -14,17 +16,36 @@ use shm_types::{AgvCommand, AgvState};
 pub enum Policy {
     /// The greedy heuristic baseline.
     Greedy,
-    /// The shipped learned policy.
+    /// The shipped learned policy alone.
     Learned,
+    /// What the real-time loop runs (`hirad run`, `agv-sim control`): the
+    /// learned policy with its greedy fallback, guide paths planned off
+    /// the step.
+    Shipped,
 }
 
 impl Policy {
     /// Builds it for `agents`.
     pub fn make(self, agents: usize) -> Box<dyn MacroPolicy> {
         match self {
-            Policy::Greedy => Box::new(GreedyGuidancePolicy::new()),
+            Policy::Greedy => Box::new(GreedyGuidancePolicy::new().with_guide_paths(Some(
+                GuidePathConfig {
+                    planning: Planning::OffStep,
+                    ..GuidePathConfig::default()
+                },
+            ))),
             Policy::Learned => {
                 Box::new(LearnedPolicy::load_default(agents).expect("shipped weights load"))
+            }
+            Policy::Shipped => {
+                let net = LearnedPolicy::load_default(agents).expect("shipped weights load");
+                let traffic = GuidePathConfig {
+                    planning: Planning::OffStep,
+                    ..GuidePathConfig::default()
+                };
+                Box::new(
+                    LearnedWithFallback::new(net, FALLBACK_AFTER).with_guide_paths(Some(traffic)),
+                )
             }
         }
     }

@@ -6,11 +6,12 @@
 //! `agv-sim control` (or `agv-sim demo`) for those. Drivers are started
 //! separately (`agv-sim drive`) with the same map, seed, fleet and prefix.
 
-use super::policy::PolicyName;
+use super::policy::{GuidePlanning, PolicyName};
 use super::{Clock, Flow, HookError, RuntimeConfig, StepHook, StepView, run};
 use crate::rt::RtConfig;
 use controller::dvc::{Controller, ControllerConfig, Following, Scheduler};
 use controller::policy::MacroPolicy;
+use controller::policy::guide_path::GuidePathConfig;
 use controller::policy::learned::PolicyLoadError;
 use hr_model::fleet_args::FleetArgs;
 use hr_model::map::{CoarseMap, GridId};
@@ -65,6 +66,11 @@ pub struct ControllerArgs {
     /// the one ahead, should turn it off.
     #[arg(long)]
     pub no_following: bool,
+    /// Where guide paths are planned (default: lockstep under the
+    /// lockstep clock, so a run decides as it would again; off-step under
+    /// a wall clock, where the step never waits for the planner).
+    #[arg(long, value_enum, value_name = "WHERE")]
+    pub guide_planning: Option<GuidePlanning>,
     /// Helper threads for the step's per-AGV phases (observations, the
     /// learned policy's forward pass, decoding, priority keys), besides
     /// the loop's own: 0 keeps the step on one thread. Decisions are the
@@ -189,9 +195,20 @@ impl ControllerArgs {
         }
     }
 
-    /// The macro policy for `agents` AGVs.
+    /// The macro policy for `agents` AGVs (guide paths planned off the
+    /// loop's thread, like the fields: `--guide-planning`).
     pub fn policy(&self, agents: usize) -> Result<Box<dyn MacroPolicy>, PolicyLoadError> {
-        self.policy.make_with(agents, self.weights.as_deref())
+        let planning = match (self.guide_planning, self.clock) {
+            (Some(p), _) => p,
+            (None, Clock::Lockstep) => GuidePlanning::Lockstep,
+            (None, _) => GuidePlanning::OffStep,
+        };
+        let traffic = GuidePathConfig {
+            planning: planning.into(),
+            ..GuidePathConfig::default()
+        };
+        self.policy
+            .make_with_traffic(agents, self.weights.as_deref(), Some(traffic))
     }
 
     /// The same options as command-line arguments, for a child process.
@@ -226,6 +243,9 @@ impl ControllerArgs {
         }
         if self.rt {
             a.push("--rt".to_string());
+        }
+        if let Some(p) = self.guide_planning {
+            a.extend(["--guide-planning".to_string(), p.label().to_string()]);
         }
         if self.no_following {
             a.push("--no-following".to_string());

@@ -3,7 +3,7 @@
 //! `eval`, the suites) picks from the same list.
 
 use controller::policy::fallback::FALLBACK_AFTER;
-use controller::policy::guide_path::GuidePathConfig;
+use controller::policy::guide_path::{GuidePathConfig, Planning};
 use controller::policy::learned::PolicyLoadError;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use std::path::Path;
@@ -69,6 +69,41 @@ impl PolicyName {
             PolicyName::Greedy => "greedy",
             PolicyName::Learned => "learned",
             PolicyName::LearnedOnly => "learned-only",
+        }
+    }
+}
+
+/// Where guide paths are planned (`--guide-planning`,
+/// `controller::policy::guide_planner`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GuidePlanning {
+    /// In the step, within its expansion budget (reproducible; the step
+    /// pays for the searches).
+    InStep,
+    /// On a thread of its own; the step never waits (the real-time loop).
+    OffStep,
+    /// Off the step, the step waiting for the answers to its asks: a
+    /// planner that keeps up within the step (reproducible).
+    Lockstep,
+}
+
+impl From<GuidePlanning> for Planning {
+    fn from(p: GuidePlanning) -> Planning {
+        match p {
+            GuidePlanning::InStep => Planning::InStep,
+            GuidePlanning::OffStep => Planning::OffStep,
+            GuidePlanning::Lockstep => Planning::OffStepInLockstep,
+        }
+    }
+}
+
+impl GuidePlanning {
+    /// Lower-case name, as on the command line.
+    pub fn label(self) -> &'static str {
+        match self {
+            GuidePlanning::InStep => "in-step",
+            GuidePlanning::OffStep => "off-step",
+            GuidePlanning::Lockstep => "lockstep",
         }
     }
 }

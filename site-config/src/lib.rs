@@ -102,6 +102,7 @@ pub const KEYS: &[Key] = &[
     key("controller.clearance", "clearance", NAT),
     key("controller.workers", "workers", NAT),
     key("controller.no_following", "no-following", Kind::Bool),
+    key("controller.guide_planning", "guide-planning", Kind::Text),
     key("controller.rt", "rt", Kind::Bool),
     key("controller.rt_priority", "rt-priority", POS),
     key("controller.rt_cpu", "rt-cpu", NAT),

@@ -88,6 +88,15 @@ fn baseline() -> &'static (Value, Vec<Value>) {
     BASE.get_or_init(|| run("base", &[], [&[], &[]]))
 }
 
+/// Whether driver `d` lost the run's very last command frame, which is
+/// never sent again (the run ends with it): only then may it count one
+/// frame less than in the baseline `b`.
+fn last_frame_dropped(d: &Value, b: &Value) -> bool {
+    u(d, "dropped_commands") > 0
+        && u(d, "frames") + 1 == u(b, "frames")
+        && u(d, "step") + 1 == u(b, "step")
+}
+
 /// Lockstep and a deterministic decision core: a lost or repeated sample
 /// may cost time, never a different decision. Same steps, same distance
 /// driven by each driver's vehicles as without faults.
@@ -95,7 +104,9 @@ fn assert_same_run_as_baseline(r: &Value, drivers: &[Value]) {
     let (base, base_drivers) = baseline();
     assert_eq!(u(r, "steps"), u(base, "steps"), "{r}\nbaseline {base}");
     for (d, b) in drivers.iter().zip(base_drivers) {
-        assert_eq!(u(d, "frames"), u(b, "frames"), "{d}\nbaseline {b}");
+        if !last_frame_dropped(d, b) {
+            assert_eq!(u(d, "frames"), u(b, "frames"), "{d}\nbaseline {b}");
+        }
         assert_eq!(
             u(d, "moved_cells"),
             u(b, "moved_cells"),
@@ -176,10 +187,17 @@ fn dropped_command_frames_are_retransmitted() {
     let f = ["--drop-commands", "0.03"];
     let (r, drivers, dropped) = lost_sample_run("dropcmd", &f, "dropped_commands");
     // A drop leaves the driver a step behind until the controller sends the
-    // frame again (a retransmit can itself be dropped: more retransmits).
+    // frame again (a retransmit can itself be dropped: more retransmits),
+    // but for a drop of the run's last frame.
     let stale = sum(&drivers, "stale_commands");
+    let (_, base_drivers) = baseline();
+    let last = drivers
+        .iter()
+        .zip(base_drivers)
+        .filter(|(d, b)| last_frame_dropped(d, b))
+        .count() as u64;
     assert!(
-        u(&r, "retransmits") + stale >= dropped,
+        u(&r, "retransmits") + stale + last >= dropped,
         "every dropped frame was retransmitted: {r}\n{drivers:?}"
     );
     assert_eq!(u(&r, "retransmit_failures"), 0, "{r}");

@@ -303,6 +303,7 @@ impl ControllerBuilder {
             requests: vec![Request::NONE; n],
             rows: Vec::with_capacity(n),
             row_agent: Vec::with_capacity(n),
+            aims: vec![NONE_ID; n],
             obs: vec![0.0; obs_len],
             actions: vec![MacroAction::Stay; n],
             requesters: Vec::with_capacity(n),

@@ -60,6 +60,7 @@ impl Controller {
                 stall: self.waits.stall(i),
                 valid,
             });
+            self.aims[row] = goal;
             self.row_agent.push(i as u32);
         }
         let rows = self.rows.len();
@@ -68,8 +69,10 @@ impl Controller {
             return;
         }
         let obs_len = if needs_obs { rows * OBS_LEN } else { 0 };
+        self.policy.plan_ahead(&self.map, step, &self.rows);
         if needs_obs {
             self.observe_rows(rows);
+            self.aim_rows(rows);
         }
         let batch = MacroBatch {
             map: &self.map,
@@ -109,6 +112,19 @@ impl Controller {
                     observe::write_window_and_guidance(map, &view, row.pos, row.goal, out);
                 }
             });
+    }
+
+    /// Points the guidance vector u of each row at the grid the policy
+    /// aims it at (its goal unless the policy names a waypoint).
+    fn aim_rows(&mut self, rows: usize) {
+        self.policy
+            .aim(&self.map, &self.rows, &mut self.aims[..rows]);
+        for (i, (row, &aim)) in self.rows.iter().zip(&self.aims[..rows]).enumerate() {
+            if aim != row.goal {
+                let u = observe::guidance(&self.map, row.pos, aim);
+                self.obs[i * OBS_LEN + observe::WINDOW_LEN..][..u.len()].copy_from_slice(&u);
+            }
+        }
     }
 }
 

@@ -214,6 +214,9 @@ pub struct Controller {
     requesters: Vec<u32>,
     rows: Vec<BatchRow>,
     row_agent: Vec<u32>,
+    /// Per batch row: the grid its guidance vector u points at (its goal,
+    /// or a waypoint the policy sets).
+    aims: Vec<GridId>,
     obs: Vec<f32>,
     actions: Vec<MacroAction>,
     /// This step's validation failures (capacity: one per AGV).

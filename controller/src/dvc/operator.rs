@@ -25,6 +25,7 @@ impl Controller {
             self.occupancy.map_changed(g, blocked);
             // O(fields); affected fields are recomputed over the next steps.
             self.guidance.map_changed(&self.map, g, blocked);
+            self.policy.map_changed(g, blocked);
         }
         Ok(())
     }

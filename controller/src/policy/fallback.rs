@@ -29,6 +29,7 @@
 use super::{
     BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
 };
+use hr_model::map::{CoarseMap, GridId};
 
 /// Learned policy, greedy fallback for stalled AGVs.
 pub struct LearnedWithFallback {
@@ -43,6 +44,9 @@ pub struct LearnedWithFallback {
     after: u32,
     /// Per AGV: handed over to the greedy heuristic for the rest of its task.
     stuck: Vec<bool>,
+    /// Guide-path entries ahead of a network row where its u points (0:
+    /// at its goal).
+    waypoint_ahead: usize,
 }
 
 /// Grids to the goal within which the greedy heuristic decides.
@@ -65,20 +69,22 @@ impl LearnedWithFallback {
             learned_prefs: vec![[0.0; super::ACTIONS]; n],
             after,
             stuck: vec![false; n],
+            waypoint_ahead: 0,
         }
     }
 
     /// The greedy heuristic's guide paths set ([`super::guide_path`];
     /// `None`: the free-flow field alone).
+    /// The network's rows aim `traffic.waypoint_ahead` entries along them.
     pub fn with_guide_paths(mut self, traffic: Option<super::guide_path::GuidePathConfig>) -> Self {
         self.greedy = GreedyGuidancePolicy::new().with_guide_paths(traffic);
+        self.waypoint_ahead = traffic.map_or(0, |t| t.waypoint_ahead as usize);
         self
     }
 
-    /// Hands the stalled AGVs among the first `n` rows over to the greedy
-    /// heuristic.
-    fn mark_stalled(&mut self, batch: &MacroBatch<'_>, n: usize) {
-        for r in &batch.rows[..n] {
+    /// Hands the stalled AGVs among `rows` over to the greedy heuristic.
+    fn mark_stalled(&mut self, rows: &[BatchRow]) {
+        for r in rows {
             if let Some(s) = self.stuck.get_mut(r.agv as usize) {
                 *s |= r.stall >= self.after;
             }
@@ -110,7 +116,7 @@ impl MacroPolicy for LearnedWithFallback {
     /// on its own).
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
         let n = batch.rows.len().min(self.greedy_out.len());
-        self.mark_stalled(batch, n);
+        self.mark_stalled(&batch.rows[..n]);
         let stuck = &self.stuck;
         let greedy = |r: &BatchRow| greedy_row(stuck, r);
         self.learned.rank_except(batch, out, prefs, &greedy);
@@ -144,8 +150,31 @@ impl MacroPolicy for LearnedWithFallback {
     fn network_rows(&self) -> u32 {
         self.learned.network_rows()
     }
-    fn prepare(&mut self, map: &hr_model::map::CoarseMap, max_agents: usize) {
+    fn prepare(&mut self, map: &CoarseMap, max_agents: usize) {
         self.greedy.prepare(map, max_agents);
+    }
+    fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
+        self.greedy.plan_ahead(map, step, rows);
+    }
+    /// The network's rows aim `waypoint_ahead` entries along their guide
+    /// paths (at the goal until a path is there).
+    fn aim(&mut self, _map: &CoarseMap, rows: &[BatchRow], aims: &mut [GridId]) {
+        self.mark_stalled(rows);
+        if self.waypoint_ahead == 0 {
+            return;
+        }
+        self.greedy.collect();
+        for (r, aim) in rows.iter().zip(aims.iter_mut()) {
+            if greedy_row(&self.stuck, r) {
+                continue;
+            }
+            if let Some(w) = self.greedy.waypoint(r, self.waypoint_ahead) {
+                *aim = w;
+            }
+        }
+    }
+    fn map_changed(&mut self, grid: GridId, blocked: bool) {
+        self.greedy.map_changed(grid, blocked);
     }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);
@@ -206,5 +235,42 @@ mod tests {
         assert_eq!((out[0], prefs[0]), (g_out[0], g_prefs[0]));
         assert_eq!(out[0], MacroAction::Right);
         assert_ne!(prefs[1], g_prefs[1], "the network ranks AGV 1");
+    }
+
+    /// A network row's u points two entries along its guide path; a row in
+    /// its last mile keeps its goal.
+    #[test]
+    fn the_network_rows_aim_along_their_guide_paths() {
+        let map = CoarseMap::new_free("corridor", 20, 1).unwrap();
+        let goal: GridId = 19;
+        let rows = [0, goal - LAST_MILE].map(|pos| BatchRow {
+            agv: pos.min(1),
+            pos,
+            goal,
+            dist: goal - pos,
+            waited: 0,
+            stall: 0,
+            valid: [true; ACTIONS],
+        });
+        let traffic = crate::policy::guide_path::GuidePathConfig::default();
+        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150)
+            .with_guide_paths(Some(traffic));
+        p.prepare(&map, 2);
+        p.plan_ahead(&map, 0, &rows);
+        let mut aims = [goal; 2];
+        p.aim(&map, &rows, &mut aims);
+        assert_eq!(aims, [2, goal]);
+        // Waypoints off: both aim at the goal.
+        let off = crate::policy::guide_path::GuidePathConfig {
+            waypoint_ahead: 0,
+            ..traffic
+        };
+        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150)
+            .with_guide_paths(Some(off));
+        p.prepare(&map, 2);
+        p.plan_ahead(&map, 0, &rows);
+        let mut aims = [goal; 2];
+        p.aim(&map, &rows, &mut aims);
+        assert_eq!(aims, [goal; 2]);
     }
 }

@@ -1,32 +1,29 @@
-//! Congestion-aware guide paths (after Chen et al., AAAI 2024, "Traffic
-//! Flow Optimisation for Lifelong Multi-Agent Path Finding"): every AGV the
-//! greedy heuristic routes follows a guide path to its goal, found by A*
-//! over (grid, heading) with the HR-Map's costs (a grid at cruise, a stop
-//! per turn: AGVs turn only at rest) plus the traffic already planned: the
-//! other guide paths through a grid (vertex flow) and those over the same
-//! edge the other way (contraflow). The heuristic then ranks the path's
-//! next grid first. The free-flow field makes every AGV take the same
-//! aisle, and two streams meeting head-on in a 1-wide aisle cost pushes,
-//! stop by stop; contraflow sends the second stream down another aisle.
+//! Congestion-aware guide paths (after Chen et al., AAAI 2024, "Traffic Flow
+//! Optimisation for Lifelong Multi-Agent Path Finding"): AGVs follow guide
+//! paths to their goals, found by A* over (grid, heading) with the HR-Map's
+//! costs (a grid at cruise, a stop per turn: AGVs turn only at rest) plus
+//! the traffic already planned: the other guide paths through a grid (vertex
+//! flow) and those over the same edge the other way (contraflow). The
+//! heuristic then ranks the path's next grid first. The free-flow field
+//! makes every AGV take the same aisle, and two streams meeting head-on in a
+//! 1-wide aisle cost pushes, stop by stop; contraflow sends the second
+//! stream down another aisle.
 //!
-//! Only the greedy rows beyond the last mile follow guide paths: AGVs
-//! handed over after a stall, in crowds most rows (the network reads its
-//! own window). In the last mile the field alone decides: guide paths
-//! there cost the paper's random:40:0.1 cell (64 AGVs, seeds 1-8) 7% of
-//! its makespan, and the shared MovingAI maps gained nearly as much
-//! without them (README). An AGV stalled for [`GIVE_UP_STALL`] HR-steps
+//! Every row beyond the last mile follows a guide path: a greedy row (handed
+//! over after a stall; in crowds most rows) ranks its next grid first, and
+//! the network's rows see it as their guidance vector's waypoint
+//! ([`super::guide_planner`]). In the last mile the field alone decides:
+//! guide paths there cost the paper's random:40:0.1 cell (64 AGVs, seeds
+//! 1-8) 7% of its makespan, and the shared MovingAI maps gained nearly as
+//! much without them (README). An AGV stalled for [`GIVE_UP_STALL`] HR-steps
 //! drops its path too. A path is planned when the AGV's goal changes and
-//! again when it is found off its path (pushed aside): at most
-//! [`PATH_CAP`] grids are kept and count as traffic, and reaching their
-//! end plans again. Planning runs inside the step over buffers sized at
-//! start-up, at most `expansions_per_step` A* expansions per HR-step in
-//! all, whatever the fleet (a row left without a path keeps the plain
-//! greedy ranking and is planned on a later step). Flows are flat arrays
-//! by grid and by grid and direction: O(1) per edge, so Asy-DVC stays O(n)
-//! per HR-step.
+//! again when it is found off its path (pushed aside): at most [`PATH_CAP`]
+//! grids are kept and count as traffic, and reaching their end plans again.
+//! Flows are flat arrays by grid and by grid and direction: O(1) per edge.
+//! This file is the planner: the paths, their traffic and the search.
+//! Following them, in the step or with the planning on a thread of its own,
+//! is [`super::guide_planner`]'s.
 
-use super::fallback::LAST_MILE;
-use super::{BatchRow, MacroAction, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -34,11 +31,7 @@ use std::collections::BinaryHeap;
 /// Grids of a guide path kept per AGV.
 pub const PATH_CAP: usize = 128;
 
-/// Grids ahead of its last known place on its path where an AGV is looked
-/// for (it may pass several grid centers between two decisions).
-const LOOK_AHEAD: usize = 24;
-
-const NONE: u32 = u32::MAX;
+pub(super) const NONE: u32 = u32::MAX;
 
 /// HR-steps without a new best goal distance after which an AGV stops
 /// following guide paths and descends the free-flow field: twice the
@@ -60,8 +53,32 @@ pub struct GuidePathConfig {
     pub vertex: u32,
     /// Each other guide path over the same edge the other way.
     pub contraflow: u32,
-    /// A* expansions per HR-step over all rows.
+    /// A* expansions per HR-step over all rows, when planning runs in the
+    /// step.
     pub expansions_per_step: u32,
+    /// Where paths are planned.
+    pub planning: Planning,
+    /// Entries ahead on its guide path where the guidance vector u of a
+    /// row the network decides points (0: at its goal, as trained).
+    pub waypoint_ahead: u32,
+}
+
+/// Where guide paths are planned ([`super::guide_planner`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Planning {
+    /// In the step, within `expansions_per_step` (reproducible; the cost
+    /// falls on the step: random:160:0.1, 1,024 AGVs, p50 5.8 ms against
+    /// 0.8 ms off it).
+    InStep,
+    /// On a thread of its own, for the real-time loop: the step follows
+    /// paths and asks for new ones, which come a step or more later; the
+    /// search is not cut short.
+    OffStep,
+    /// Off the step, the step waiting for the answers to its asks before
+    /// it uses them: a planner that keeps up within the step, reproducibly
+    /// (evaluations and tests; the search is not cut short).
+    #[default]
+    OffStepInLockstep,
 }
 
 impl Default for GuidePathConfig {
@@ -74,6 +91,8 @@ impl Default for GuidePathConfig {
             vertex: 1,
             contraflow: 4,
             expansions_per_step: 32_768,
+            planning: Planning::OffStepInLockstep,
+            waypoint_ahead: 2,
         }
     }
 }
@@ -111,7 +130,9 @@ impl GuidePaths {
     pub fn new(map: &CoarseMap, agents: usize, cfg: GuidePathConfig) -> GuidePaths {
         let states = map.len() * 4;
         // A search pushes its 4 start states and at most 4 per expansion,
-        // within one HR-step's expansions: neither buffer reallocates.
+        // within one HR-step's expansions: neither buffer reallocates. (A
+        // budget of `4 * grids`, the planner thread's, lets every search
+        // end: no state is expanded twice, the heuristic is consistent.)
         let pushes = (cfg.expansions_per_step as usize + 1) * 4;
         GuidePaths {
             cfg,
@@ -133,11 +154,6 @@ impl GuidePaths {
         }
     }
 
-    /// Whether these buffers fit `agents` AGVs on `map`.
-    pub fn fits(&self, map: &CoarseMap, agents: usize) -> bool {
-        self.load.len() == map.len() && self.len.len() >= agents
-    }
-
     /// Paths planned so far, and plans put off for want of this step's
     /// expansions.
     pub fn counts(&self) -> (u64, u64) {
@@ -150,18 +166,25 @@ impl GuidePaths {
     }
 
     /// The guide path of `agv` from its last known grid on.
-    pub fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
+    #[cfg(test)]
+    pub(super) fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
         let a = agv as usize;
         (self.at[a] as usize..self.len[a] as usize).map(move |k| self.grid(a, k))
     }
 
     /// Starts a new HR-step's expansion budget.
-    pub fn new_step(&mut self) {
+    pub(super) fn new_step(&mut self) {
         self.budget = self.cfg.expansions_per_step;
     }
 
+    /// The kept entries of `a`'s path (A* states `4 grid + heading`), from
+    /// its start.
+    pub(super) fn entries(&self, a: usize) -> &[u32] {
+        &self.paths[a * PATH_CAP..][..self.len[a] as usize]
+    }
+
     /// Forgets the path of `agv` (a new task, or none).
-    pub fn reset(&mut self, agv: u32) {
+    pub(super) fn reset(&mut self, agv: u32) {
         let a = agv as usize;
         if a < self.len.len() {
             self.release(a, self.len[a] as usize);
@@ -202,7 +225,7 @@ impl GuidePaths {
     }
 
     /// Takes the path grids before index `to` of `a` out of the traffic.
-    fn release(&mut self, a: usize, to: usize) {
+    pub(super) fn release(&mut self, a: usize, to: usize) {
         let from = self.at[a] as usize;
         if to > from {
             self.count(a, from, to, false);
@@ -216,7 +239,7 @@ impl GuidePaths {
 
     /// Plans a path for `a` from `from` to `goal` against the traffic;
     /// false when this step's expansions ran out first.
-    fn plan(&mut self, map: &CoarseMap, a: usize, from: GridId, goal: GridId) -> bool {
+    pub(super) fn plan(&mut self, map: &CoarseMap, a: usize, from: GridId, goal: GridId) -> bool {
         self.release(a, self.len[a] as usize);
         self.goal[a] = goal;
         let end = self.search(map, from, goal);
@@ -316,71 +339,11 @@ impl GuidePaths {
         }
         None
     }
-
-    /// Ranks the next grid of `row`'s guide path first in `p` (and sets
-    /// `out` to it), planning the path first where it is missing, stale or
-    /// left behind. Masked moves stay masked.
-    pub fn steer(
-        &mut self,
-        map: &CoarseMap,
-        row: &BatchRow,
-        out: &mut MacroAction,
-        p: &mut Preference,
-    ) {
-        let a = row.agv as usize;
-        if a >= self.len.len() {
-            return;
-        }
-        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
-            self.release(a, self.len[a] as usize);
-            return;
-        }
-        // Still on its path (not at its last kept grid): drop what is behind.
-        let (at, len) = (self.at[a] as usize, self.len[a] as usize);
-        let found = (self.goal[a] == row.goal)
-            .then(|| (at..len.min(at + LOOK_AHEAD)).find(|&k| self.grid(a, k) == row.pos))
-            .flatten()
-            .filter(|&k| k + 1 < len);
-        match found {
-            Some(k) => self.release(a, k),
-            None if !self.plan(map, a, row.pos, row.goal) => return,
-            None => {}
-        }
-        let at = self.at[a] as usize;
-        if at + 1 >= self.len[a] as usize {
-            return;
-        }
-        let next = MacroAction::from_dir(self.heading(a, at));
-        let i = next as usize;
-        if p[i] == f32::NEG_INFINITY {
-            return;
-        }
-        let best = (0..p.len())
-            .filter(|&k| k != i)
-            .map(|k| p[k])
-            .fold(f32::NEG_INFINITY, f32::max);
-        if p[i] <= best {
-            p[i] = best + 0.5;
-        }
-        *out = next;
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn row(agv: u32, pos: GridId, goal: GridId) -> BatchRow {
-        BatchRow {
-            agv,
-            pos,
-            goal,
-            dist: 99,
-            waited: 0,
-            stall: 0,
-            valid: [true; 5],
-        }
-    }
 
     fn free(m: &CoarseMap) -> impl Iterator<Item = GridId> {
         0..m.len() as GridId
@@ -425,44 +388,6 @@ mod tests {
     }
 
     #[test]
-    fn steer_ranks_the_next_path_grid_first_and_replans_off_the_path() {
-        let m = CoarseMap::new_free("t", 6, 6).unwrap();
-        let mut gp = GuidePaths::new(&m, 1, GuidePathConfig::default());
-        let mut out = MacroAction::Stay;
-        let mut p = [0.0, 0.0, 0.0, 0.0, 1.0];
-        gp.steer(&m, &row(0, 0, 35), &mut out, &mut p);
-        assert_eq!(out, MacroAction::from_dir(gp.heading(0, 0)));
-        assert_eq!(p[out as usize], 1.5);
-        // One grid on: the same path, its first grid out of the traffic.
-        let next = gp.path(0).nth(1).unwrap();
-        gp.steer(&m, &row(0, next, 35), &mut out, &mut p);
-        assert_eq!((gp.load(0), gp.load(next), gp.counts()), (0, 1, (1, 0)));
-        // Pushed to (1, 1), off either L-shaped path: a new one from there.
-        gp.steer(&m, &row(0, 7, 35), &mut out, &mut p);
-        let new: Vec<_> = gp.path(0).collect();
-        assert_eq!((new[0], new.len(), gp.counts()), (7, 9, (2, 0)));
-        assert!(free(&m).all(|g| gp.load(g) == u16::from(new.contains(&g))));
-        // Within the last mile, or stalled too long: no path, no traffic.
-        for r in [
-            BatchRow {
-                dist: LAST_MILE,
-                ..row(0, 7, 35)
-            },
-            BatchRow {
-                stall: GIVE_UP_STALL,
-                ..row(0, 7, 35)
-            },
-        ] {
-            gp.steer(&m, &row(0, 7, 35), &mut out, &mut p);
-            assert_eq!(gp.path(0).count(), 9);
-            let mut q = [0.0, 0.0, 0.0, 0.0, 1.0];
-            gp.steer(&m, &r, &mut out, &mut q);
-            assert_eq!((gp.path(0).count(), q), (0, [0.0, 0.0, 0.0, 0.0, 1.0]));
-            assert!(free(&m).all(|g| gp.load(g) == 0));
-        }
-    }
-
-    #[test]
     fn a_search_past_the_step_budget_is_put_off() {
         let m = CoarseMap::new_free("t", 30, 30).unwrap();
         let cfg = GuidePathConfig {
@@ -470,13 +395,21 @@ mod tests {
             ..GuidePathConfig::default()
         };
         let mut gp = GuidePaths::new(&m, 1, cfg);
-        let (mut out, mut p) = (MacroAction::Stay, [0.0; 5]);
-        gp.steer(&m, &row(0, 0, 899), &mut out, &mut p);
-        assert_eq!((out, p, gp.counts()), (MacroAction::Stay, [0.0; 5], (0, 1)));
-        assert_eq!(gp.path(0).count(), 0);
+        gp.new_step();
+        assert!(!gp.plan(&m, 0, 0, 899));
+        assert_eq!((gp.path(0).count(), gp.counts()), (0, (0, 1)));
         // A short one still fits a new step.
         gp.new_step();
-        gp.steer(&m, &row(0, 0, 2), &mut out, &mut p);
-        assert_eq!((out, gp.counts()), (MacroAction::Right, (1, 1)));
+        assert!(gp.plan(&m, 0, 0, 2));
+        assert_eq!((gp.path(0).count(), gp.counts()), (3, (1, 1)));
+        // With one expansion per state every search ends.
+        let cfg = GuidePathConfig {
+            expansions_per_step: 4 * 900,
+            ..GuidePathConfig::default()
+        };
+        let mut gp = GuidePaths::new(&m, 1, cfg);
+        gp.new_step();
+        assert!(gp.plan(&m, 0, 0, 899));
+        assert_eq!(gp.path(0).count(), 59);
     }
 }

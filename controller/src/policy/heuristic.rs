@@ -7,7 +7,9 @@
 //! a congestion-aware guide path ([`super::guide_path`]) where it has one:
 //! its next grid ranks first.
 
-use super::guide_path::{GuidePathConfig, GuidePaths};
+use super::BatchRow;
+use super::guide_path::GuidePathConfig;
+use super::guide_planner::Guides;
 use super::{MacroAction, MacroBatch, MacroPolicy, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 
@@ -17,7 +19,10 @@ pub struct GreedyGuidancePolicy {
     /// Congestion-aware guide paths ([`super::guide_path`]); `None`: the
     /// free-flow field alone.
     traffic: Option<GuidePathConfig>,
-    paths: Option<GuidePaths>,
+    paths: Option<Guides>,
+    /// Whether this step's rows were planned ahead already (the
+    /// controller calls `plan_ahead` before `rank`; other callers may not).
+    planned_ahead: bool,
 }
 
 impl Default for GreedyGuidancePolicy {
@@ -38,6 +43,7 @@ impl GreedyGuidancePolicy {
             patience,
             traffic: Some(GuidePathConfig::default()),
             paths: None,
+            planned_ahead: false,
         }
     }
     /// Guide paths with these costs, or none (`None`: descend the
@@ -46,6 +52,23 @@ impl GreedyGuidancePolicy {
         self.traffic = traffic;
         self.paths = None;
         self
+    }
+}
+
+impl GreedyGuidancePolicy {
+    /// The grid `ahead` entries on along `row`'s guide path, where the
+    /// network's guidance vector points ([`Guides::waypoint`]), with the
+    /// paths found so far taken in; `None` without guide paths or without
+    /// a path for it yet.
+    pub fn waypoint(&mut self, row: &BatchRow, ahead: usize) -> Option<GridId> {
+        self.paths.as_ref()?.waypoint(row, ahead)
+    }
+
+    /// Takes in the paths found so far ([`Guides::collect`]).
+    pub fn collect(&mut self) {
+        if let Some(paths) = &mut self.paths {
+            paths.collect();
+        }
     }
 }
 
@@ -104,10 +127,14 @@ impl MacroPolicy for GreedyGuidancePolicy {
                 };
             }
         }
+        if !std::mem::take(&mut self.planned_ahead) {
+            self.plan_ahead(batch.map, batch.step, batch.rows);
+            self.planned_ahead = false;
+        }
         if let Some(paths) = &mut self.paths {
-            paths.new_step();
+            paths.collect();
             for ((row, p), o) in batch.rows.iter().zip(prefs.iter_mut()).zip(out.iter_mut()) {
-                paths.steer(batch.map, row, o, p);
+                paths.steer(row, o, p);
             }
         }
     }
@@ -115,12 +142,27 @@ impl MacroPolicy for GreedyGuidancePolicy {
         if let Some(cfg) = self.traffic
             && !self.paths.as_ref().is_some_and(|p| p.fits(map, max_agents))
         {
-            self.paths = Some(GuidePaths::new(map, max_agents, cfg));
+            self.paths = Some(Guides::new(map, max_agents, cfg));
         }
     }
     fn reset_agent(&mut self, agv: u32) {
         if let Some(paths) = &mut self.paths {
             paths.reset(agv);
+        }
+    }
+    fn map_changed(&mut self, grid: GridId, blocked: bool) {
+        if let Some(paths) = &mut self.paths {
+            paths.map_changed(grid, blocked);
+        }
+    }
+    /// Keeps every row's guide path up to date ([`Guides::ask_ahead`]).
+    fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
+        self.planned_ahead = true;
+        if let Some(paths) = &mut self.paths {
+            paths.new_step(step);
+            for row in rows {
+                paths.ask_ahead(map, row);
+            }
         }
     }
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {

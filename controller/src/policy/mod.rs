@@ -15,6 +15,7 @@ use hr_model::map::{CoarseMap, GridId};
 pub mod action;
 pub mod fallback;
 pub mod guide_path;
+pub mod guide_planner;
 pub mod heuristic;
 pub mod learned;
 
@@ -106,4 +107,16 @@ pub trait MacroPolicy: Send {
     /// Sizes per-AGV and per-grid buffers for `max_agents` AGVs on `map`
     /// (the controller calls it once, at start-up).
     fn prepare(&mut self, _map: &CoarseMap, _max_agents: usize) {}
+    /// Work for this HR-step's `rows` that may run beside the step's own
+    /// (guide paths asked of their planner thread); the controller calls
+    /// it before the observations.
+    fn plan_ahead(&mut self, _map: &CoarseMap, _step: u64, _rows: &[BatchRow]) {}
+    /// Sets `aims[i]`, the grid the guidance vector u of `rows[i]` points
+    /// at (the controller fills in the goals; a policy may put a waypoint
+    /// instead). Called after [`plan_ahead`](Self::plan_ahead), before
+    /// the network runs.
+    fn aim(&mut self, _map: &CoarseMap, _rows: &[BatchRow], _aims: &mut [GridId]) {}
+    /// An operator blocked or freed `grid` (the controller calls it
+    /// between steps).
+    fn map_changed(&mut self, _grid: GridId, _blocked: bool) {}
 }

@@ -1,0 +1,700 @@
+//! Following guide paths ([`super::guide_path`]), with their planning in
+//! the step or on a thread of its own. An A* across a large site costs
+//! the step milliseconds (random:160:0.1, 2,048 AGVs: step p99 3.5 ms on
+//! the free-flow field, 9.6 ms with guide paths planned in the step), and
+//! a path can wait: until it comes, the AGV descends the free-flow field.
+//!
+//! [`Guides`] keeps each AGV's path and finds it on it; only asking for a
+//! path differs. In the step the planner runs at once, within the step's
+//! expansion budget. Off the step the asks go over an `rtrb` ring to the
+//! planner thread, which owns the traffic and runs every search to its
+//! end, and paths come back over another ring; the step reads them at its
+//! start. Tickets tell an answer from a newer ask. Rings and path buffers
+//! are sized at start-up, and an ask that finds its ring full is asked
+//! again later: the step never blocks and nothing is lost.
+//!
+//! Each AGV's path also gives the network its waypoint
+//! ([`Guides::waypoint`]): the grid a few entries ahead on it, where the
+//! guidance vector u points.
+
+use super::fallback::LAST_MILE;
+use super::guide_path::{GIVE_UP_STALL, GuidePathConfig, GuidePaths, NONE, PATH_CAP, Planning};
+use super::{BatchRow, MacroAction, Preference};
+use hr_model::map::{CoarseMap, Dir, GridId};
+use rtrb::{Consumer, Producer, RingBuffer};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Entries ahead of its last known place on its path where an AGV is
+/// looked for (it may pass several grid centers between two decisions).
+const LOOK_AHEAD: usize = 24;
+
+/// HR-steps before a goal the planner found no path to is asked again.
+const RETRY_NO_PATH: u64 = 64;
+
+/// How long an idle planner sleeps before it looks for asks again.
+const IDLE: Duration = Duration::from_micros(200);
+
+/// How long a step in lockstep sleeps before it looks for its answers
+/// again.
+const LOCKSTEP_POLL: Duration = Duration::from_micros(20);
+
+/// What the step asks of the planner thread.
+#[derive(Debug, Clone, Copy)]
+enum Ask {
+    /// A new path for `agv` (its old one leaves the traffic).
+    Plan {
+        agv: u32,
+        ticket: u32,
+        from: GridId,
+        goal: GridId,
+    },
+    /// `agv` has passed the entries before `to` of path `ticket`.
+    Passed { agv: u32, ticket: u32, to: u16 },
+    /// `agv` follows no path any more.
+    Drop { agv: u32 },
+    /// An operator blocked or freed a grid.
+    Blocked { grid: GridId, blocked: bool },
+}
+
+/// A path the planner thread found (`len` 0: none).
+struct Planned {
+    agv: u32,
+    ticket: u32,
+    len: u16,
+    entries: [u32; PATH_CAP],
+}
+
+/// The step's end of the planner thread.
+struct Planner {
+    asks: Producer<Ask>,
+    answers: Consumer<Planned>,
+    thread: Option<JoinHandle<()>>,
+    /// Wait at each step's start for the answers to every plan asked.
+    lockstep: bool,
+    /// Plans asked and answers taken so far.
+    asked: u64,
+    answered: u64,
+}
+
+enum Backend {
+    InStep(Box<GuidePaths>),
+    OffThread(Planner),
+}
+
+/// Unsent news of an AGV, sent again at the next step's start.
+const UNSENT_PASSED: u8 = 1;
+const UNSENT_DROP: u8 = 2;
+
+/// The fleet's guide paths as the step follows them.
+pub struct Guides {
+    backend: Backend,
+    grids: usize,
+    /// `PATH_CAP` entries (A* states `4 grid + heading`) per AGV.
+    paths: Vec<u32>,
+    len: Vec<u16>,
+    /// Index of the AGV's last known grid on its path.
+    at: Vec<u16>,
+    goal: Vec<GridId>,
+    /// The latest ask's ticket, and whether its answer is still to come.
+    ticket: Vec<u32>,
+    waiting: Vec<bool>,
+    /// HR-step before which the goal of a path not found is not asked.
+    retry_at: Vec<u64>,
+    unsent: Vec<u8>,
+    backlog: bool,
+    blocked_unsent: Vec<(GridId, bool)>,
+    step: u64,
+}
+
+impl Guides {
+    /// Paths of `agents` AGVs on `map`, planned where `cfg.planning` says
+    /// (if the system refuses a thread, in the step:
+    /// [`off_thread`](Self::off_thread) tells).
+    pub fn new(map: &CoarseMap, agents: usize, cfg: GuidePathConfig) -> Guides {
+        let in_step = || Backend::InStep(Box::new(GuidePaths::new(map, agents, cfg)));
+        let lockstep = cfg.planning == Planning::OffStepInLockstep;
+        let backend = match cfg.planning {
+            Planning::InStep => in_step(),
+            _ => Planner::spawn(map, agents, cfg, lockstep)
+                .map_or_else(|_| in_step(), Backend::OffThread),
+        };
+        Guides {
+            backend,
+            grids: map.len(),
+            paths: vec![0; agents * PATH_CAP],
+            len: vec![0; agents],
+            at: vec![0; agents],
+            goal: vec![NONE; agents],
+            ticket: vec![0; agents],
+            waiting: vec![false; agents],
+            retry_at: vec![0; agents],
+            unsent: vec![0; agents],
+            backlog: false,
+            blocked_unsent: Vec::with_capacity(1024),
+            step: 0,
+        }
+    }
+
+    /// Whether these buffers fit `agents` AGVs on `map`.
+    pub fn fits(&self, map: &CoarseMap, agents: usize) -> bool {
+        self.grids == map.len() && self.len.len() >= agents
+    }
+
+    /// Whether planning runs on its own thread.
+    pub fn off_thread(&self) -> bool {
+        matches!(self.backend, Backend::OffThread(_))
+    }
+
+    /// Starts HR-step `step`: a new expansion budget in the step; off it,
+    /// the news that could not be sent before.
+    pub fn new_step(&mut self, step: u64) {
+        self.step = step;
+        let planner = match &mut self.backend {
+            Backend::InStep(p) => {
+                p.new_step();
+                return;
+            }
+            Backend::OffThread(p) => p,
+        };
+        while let Some(&(grid, blocked)) = self.blocked_unsent.first() {
+            if planner.asks.push(Ask::Blocked { grid, blocked }).is_err() {
+                break;
+            }
+            self.blocked_unsent.remove(0);
+        }
+        if self.backlog {
+            self.backlog = false;
+            for a in 0..self.len.len() {
+                if self.unsent[a] != 0 {
+                    self.send_news(a);
+                }
+            }
+        }
+    }
+
+    /// Takes in the paths the planner thread has found (in lockstep,
+    /// after waiting for every one asked).
+    pub fn collect(&mut self) {
+        let Backend::OffThread(planner) = &mut self.backend else {
+            return;
+        };
+        loop {
+            let Ok(ans) = planner.answers.pop() else {
+                // A planner that ended (it never does but by a bug) is
+                // not waited for: the rows keep the field's ranking.
+                let alive = !planner.answers.is_abandoned();
+                if planner.lockstep && planner.answered < planner.asked && alive {
+                    // Lockstep is for runs that must decide the same every
+                    // time, not for the real-time loop: a short sleep
+                    // leaves the cores to the planner and the drivers.
+                    std::thread::sleep(LOCKSTEP_POLL);
+                    continue;
+                }
+                break;
+            };
+            planner.answered += 1;
+            let a = ans.agv as usize;
+            if a >= self.len.len() || !self.waiting[a] || ans.ticket != self.ticket[a] {
+                continue; // a newer ask, or a drop, overtook it
+            }
+            self.waiting[a] = false;
+            let n = ans.len as usize;
+            self.paths[a * PATH_CAP..][..n].copy_from_slice(&ans.entries[..n]);
+            (self.len[a], self.at[a]) = (ans.len, 0);
+            if n == 0 {
+                self.retry_at[a] = self.step + RETRY_NO_PATH;
+            }
+        }
+    }
+
+    /// An operator blocked or freed `grid` (planning in the step reads the
+    /// map it is given; the thread keeps a copy).
+    pub fn map_changed(&mut self, grid: GridId, blocked: bool) {
+        if let Backend::OffThread(p) = &mut self.backend
+            && (!self.blocked_unsent.is_empty()
+                || p.asks.push(Ask::Blocked { grid, blocked }).is_err())
+        {
+            self.blocked_unsent.push((grid, blocked));
+        }
+    }
+
+    /// Forgets the path of `agv` (a new task, or none).
+    pub fn reset(&mut self, agv: u32) {
+        let a = agv as usize;
+        if a < self.len.len() {
+            self.drop_path(a);
+        }
+    }
+
+    /// The guide path of `agv` from its last known grid on.
+    pub fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
+        let a = agv as usize;
+        (self.at[a] as usize..self.len[a] as usize).map(move |k| self.grid(a, k))
+    }
+
+    fn grid(&self, a: usize, k: usize) -> GridId {
+        self.paths[a * PATH_CAP + k] / 4
+    }
+
+    /// Direction of the move from path entry `k` of `a` to entry `k + 1`.
+    fn heading(&self, a: usize, k: usize) -> Dir {
+        Dir::ALL[(self.paths[a * PATH_CAP + k + 1] % 4) as usize]
+    }
+
+    /// Keeps `row`'s path up to date (once per row and step): drops it
+    /// within the last mile or after a long stall, drops what is behind,
+    /// and asks for a new one where it is missing, stale or left behind
+    /// (planned at once in the step; off it, it comes with a later
+    /// [`collect`](Self::collect)).
+    pub fn ask_ahead(&mut self, map: &CoarseMap, row: &BatchRow) {
+        let a = row.agv as usize;
+        if a >= self.len.len() {
+            return;
+        }
+        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+            self.drop_path(a);
+            return;
+        }
+        match self.find(row) {
+            Some(k) if k > self.at[a] as usize => {
+                self.at[a] = k as u16;
+                self.unsent[a] |= UNSENT_PASSED;
+                self.send_news(a);
+            }
+            Some(_) => {}
+            None => self.ask(map, a, row.pos, row.goal),
+        }
+    }
+
+    /// `row`'s index on its path, with a next grid after it.
+    fn find(&self, row: &BatchRow) -> Option<usize> {
+        let a = row.agv as usize;
+        if a >= self.len.len() || self.goal[a] != row.goal {
+            return None;
+        }
+        let (at, len) = (self.at[a] as usize, self.len[a] as usize);
+        (at..len.min(at + LOOK_AHEAD))
+            .find(|&k| self.grid(a, k) == row.pos)
+            .filter(|&k| k + 1 < len)
+    }
+
+    /// Ranks the next grid of `row`'s guide path first in `p` (and sets
+    /// `out` to it). Masked moves stay masked.
+    pub fn steer(&self, row: &BatchRow, out: &mut MacroAction, p: &mut Preference) {
+        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+            return;
+        }
+        let Some(at) = self.find(row) else {
+            return;
+        };
+        let next = MacroAction::from_dir(self.heading(row.agv as usize, at));
+        let i = next as usize;
+        if p[i] == f32::NEG_INFINITY {
+            return;
+        }
+        let best = (0..p.len())
+            .filter(|&k| k != i)
+            .map(|k| p[k])
+            .fold(f32::NEG_INFINITY, f32::max);
+        if p[i] <= best {
+            p[i] = best + 0.5;
+        }
+        *out = next;
+    }
+
+    /// The grid `ahead` entries on along `row`'s guide path (its last one
+    /// nearer the end); `None` without one.
+    pub fn waypoint(&self, row: &BatchRow, ahead: usize) -> Option<GridId> {
+        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+            return None;
+        }
+        let at = self.find(row)?;
+        let a = row.agv as usize;
+        Some(self.grid(a, (at + ahead).min(self.len[a] as usize - 1)))
+    }
+
+    /// A new path for `a`: planned at once in the step (within its
+    /// budget), asked of the planner thread off it.
+    fn ask(&mut self, map: &CoarseMap, a: usize, from: GridId, goal: GridId) {
+        let same_goal = self.goal[a] == goal;
+        if same_goal && (self.waiting[a] || self.step < self.retry_at[a]) {
+            return; // asked already, or found no path lately
+        }
+        self.goal[a] = goal;
+        (self.len[a], self.at[a]) = (0, 0);
+        self.unsent[a] = 0;
+        match &mut self.backend {
+            Backend::InStep(p) => {
+                if p.plan(map, a, from, goal) {
+                    let e = p.entries(a);
+                    self.paths[a * PATH_CAP..][..e.len()].copy_from_slice(e);
+                    self.len[a] = e.len() as u16;
+                }
+            }
+            Backend::OffThread(p) => {
+                let ticket = self.ticket[a].wrapping_add(1);
+                let plan = Ask::Plan {
+                    agv: a as u32,
+                    ticket,
+                    from,
+                    goal,
+                };
+                if p.asks.push(plan).is_ok() {
+                    p.asked += 1;
+                    self.ticket[a] = ticket;
+                    self.waiting[a] = true;
+                } else {
+                    self.goal[a] = NONE; // asked again next time
+                }
+            }
+        }
+    }
+
+    /// Takes `a`'s path out of the traffic.
+    fn drop_path(&mut self, a: usize) {
+        let had = self.len[a] > 0 || self.waiting[a] || self.goal[a] != NONE;
+        (self.len[a], self.at[a], self.goal[a]) = (0, 0, NONE);
+        self.waiting[a] = false;
+        self.retry_at[a] = 0;
+        if had {
+            self.unsent[a] = UNSENT_DROP;
+            self.send_news(a);
+        }
+    }
+
+    /// Sends `a`'s unsent news (a backlog when the ring is full).
+    fn send_news(&mut self, a: usize) {
+        let ask = if self.unsent[a] & UNSENT_DROP != 0 {
+            Ask::Drop { agv: a as u32 }
+        } else if self.unsent[a] & UNSENT_PASSED != 0 {
+            Ask::Passed {
+                agv: a as u32,
+                ticket: self.ticket[a],
+                to: self.at[a],
+            }
+        } else {
+            return;
+        };
+        let sent = match &mut self.backend {
+            Backend::InStep(p) => {
+                match ask {
+                    Ask::Drop { .. } => p.reset(a as u32),
+                    _ => p.release(a, self.at[a] as usize),
+                }
+                true
+            }
+            Backend::OffThread(p) => p.asks.push(ask).is_ok(),
+        };
+        if sent {
+            self.unsent[a] = 0;
+        } else {
+            self.backlog = true;
+        }
+    }
+}
+
+impl Planner {
+    fn spawn(
+        map: &CoarseMap,
+        agents: usize,
+        cfg: GuidePathConfig,
+        lockstep: bool,
+    ) -> std::io::Result<Planner> {
+        // Per AGV and step at most a drop or a pass and an ask; room for
+        // two steps of everything, answers for every AGV at once.
+        let (asks, asks_rx) = RingBuffer::new(4 * agents + 1024);
+        let (answers_tx, answers) = RingBuffer::new(agents + 64);
+        let mut map = map.clone();
+        // One expansion per A* state: every search ends, within buffers
+        // sized here (no allocation on this thread either).
+        let states = u32::try_from(4 * map.len()).unwrap_or(u32::MAX);
+        let cfg = GuidePathConfig {
+            expansions_per_step: states,
+            ..cfg
+        };
+        // Built here, so the thread allocates nothing once it runs.
+        let mut core = GuidePaths::new(&map, agents, cfg);
+        let tickets = vec![NONE; agents];
+        let ready = Arc::new(AtomicBool::new(false));
+        let started = Arc::clone(&ready);
+        let thread = std::thread::Builder::new()
+            .name("hirad-guide-paths".into())
+            .spawn(move || {
+                started.store(true, Ordering::Release);
+                plan_forever(&mut core, &mut map, tickets, asks_rx, answers_tx)
+            })?;
+        // The thread's own start-up allocates; let it be over before the
+        // first step, which must see no allocation on any thread.
+        while !ready.load(Ordering::Acquire) {
+            std::thread::sleep(IDLE);
+        }
+        Ok(Planner {
+            asks,
+            answers,
+            thread: Some(thread),
+            lockstep,
+            asked: 0,
+            answered: 0,
+        })
+    }
+}
+
+impl Drop for Planner {
+    fn drop(&mut self) {
+        // Dropping the ask producer abandons the ring; the thread sees it
+        // and ends after its current search.
+        let (tx, _) = RingBuffer::new(1);
+        drop(std::mem::replace(&mut self.asks, tx));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The planner thread: asks in, paths out, until the step's end goes.
+fn plan_forever(
+    core: &mut GuidePaths,
+    map: &mut CoarseMap,
+    mut tickets: Vec<u32>,
+    mut asks: Consumer<Ask>,
+    mut answers: Producer<Planned>,
+) {
+    let agents = tickets.len();
+    loop {
+        let Ok(ask) = asks.pop() else {
+            if asks.is_abandoned() {
+                return;
+            }
+            std::thread::sleep(IDLE);
+            continue;
+        };
+        match ask {
+            Ask::Plan {
+                agv,
+                ticket,
+                from,
+                goal,
+            } => {
+                let a = agv as usize;
+                if a >= agents {
+                    continue;
+                }
+                core.new_step();
+                core.plan(map, a, from, goal);
+                tickets[a] = ticket;
+                let e = core.entries(a);
+                let mut ans = Planned {
+                    agv,
+                    ticket,
+                    len: e.len() as u16,
+                    entries: [0; PATH_CAP],
+                };
+                ans.entries[..e.len()].copy_from_slice(e);
+                while let Err(rtrb::PushError::Full(back)) = answers.push(ans) {
+                    if answers.is_abandoned() {
+                        return;
+                    }
+                    ans = back;
+                    std::thread::sleep(IDLE);
+                }
+            }
+            Ask::Passed { agv, ticket, to } => {
+                let a = agv as usize;
+                if a < agents && tickets[a] == ticket {
+                    core.release(a, to as usize);
+                }
+            }
+            Ask::Drop { agv } => {
+                if (agv as usize) < agents {
+                    core.reset(agv);
+                    tickets[agv as usize] = NONE;
+                }
+            }
+            Ask::Blocked { grid, blocked } => {
+                if (grid as usize) < map.len() {
+                    map.set_blocked(grid, blocked);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(agv: u32, pos: GridId, goal: GridId) -> BatchRow {
+        BatchRow {
+            agv,
+            pos,
+            goal,
+            dist: 99,
+            waited: 0,
+            stall: 0,
+            valid: [true; 5],
+        }
+    }
+
+    fn guides(m: &CoarseMap, agents: usize, planning: Planning) -> Guides {
+        let cfg = GuidePathConfig {
+            planning,
+            ..GuidePathConfig::default()
+        };
+        Guides::new(m, agents, cfg)
+    }
+
+    fn traffic(g: &Guides) -> &GuidePaths {
+        match &g.backend {
+            Backend::InStep(p) => p,
+            Backend::OffThread(_) => unreachable!("in the step"),
+        }
+    }
+
+    /// One HR-step of `rows`: asks, answers, then each row steered.
+    fn step(g: &mut Guides, m: &CoarseMap, t: u64, rows: &[BatchRow]) -> Vec<MacroAction> {
+        g.new_step(t);
+        for r in rows {
+            g.ask_ahead(m, r);
+        }
+        g.collect();
+        rows.iter()
+            .map(|r| {
+                let (mut out, mut p) = (MacroAction::Stay, [0.0; 5]);
+                g.steer(r, &mut out, &mut p);
+                out
+            })
+            .collect()
+    }
+
+    #[test]
+    fn steer_ranks_the_next_path_grid_first_and_replans_off_the_path() {
+        let m = CoarseMap::new_free("t", 6, 6).unwrap();
+        let mut gp = guides(&m, 1, Planning::InStep);
+        gp.new_step(0);
+        gp.ask_ahead(&m, &row(0, 0, 35));
+        let mut out = MacroAction::Stay;
+        let mut p = [0.0, 0.0, 0.0, 0.0, 1.0];
+        gp.steer(&row(0, 0, 35), &mut out, &mut p);
+        assert_eq!(out, MacroAction::from_dir(gp.heading(0, 0)));
+        assert_eq!(p[out as usize], 1.5);
+        // One grid on: the same path, its first grid out of the traffic.
+        let next = gp.path(0).nth(1).unwrap();
+        step(&mut gp, &m, 1, &[row(0, next, 35)]);
+        let t = traffic(&gp);
+        assert_eq!((t.load(0), t.load(next), t.counts()), (0, 1, (1, 0)));
+        // Pushed to (1, 1), off either L-shaped path: a new one from there.
+        step(&mut gp, &m, 2, &[row(0, 7, 35)]);
+        let new: Vec<_> = gp.path(0).collect();
+        assert_eq!((new[0], new.len(), traffic(&gp).counts()), (7, 9, (2, 0)));
+        let t = traffic(&gp);
+        assert!((0..36).all(|g| t.load(g) == u16::from(new.contains(&g))));
+        // Within the last mile, or stalled too long: no path, no traffic.
+        for (k, r) in [
+            BatchRow {
+                dist: LAST_MILE,
+                ..row(0, 7, 35)
+            },
+            BatchRow {
+                stall: GIVE_UP_STALL,
+                ..row(0, 7, 35)
+            },
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            step(&mut gp, &m, 10 + 2 * k as u64, &[row(0, 7, 35)]);
+            assert_eq!(gp.path(0).count(), 9);
+            let mut q = [0.0, 0.0, 0.0, 0.0, 1.0];
+            gp.new_step(11 + 2 * k as u64);
+            gp.ask_ahead(&m, &r);
+            gp.steer(&r, &mut out, &mut q);
+            assert_eq!((gp.path(0).count(), q), (0, [0.0, 0.0, 0.0, 0.0, 1.0]));
+            assert!((0..36).all(|g| traffic(&gp).load(g) == 0));
+        }
+    }
+
+    #[test]
+    fn the_waypoint_lies_ahead_on_the_path_and_at_most_at_its_end() {
+        let m = CoarseMap::new_free("corridor", 20, 1).unwrap();
+        let mut gp = guides(&m, 1, Planning::InStep);
+        step(&mut gp, &m, 0, &[row(0, 0, 19)]);
+        assert_eq!(gp.waypoint(&row(0, 0, 19), 2), Some(2));
+        step(&mut gp, &m, 1, &[row(0, 5, 19)]);
+        assert_eq!(gp.waypoint(&row(0, 5, 19), 30), Some(19));
+        let last_mile = BatchRow {
+            dist: LAST_MILE,
+            ..row(0, 11, 19)
+        };
+        assert_eq!(gp.waypoint(&last_mile, 2), None);
+    }
+
+    /// In lockstep the planner thread decides as the step would, step by
+    /// step: the same paths, passes and drops reach its traffic.
+    #[test]
+    fn the_planner_thread_in_lockstep_finds_the_paths_the_step_would() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, r) = (2 * 9, 2 * 9 + 8);
+        let mut on = guides(&m, 2, Planning::InStep);
+        let mut off = guides(&m, 2, Planning::OffStepInLockstep);
+        assert!(off.off_thread() && !on.off_thread());
+        let mut rows = [row(0, l, r), row(1, r, l)];
+        for t in 0..4 {
+            let (a, b) = (step(&mut on, &m, t, &rows), step(&mut off, &m, t, &rows));
+            assert_eq!(a, b, "HR-step {t}");
+            for agv in 0..2 {
+                let (x, y): (Vec<_>, Vec<_>) = (on.path(agv).collect(), off.path(agv).collect());
+                assert!(!x.is_empty());
+                assert_eq!(x, y, "HR-step {t}, AGV {agv}");
+            }
+            // Each AGV one grid on along its path.
+            for (agv, row) in rows.iter_mut().enumerate() {
+                row.pos = on.path(agv as u32).nth(1).unwrap();
+            }
+        }
+        // The two streams took different rows (contraflow was seen).
+        assert_ne!(
+            on.path(0).nth(1).map(|g| g / 9),
+            on.path(1).nth(1).map(|g| g / 9)
+        );
+        // AGV 0 leaves; a new path for AGV 1 sees no traffic but its own.
+        on.reset(0);
+        off.reset(0);
+        rows[1].pos = 4 * 9 + 4;
+        assert_eq!(
+            step(&mut on, &m, 9, &rows[1..]),
+            step(&mut off, &m, 9, &rows[1..])
+        );
+        assert_eq!(
+            on.path(1).collect::<Vec<_>>(),
+            off.path(1).collect::<Vec<_>>()
+        );
+    }
+
+    /// Off the step, unwaited: a path comes a step or more later.
+    #[test]
+    fn off_the_step_a_path_comes_later_and_the_step_does_not_wait() {
+        let m = CoarseMap::new_free("t", 30, 30).unwrap();
+        let mut off = guides(&m, 1, Planning::OffStep);
+        let mut on = guides(&m, 1, Planning::InStep);
+        let r = row(0, 0, 899);
+        step(&mut on, &m, 0, &[r]);
+        off.new_step(0);
+        off.ask_ahead(&m, &r);
+        let mut t = 1;
+        while off.path(0).count() == 0 {
+            assert!(t < 100_000, "no path after {t} polls");
+            std::thread::sleep(Duration::from_millis(1));
+            off.new_step(t);
+            off.ask_ahead(&m, &r);
+            off.collect();
+            t += 1;
+        }
+        assert_eq!(
+            on.path(0).collect::<Vec<_>>(),
+            off.path(0).collect::<Vec<_>>()
+        );
+    }
+}
