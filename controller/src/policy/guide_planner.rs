@@ -8,10 +8,14 @@
 //! path differs. In the step the planner runs at once, within the step's
 //! expansion budget. Off the step the asks go over an `rtrb` ring to the
 //! planner thread, which owns the traffic and runs every search to its
-//! end, and paths come back over another ring; the step reads them at its
-//! start. Tickets tell an answer from a newer ask. Rings and path buffers
-//! are sized at start-up, and an ask that finds its ring full is asked
-//! again later: the step never blocks and nothing is lost.
+//! end, and paths come back over another ring; the step reads them before
+//! the network runs and again before the greedy rows steer
+//! ([`Guides::collect`]). Tickets tell an answer from a newer ask. Rings
+//! and path buffers are sized at start-up, and an ask that finds its ring
+//! full is asked again later: nothing is lost, and off the step
+//! ([`Planning::OffStep`]) the step never waits. In lockstep
+//! ([`Planning::OffStepInLockstep`]) it waits for the answers to its own
+//! asks, so a run decides the same every time.
 //!
 //! Each AGV's path also gives the network its waypoint
 //! ([`Guides::waypoint`]): the grid a few entries ahead on it, where the
@@ -72,7 +76,7 @@ struct Planner {
     asks: Producer<Ask>,
     answers: Consumer<Planned>,
     thread: Option<JoinHandle<()>>,
-    /// Wait at each step's start for the answers to every plan asked.
+    /// Wait in [`Guides::collect`] for the answers to every plan asked.
     lockstep: bool,
     /// Plans asked and answers taken so far.
     asked: u64,
