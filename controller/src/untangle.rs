@@ -2,7 +2,8 @@
 //! where AGVs must pass each other through a pocket, Okumura et al., AIJ
 //! 2022, and LaCAM's remedy is a search over configurations, Okumura, AAAI
 //! 2023). When an AGV at rest has made no progress for [`TRIGGER_STALL`]
-//! HR-steps, the grids around it ([`MAX_REGION`] at most) and the AGVs
+//! HR-steps, the grids around it ([`MAX_REGION`] at most; those of AGVs
+//! that do not take part, held or faulted, are walls) and the AGVs
 //! resting there ([`MAX_AGENTS`] at most; more than [`SMALL_KNOT`] only if
 //! all of them off their goals are stalled too, the caller decides) become
 //! a small instance. Moving AGVs inside are waited for first (gathering,
@@ -10,12 +11,13 @@
 //! moves; estimate: the goal distances of those whose goal is in the
 //! region, and how much farther the others are than they started), one AGV
 //! moving one grid at a time, looks for moves after which every one of
-//! them whose goal lies in the region is on it and none is farther from
-//! its goal than it was (else, when the search space is spent, moves after
-//! which the stalled one is nearer and none is farther). The plan is then
-//! executed move by move: its AGVs rank first, the one whose turn it is
-//! goes to its next grid and the others stay, until the plan is done or a
-//! move does not happen within [`MOVE_TIMEOUT`] (someone took the grid).
+//! them whose goal lies in the region is on it, the stalled one is nearer
+//! and none is farther from its goal than it was (else, when the search
+//! space is spent, moves after which the stalled one is nearer and none is
+//! farther). The plan is then executed move by move: its AGVs rank first,
+//! the one whose turn it is goes to its next grid (one grid, no run) and
+//! the others stay, until the plan is done or a move does not happen
+//! within [`MOVE_TIMEOUT`] (someone took the grid).
 //!
 //! Real time: every buffer is sized at start-up; the search runs inside
 //! the step at most [`EXPANSIONS_PER_STEP`] configurations at a time,
@@ -128,6 +130,9 @@ pub struct Untangle {
     /// Best fallback end found so far (a visit index).
     fallback: u32,
     plan: Vec<(u32, GridId)>,
+    /// The stalled AGV of the last knot taken up (the next look for one
+    /// starts after it).
+    last_seed: u32,
 }
 
 const EMPTY: u32 = u32::MAX;
@@ -150,7 +155,17 @@ impl Untangle {
             fallback: EMPTY,
             // A path visits each configuration once at most.
             plan: Vec::with_capacity(MAX_STATES),
+            last_seed: u32::MAX,
         }
+    }
+
+    /// Where the look for a stalled AGV among `n` starts: after the last
+    /// knot's, round robin. A rotation by HR-step let one AGV whose goal
+    /// a parked AGV holds (never solvable) be found first at every look,
+    /// 300 HR-steps apart, and keep the search from an AGV it could help
+    /// (seen on random:30:0.1 with a third of the fleet parked).
+    pub fn first_to_look(&self, n: usize) -> usize {
+        (self.last_seed.wrapping_add(1) as usize) % n.max(1)
     }
 
     /// Whether a new knot may be taken up at step `t`.
@@ -196,6 +211,9 @@ impl Untangle {
     }
 
     fn set_members(&mut self, members: &[Member]) {
+        if let Some(seed) = members.first() {
+            self.last_seed = seed.agv;
+        }
         for m in &self.members {
             self.is_member[m.agv as usize] = false;
         }
@@ -208,7 +226,14 @@ impl Untangle {
 
     /// The region around `seed` (breadth first over free grids, at most
     /// [`MAX_REGION`]), for the caller to list the AGVs resting in it.
-    pub fn region_around(&mut self, map: &CoarseMap, seed: GridId) -> &[GridId] {
+    /// `walled` grids are left out: those of AGVs that do not take part
+    /// (held, faulted, a lost driver's), walls to the knot as to its moves.
+    pub fn region_around(
+        &mut self,
+        map: &CoarseMap,
+        seed: GridId,
+        walled: impl Fn(GridId) -> bool,
+    ) -> &[GridId] {
         self.clear_region();
         self.region.push(seed);
         self.local[seed as usize] = 0;
@@ -220,6 +245,7 @@ impl Untangle {
                 if let Some(u) = map.free_neighbor(g, d)
                     && self.local[u as usize] == u8::MAX
                     && self.region.len() < MAX_REGION
+                    && !walled(u)
                 {
                     self.local[u as usize] = self.region.len() as u8;
                     self.region.push(u);
@@ -384,8 +410,13 @@ impl Untangle {
         self.dist[i * self.region.len() + l as usize]
     }
 
-    /// (every goal in the region reached and nobody farther: the plan's
-    /// aim; the stalled one nearer and nobody farther: a fallback).
+    /// (every goal in the region reached, the stalled one nearer and
+    /// nobody farther: the plan's aim; the stalled one nearer and nobody
+    /// farther: a fallback). Nearer is part of the aim: with the stalled
+    /// one's goal outside the region, a member without a goal stepping
+    /// aside met the rest of it, and knots of one stalled AGV and an idle
+    /// one made one-move plans for the idle one, knot after knot (seen
+    /// beside a parked AGV on random:30:0.1: 8,000 HR-steps).
     fn judge(&self, key: u64) -> (bool, bool) {
         let start = self.visits[0].key;
         let (mut full, mut none_worse) = (true, true);
@@ -395,7 +426,7 @@ impl Untangle {
             full &= !self.goal_here(m) || now == 0;
         }
         let nearer = self.d(0, Self::at(key, 0)) < self.d(0, Self::at(start, 0));
-        (full && none_worse, nearer && none_worse)
+        (full && nearer && none_worse, nearer && none_worse)
     }
 
     /// Runs at most [`EXPANSIONS_PER_STEP`] expansions of the search; when
@@ -529,7 +560,7 @@ mod tests {
             })
             .collect();
         let mut u = Untangle::new(map, 8);
-        u.region_around(map, members[0].at);
+        u.region_around(map, members[0].at, |_| false);
         let d = |i: usize, g: GridId| u32::from(fields[members[i].goal as usize][g as usize]);
         assert!(u.start(
             map,
@@ -567,11 +598,53 @@ mod tests {
     }
 
     #[test]
+    fn no_plan_when_the_stalled_agv_cannot_get_nearer() {
+        // Row 1 is a corridor 6..=11, grids 4 and 5 above its right end.
+        // AGV 0 on 9 heads for 6, a parked AGV holds 8 (walled), AGV 1
+        // rests on 10 without a goal: nothing brings AGV 0 nearer, and a
+        // step aside by AGV 1 alone is no plan.
+        let mut map = CoarseMap::new_free("t", 6, 2).unwrap();
+        for g in 0..4 {
+            map.set_blocked(g, true);
+        }
+        let members = [
+            Member {
+                agv: 0,
+                at: 9,
+                goal: 6,
+            },
+            Member {
+                agv: 1,
+                at: 10,
+                goal: NONE_ID,
+            },
+        ];
+        let mut u = Untangle::new(&map, 2);
+        let region = u.region_around(&map, 9, |g| g == 8).to_vec();
+        assert!(!region.contains(&8) && !region.contains(&6), "{region:?}");
+        let manhattan = |g: GridId| {
+            let (a, b) = (map.row_col(6), map.row_col(g));
+            a.0.abs_diff(b.0) + a.1.abs_diff(b.1)
+        };
+        assert!(u.start(
+            &map,
+            &members,
+            |_| manhattan(9),
+            |_, _, _, to| manhattan(to)
+        ));
+        for t in 0..100 {
+            u.search(t);
+        }
+        assert!(u.plan.is_empty(), "{:?}", u.plan);
+        assert!(!u.busy(), "given up");
+    }
+
+    #[test]
     fn orders_follow_the_plan_and_it_ends() {
         let map = corridor_with_pocket();
         let members = facing();
         let mut u = Untangle::new(&map, 2);
-        u.region_around(&map, 5);
+        u.region_around(&map, 5, |_| false);
         let manhattan = |i: usize, g: GridId| {
             let (a, b) = (map.row_col(members[i].goal), map.row_col(g));
             a.0.abs_diff(b.0) + a.1.abs_diff(b.1)

@@ -7,9 +7,11 @@
 //! and silences past the driver timeout followed by bursts. The controller
 //! must keep serving the honest drivers: no panic, 0 collisions in every
 //! monitored HR-step, every honest AGV on its goal, and every rejection
-//! counted under the hostile driver and the field at fault. Needs the
+//! counted under the hostile driver and the field at fault; the run's
+//! recording reads back. Needs the
 //! binaries: `cargo build --release --workspace --bins`.
 
+use agv_sim::replay::Replay;
 use hirad_tests::{Proc, Run, assert_clean, bin, u, unique_prefix};
 use hr_model::map::spec::MapSpec;
 use hr_model::placement::{Fleet, place};
@@ -62,7 +64,16 @@ fn a_hostile_driver_cannot_stop_the_fleet_and_every_rejection_is_counted() {
 
     let prefix = unique_prefix("hostile");
     let run = Run::new(&prefix, MAP, AGENTS, DRIVERS, SEED);
-    let (mut ctl, ctl_lines) = run.control(&["--steps", "9000", "--policy", "learned"]);
+    let replay = std::env::temp_dir().join(format!("{prefix}replay.bin"));
+    let replay_arg = replay.to_string_lossy().into_owned();
+    let (mut ctl, ctl_lines) = run.control(&[
+        "--steps",
+        "9000",
+        "--policy",
+        "learned",
+        "--record",
+        &replay_arg,
+    ]);
     let mut drivers: Vec<Proc> = (0..HOSTILE).map(|d| run.driver(d, &[])).collect();
     let mut args: Vec<String> = hirad_tests::run_args(&prefix, MAP, AGENTS, DRIVERS, SEED);
     args.extend(["--driver".into(), HOSTILE.to_string()]);
@@ -97,6 +108,14 @@ fn a_hostile_driver_cannot_stop_the_fleet_and_every_rejection_is_counted() {
         silences,
         "only the hostile driver, once per silence: {r}"
     );
+
+    // The recording reads back: it holds the monitored states (a held AGV
+    // where its last valid state put it), never a rejected state's fields
+    // (a heading code of 215 once made the whole file unreadable).
+    let rec = Replay::read(&replay);
+    let _ = std::fs::remove_file(&replay);
+    let rec = rec.unwrap_or_else(|e| panic!("the replay of a hostile run reads back: {e}"));
+    assert_eq!(rec.frames.len() as u64, u(&r, "steps"), "{r}");
 
     // Every rejection counted, under the hostile driver and its field.
     let got = rejections(&r);

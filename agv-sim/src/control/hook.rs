@@ -302,8 +302,10 @@ impl StepHook for SimHook {
         }
         self.dispatch(view, ctl)?;
         if let Some(rec) = self.recorder.as_mut() {
-            // Drops are counted inside the sink, never waited for.
-            let _ = rec.push_states(view.step, view.latency_ns / 1000, view.states);
+            // The monitored states: a held AGV where its last valid state
+            // put it, never a rejected state's fields. Drops are counted
+            // inside the sink, never waited for.
+            let _ = rec.push_states(view.step, view.latency_ns / 1000, &self.prev);
         }
         let done = view.step + 1;
         let progress = self.progress_every > 0 && done.is_multiple_of(self.progress_every);

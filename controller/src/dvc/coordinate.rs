@@ -180,8 +180,8 @@ impl Controller {
             Some(_) => return self.untangle.give_up(t),
             None if !self.untangle.ready(t) || self.n == 0 => return,
             None => {
-                // One look per step, from a rotating start: O(n).
-                let first = (t % self.n as u64) as usize;
+                // One look per step, round robin: O(n).
+                let first = self.untangle.first_to_look(self.n);
                 let found = (0..self.n).map(|k| (first + k) % self.n).find(|&i| {
                     self.participates(i)
                         && self.goal[i] != NONE_ID
@@ -195,7 +195,15 @@ impl Controller {
             }
         };
         let at = self.views[seed].map_or(NONE_ID, |v| v.rear);
-        let region = self.untangle.region_around(&self.map, at);
+        // AGVs that do not take part (held, faulted, lost) are walls: a
+        // knot around one parked for good would otherwise never be taken
+        // up, and an AGV beside it whose best grid it holds waits forever.
+        let (claims, status) = (&self.claims, &self.status);
+        let walled = |g: GridId| {
+            let o = claims.owner(g);
+            o != NONE_ID && o as usize != seed && status[o as usize] != AgvStatus::Active
+        };
+        let region = self.untangle.region_around(&self.map, at, walled);
         self.knot.clear();
         self.knot.push(Member {
             agv: seed as u32,

@@ -8,6 +8,7 @@ use super::claim::Behind;
 use super::{AgvStatus, Controller, StepStats};
 use crate::guidance::Anchor;
 use crate::micro::{self, DistancesAhead};
+use crate::untangle::Order;
 use hr_model::map::{Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice};
 use hr_model::view::AgvView;
@@ -63,7 +64,12 @@ impl Controller {
         let Some(v) = self.views[i] else { return };
         let Some(d) = dir else { return };
         let (free, dist) = self.look_ahead(i, v.rear, d);
-        let free = if self.config.stop_and_go {
+        // A knot's plan moves one grid at a time: a run past the planned
+        // grid left the plan waiting for a move that never came, and the
+        // AGV went back and forth between the two (seen beside a parked
+        // AGV on random:30:0.1 for 4,000 HR-steps).
+        let planned = self.untangle.order(i as u32) != Order::Free;
+        let free = if self.config.stop_and_go || planned {
             free.min(1)
         } else {
             free
