@@ -117,8 +117,7 @@ impl Controller {
     /// Points the guidance vector u of each row at the grid the policy
     /// aims it at (its goal unless the policy names a waypoint).
     fn aim_rows(&mut self, rows: usize) {
-        self.policy
-            .aim(&self.map, &self.rows, &mut self.aims[..rows]);
+        self.policy.aim(&self.rows, &mut self.aims[..rows]);
         for (i, (row, &aim)) in self.rows.iter().zip(&self.aims[..rows]).enumerate() {
             if aim != row.goal {
                 let u = observe::guidance(&self.map, row.pos, aim);

@@ -158,7 +158,7 @@ impl MacroPolicy for LearnedWithFallback {
     }
     /// The network's rows aim `waypoint_ahead` entries along their guide
     /// paths (at the goal until a path is there).
-    fn aim(&mut self, _map: &CoarseMap, rows: &[BatchRow], aims: &mut [GridId]) {
+    fn aim(&mut self, rows: &[BatchRow], aims: &mut [GridId]) {
         self.mark_stalled(rows);
         if self.waypoint_ahead == 0 {
             return;
@@ -252,25 +252,22 @@ mod tests {
             stall: 0,
             valid: [true; ACTIONS],
         });
-        let traffic = crate::policy::guide_path::GuidePathConfig::default();
-        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150)
-            .with_guide_paths(Some(traffic));
-        p.prepare(&map, 2);
-        p.plan_ahead(&map, 0, &rows);
-        let mut aims = [goal; 2];
-        p.aim(&map, &rows, &mut aims);
-        assert_eq!(aims, [2, goal]);
-        // Waypoints off: both aim at the goal.
-        let off = crate::policy::guide_path::GuidePathConfig {
-            waypoint_ahead: 0,
-            ..traffic
+        let aims_with = |waypoint_ahead: u32| {
+            let traffic = crate::policy::guide_path::GuidePathConfig {
+                waypoint_ahead,
+                ..Default::default()
+            };
+            let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150)
+                .with_guide_paths(Some(traffic));
+            p.prepare(&map, 2);
+            p.plan_ahead(&map, 0, &rows);
+            let mut aims = [goal; 2];
+            p.aim(&rows, &mut aims);
+            aims
         };
-        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150)
-            .with_guide_paths(Some(off));
-        p.prepare(&map, 2);
-        p.plan_ahead(&map, 0, &rows);
-        let mut aims = [goal; 2];
-        p.aim(&map, &rows, &mut aims);
+        assert_eq!(aims_with(2), [2, goal]);
+        // Waypoints off: both aim at the goal.
+        let aims = aims_with(0);
         assert_eq!(aims, [goal; 2]);
     }
 }

@@ -115,7 +115,7 @@ pub trait MacroPolicy: Send {
     /// at (the controller fills in the goals; a policy may put a waypoint
     /// instead). Called after [`plan_ahead`](Self::plan_ahead), before
     /// the network runs.
-    fn aim(&mut self, _map: &CoarseMap, _rows: &[BatchRow], _aims: &mut [GridId]) {}
+    fn aim(&mut self, _rows: &[BatchRow], _aims: &mut [GridId]) {}
     /// An operator blocked or freed `grid` (the controller calls it
     /// between steps).
     fn map_changed(&mut self, _grid: GridId, _blocked: bool) {}
