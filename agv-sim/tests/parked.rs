@@ -21,8 +21,9 @@ use controller::policy::fallback::FALLBACK_AFTER;
 use controller::policy::guide_path::GuidePathConfig;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use hr_model::map::spec::MapSpec;
+use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::placement::{Fleet, place};
-use shm_types::{AgvCommand, heading, state_flags};
+use shm_types::{AgvCommand, AgvState, heading, state_flags};
 
 /// HR-steps every honest AGV must be home within: the knot search starts
 /// after a stall of 300 and a failed one waits 200, so a few rounds.
@@ -38,43 +39,99 @@ fn policy(learned: bool, agents: usize) -> Box<dyn MacroPolicy> {
     }
 }
 
-/// One run: `Err` names the seed and the AGVs not home.
-fn run(spec: &str, agents: usize, seed: u64, learned: bool) -> Result<(), String> {
-    let spec: MapSpec = spec.parse().unwrap();
-    let placed = place(&spec, None, agents, seed).unwrap();
-    let Fleet::OneShot(pairs) = &placed.fleet else {
-        panic!("random maps are one-shot")
+/// When the parked AGVs break down.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Parking {
+    /// Faulted from their first state: never granted anything.
+    FirstState,
+    /// Granted a run at HR-step 0 that they never drive, faulted from
+    /// HR-step 1 (a vehicle that broke down as its command came, or a
+    /// driver that reported rest states while being commanded): the
+    /// controller keeps that run claimed for good, since a held vehicle
+    /// may still execute what it was granted.
+    AfterGrant,
+}
+
+/// The grids of the run `c` grants from `from` (to its advance limit).
+fn granted_run(map: &CoarseMap, from: GridId, c: &AgvCommand) -> Vec<GridId> {
+    let Some(d) = Dir::from_code(c.heading) else {
+        return vec![from];
     };
-    let map = placed.map.clone();
-    let parked = |i: usize| i.is_multiple_of(3);
-    let mut walled = map.clone();
-    for (i, p) in pairs.iter().enumerate() {
-        if parked(i) {
-            walled.set_blocked(p.start, true);
+    let mut run = Vec::new();
+    for k in 0..8 {
+        match map.grid_ahead(from, d, k) {
+            Some(g) => run.push(g),
+            None => break,
+        }
+        if run.last() == Some(&c.advance_limit_node) {
+            return run;
         }
     }
+    vec![from]
+}
+
+/// The AGVs not parked whose goal is reachable around the parked AGVs'
+/// `walls`.
+fn honest(map: &CoarseMap, pairs: &[(GridId, GridId)], walls: &[GridId]) -> Vec<usize> {
+    let mut walled = map.clone();
+    for &g in walls {
+        walled.set_blocked(g, true);
+    }
     let area = walled.components();
-    let honest: Vec<usize> = (0..agents)
+    (0..pairs.len())
         .filter(|&i| !parked(i))
-        .filter(|&i| area[pairs[i].start as usize] == area[pairs[i].goal as usize])
+        .filter(|&i| {
+            let (s, g) = (area[pairs[i].0 as usize], area[pairs[i].1 as usize]);
+            s == g && s != u32::MAX
+        })
+        .collect()
+}
+
+fn parked(i: usize) -> bool {
+    i.is_multiple_of(3)
+}
+
+/// One run: `Err` names the seed and the AGVs not home.
+fn run(
+    spec: &str,
+    agents: usize,
+    seed: u64,
+    learned: bool,
+    parking: Parking,
+) -> Result<(), String> {
+    let spec: MapSpec = spec.parse().unwrap();
+    let placed = place(&spec, None, agents, seed).unwrap();
+    let Fleet::OneShot(placed_pairs) = &placed.fleet else {
+        panic!("random maps are one-shot")
+    };
+    let pairs: Vec<(GridId, GridId)> = placed_pairs.iter().map(|p| (p.start, p.goal)).collect();
+    let map = placed.map.clone();
+    let starts: Vec<GridId> = (0..agents)
+        .filter(|&i| parked(i))
+        .map(|i| pairs[i].0)
         .collect();
+    let mut honest = honest(&map, &pairs, &starts);
     let mut ctl = Controller::builder(map.clone(), agents)
         .policy(policy(learned, agents))
         .build()
         .unwrap();
+    let fault_from = match parking {
+        Parking::FirstState => 0,
+        Parking::AfterGrant => 1,
+    };
     let mut states: Vec<_> = pairs
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let mut s = rest_state(&map, i as u32, p.start, heading::UP, 0);
-            if parked(i) {
+            let mut s = rest_state(&map, i as u32, p.0, heading::UP, 0);
+            if parked(i) && fault_from == 0 {
                 s.flags |= state_flags::FAULT;
             }
             s
         })
         .collect();
     for (i, p) in pairs.iter().enumerate() {
-        ctl.set_goal(i as u32, p.goal).unwrap();
+        ctl.set_goal(i as u32, p.1).unwrap();
     }
     let mut next = states.clone();
     let mut cmds = vec![AgvCommand::default(); agents];
@@ -82,16 +139,25 @@ fn run(spec: &str, agents: usize, seed: u64, learned: bool) -> Result<(), String
     let mut home = vec![false; agents];
     for t in 0..BOUND {
         ctl.step(t, &states, &mut cmds).unwrap();
+        if t == 0 && parking == Parking::AfterGrant {
+            // Their granted runs stay claimed: the precondition walls them.
+            let walls: Vec<GridId> = (0..agents)
+                .filter(|&i| parked(i))
+                .flat_map(|i| granted_run(&map, pairs[i].0, &cmds[i]))
+                .collect();
+            honest = self::honest(&map, &pairs, &walls);
+        }
         for i in 0..agents {
             next[i] = match parked(i) {
-                true => shm_types::AgvState {
+                true => AgvState {
                     step: t + 1,
+                    flags: states[i].flags | state_flags::FAULT,
                     ..states[i]
                 },
                 false => integrate(&map, &states[i], Some(&cmds[i]), t + 1),
             };
             let s = &next[i];
-            home[i] |= s.velocity == 0 && s.at_grid_center() && s.last_node_id == pairs[i].goal;
+            home[i] |= s.velocity == 0 && s.at_grid_center() && s.last_node_id == pairs[i].1;
         }
         monitor.check(&states, &next);
         std::mem::swap(&mut states, &mut next);
@@ -99,7 +165,7 @@ fn run(spec: &str, agents: usize, seed: u64, learned: bool) -> Result<(), String
             break;
         }
     }
-    let what = format!("{spec:?} seed {seed}, {agents} AGVs, learned {learned}");
+    let what = format!("{parking:?}, seed {seed}, learned {learned}");
     let safety = monitor.totals();
     if !safety.is_clean() {
         return Err(format!("{what}: {safety:?}"));
@@ -111,15 +177,36 @@ fn run(spec: &str, agents: usize, seed: u64, learned: bool) -> Result<(), String
     }
 }
 
-#[test]
-fn the_fleet_gets_home_around_agvs_parked_for_good() {
+/// Every run of `parking` over seeds 1-30 and both policies; the failures.
+fn failures(parking: Parking) -> Vec<String> {
     let mut failed = Vec::new();
     for seed in 1..=30 {
         for learned in [false, true] {
-            if let Err(e) = run("random:30:0.1", 24, seed, learned) {
+            if let Err(e) = run("random:30:0.1", 24, seed, learned, parking) {
                 failed.push(e);
             }
         }
     }
+    failed
+}
+
+#[test]
+fn the_fleet_gets_home_around_agvs_parked_for_good() {
+    let failed = failures(Parking::FirstState);
     assert!(failed.is_empty(), "{failed:#?}");
+}
+
+/// A granted run held for good is a wall of up to 6 grids. Knots route
+/// around walls inside their region ([`controller::untangle::MAX_REGION`]
+/// grids): at 64 grids 4 of these 60 runs left an AGV behind one, at 128
+/// one does. There AGV 22 stands 2 grids from its goal, a parked AGV's
+/// run between them, and the way round is some 16 grids long, out of the
+/// region: the guidance fields do not know that run is blocked. The test
+/// pins that one known failure, so any other fails it and so does its
+/// fix (then drop it from here).
+#[test]
+fn the_fleet_gets_home_around_the_runs_parked_agvs_were_granted() {
+    let failed = failures(Parking::AfterGrant);
+    let known = ["AfterGrant, seed 2, learned true: not home after 5000 HR-steps: [22]"];
+    assert_eq!(failed, known, "{failed:#?}");
 }

@@ -35,8 +35,13 @@ use std::collections::BinaryHeap;
 /// HR-steps without a new best goal distance after which an AGV at rest is
 /// taken for part of a knot.
 pub const TRIGGER_STALL: u32 = 300;
-/// Grids of a knot's region at most.
-pub const MAX_REGION: usize = 64;
+/// Grids of a knot's region at most. A parked AGV's granted run is a
+/// wall of up to 6 grids, and the way round must lie inside: at 64, 4 of
+/// 60 runs with a third of the fleet parked after its first grant left an
+/// AGV behind one for good, at 128 one did (`agv-sim/tests/parked.rs`);
+/// the shared MovingAI maps were unchanged or better (48 runs, makespan
+/// geomean 0.994). Local indices are bytes: at most 254.
+pub const MAX_REGION: usize = 128;
 /// AGVs of a knot taken up whatever the others' progress; a larger one
 /// only when every one of it off its goal is stalled too.
 pub const SMALL_KNOT: usize = 3;
