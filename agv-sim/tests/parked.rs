@@ -17,6 +17,7 @@
 use agv_driver::vehicle::{integrate, rest_state};
 use agv_sim::monitor::SafetyMonitor;
 use controller::dvc::Controller;
+use controller::grants::MAX_PATH;
 use controller::policy::fallback::FALLBACK_AFTER;
 use controller::policy::guide_path::GuidePathConfig;
 use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
@@ -58,7 +59,7 @@ fn granted_run(map: &CoarseMap, from: GridId, c: &AgvCommand) -> Vec<GridId> {
         return vec![from];
     };
     let mut run = Vec::new();
-    for k in 0..8 {
+    for k in 0..MAX_PATH as u32 {
         match map.grid_ahead(from, d, k) {
             Some(g) => run.push(g),
             None => break,
@@ -72,7 +73,7 @@ fn granted_run(map: &CoarseMap, from: GridId, c: &AgvCommand) -> Vec<GridId> {
 
 /// The AGVs not parked whose goal is reachable around the parked AGVs'
 /// `walls`.
-fn honest(map: &CoarseMap, pairs: &[(GridId, GridId)], walls: &[GridId]) -> Vec<usize> {
+fn reachable_honest(map: &CoarseMap, pairs: &[(GridId, GridId)], walls: &[GridId]) -> Vec<usize> {
     let mut walled = map.clone();
     for &g in walls {
         walled.set_blocked(g, true);
@@ -110,7 +111,7 @@ fn run(
         .filter(|&i| parked(i))
         .map(|i| pairs[i].0)
         .collect();
-    let mut honest = honest(&map, &pairs, &starts);
+    let mut honest = reachable_honest(&map, &pairs, &starts);
     let mut ctl = Controller::builder(map.clone(), agents)
         .policy(policy(learned, agents))
         .build()
@@ -145,7 +146,7 @@ fn run(
                 .filter(|&i| parked(i))
                 .flat_map(|i| granted_run(&map, pairs[i].0, &cmds[i]))
                 .collect();
-            honest = self::honest(&map, &pairs, &walls);
+            honest = reachable_honest(&map, &pairs, &walls);
         }
         for i in 0..agents {
             next[i] = match parked(i) {

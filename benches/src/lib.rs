@@ -2,12 +2,12 @@
 //! scenario run in process until the fleet is in motion, so a measured step
 //! sees AGVs at rest, accelerating, cruising and braking.
 
+use agv_sim::policy::PolicyName;
 use agv_sim::runner::Episode;
 use agv_sim::scenario::{self, Scenario};
 use controller::dvc::{Controller, ControllerConfig, Scheduler};
-use controller::policy::fallback::FALLBACK_AFTER;
+use controller::policy::MacroPolicy;
 use controller::policy::guide_path::{GuidePathConfig, Planning};
-use controller::policy::{GreedyGuidancePolicy, LearnedPolicy, LearnedWithFallback, MacroPolicy};
 use hr_model::map::spec::MapSpec;
 use shm_types::{AgvCommand, AgvState};
 
@@ -25,29 +25,20 @@ pub enum Policy {
 }
 
 impl Policy {
-    /// Builds it for `agents`.
+    /// Builds it for `agents`, as the programs do ([`PolicyName`]), guide
+    /// paths planned off the step as in the real-time loop.
     pub fn make(self, agents: usize) -> Box<dyn MacroPolicy> {
-        match self {
-            Policy::Greedy => Box::new(GreedyGuidancePolicy::new().with_guide_paths(Some(
-                GuidePathConfig {
-                    planning: Planning::OffStep,
-                    ..GuidePathConfig::default()
-                },
-            ))),
-            Policy::Learned => {
-                Box::new(LearnedPolicy::load_default(agents).expect("shipped weights load"))
-            }
-            Policy::Shipped => {
-                let net = LearnedPolicy::load_default(agents).expect("shipped weights load");
-                let traffic = GuidePathConfig {
-                    planning: Planning::OffStep,
-                    ..GuidePathConfig::default()
-                };
-                Box::new(
-                    LearnedWithFallback::new(net, FALLBACK_AFTER).with_guide_paths(Some(traffic)),
-                )
-            }
-        }
+        let off_step = GuidePathConfig {
+            planning: Planning::OffStep,
+            ..GuidePathConfig::default()
+        };
+        let name = match self {
+            Policy::Greedy => PolicyName::Greedy,
+            Policy::Learned => PolicyName::LearnedOnly,
+            Policy::Shipped => PolicyName::Learned,
+        };
+        name.make_with_traffic(agents, None, Some(off_step))
+            .expect("shipped weights load")
     }
 }
 

@@ -26,6 +26,7 @@ use super::guide_path::{GIVE_UP_STALL, GuidePathConfig, GuidePaths, NONE, PATH_C
 use super::{BatchRow, MacroAction, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 use rtrb::{Consumer, Producer, RingBuffer};
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -88,6 +89,12 @@ enum Backend {
     OffThread(Planner),
 }
 
+/// Whether `row` follows a guide path: beyond the last mile and not
+/// stalled too long (then the field alone decides).
+fn follows_path(row: &BatchRow) -> bool {
+    row.dist > LAST_MILE && row.stall < GIVE_UP_STALL
+}
+
 /// Unsent news of an AGV, sent again at the next step's start.
 const UNSENT_PASSED: u8 = 1;
 const UNSENT_DROP: u8 = 2;
@@ -109,7 +116,7 @@ pub struct Guides {
     retry_at: Vec<u64>,
     unsent: Vec<u8>,
     backlog: bool,
-    blocked_unsent: Vec<(GridId, bool)>,
+    blocked_unsent: VecDeque<(GridId, bool)>,
     step: u64,
 }
 
@@ -137,7 +144,7 @@ impl Guides {
             retry_at: vec![0; agents],
             unsent: vec![0; agents],
             backlog: false,
-            blocked_unsent: Vec::with_capacity(1024),
+            blocked_unsent: VecDeque::with_capacity(1024),
             step: 0,
         }
     }
@@ -163,11 +170,11 @@ impl Guides {
             }
             Backend::OffThread(p) => p,
         };
-        while let Some(&(grid, blocked)) = self.blocked_unsent.first() {
+        while let Some(&(grid, blocked)) = self.blocked_unsent.front() {
             if planner.asks.push(Ask::Blocked { grid, blocked }).is_err() {
                 break;
             }
-            self.blocked_unsent.remove(0);
+            self.blocked_unsent.pop_front();
         }
         if self.backlog {
             self.backlog = false;
@@ -221,7 +228,7 @@ impl Guides {
             && (!self.blocked_unsent.is_empty()
                 || p.asks.push(Ask::Blocked { grid, blocked }).is_err())
         {
-            self.blocked_unsent.push((grid, blocked));
+            self.blocked_unsent.push_back((grid, blocked));
         }
     }
 
@@ -234,7 +241,8 @@ impl Guides {
     }
 
     /// The guide path of `agv` from its last known grid on.
-    pub fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
+    #[cfg(test)]
+    fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
         let a = agv as usize;
         (self.at[a] as usize..self.len[a] as usize).map(move |k| self.grid(a, k))
     }
@@ -258,7 +266,7 @@ impl Guides {
         if a >= self.len.len() {
             return;
         }
-        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+        if !follows_path(row) {
             self.drop_path(a);
             return;
         }
@@ -288,7 +296,7 @@ impl Guides {
     /// Ranks the next grid of `row`'s guide path first in `p` (and sets
     /// `out` to it). Masked moves stay masked.
     pub fn steer(&self, row: &BatchRow, out: &mut MacroAction, p: &mut Preference) {
-        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+        if !follows_path(row) {
             return;
         }
         let Some(at) = self.find(row) else {
@@ -312,7 +320,7 @@ impl Guides {
     /// The grid `ahead` entries on along `row`'s guide path (its last one
     /// nearer the end); `None` without one.
     pub fn waypoint(&self, row: &BatchRow, ahead: usize) -> Option<GridId> {
-        if row.dist <= LAST_MILE || row.stall >= GIVE_UP_STALL {
+        if !follows_path(row) {
             return None;
         }
         let at = self.find(row)?;

@@ -57,10 +57,10 @@ impl GreedyGuidancePolicy {
 
 impl GreedyGuidancePolicy {
     /// The grid `ahead` entries on along `row`'s guide path, where the
-    /// network's guidance vector points ([`Guides::waypoint`]), with the
-    /// paths found so far taken in; `None` without guide paths or without
-    /// a path for it yet.
-    pub fn waypoint(&mut self, row: &BatchRow, ahead: usize) -> Option<GridId> {
+    /// network's guidance vector points ([`Guides::waypoint`]; call
+    /// [`collect`](Self::collect) first to take in the paths found so
+    /// far); `None` without guide paths or without a path for it yet.
+    pub fn waypoint(&self, row: &BatchRow, ahead: usize) -> Option<GridId> {
         self.paths.as_ref()?.waypoint(row, ahead)
     }
 
@@ -68,6 +68,16 @@ impl GreedyGuidancePolicy {
     pub fn collect(&mut self) {
         if let Some(paths) = &mut self.paths {
             paths.collect();
+        }
+    }
+
+    /// Starts HR-step `step` of the guide paths and asks for every row's.
+    fn ask_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
+        if let Some(paths) = &mut self.paths {
+            paths.new_step(step);
+            for row in rows {
+                paths.ask_ahead(map, row);
+            }
         }
     }
 }
@@ -128,8 +138,7 @@ impl MacroPolicy for GreedyGuidancePolicy {
             }
         }
         if !std::mem::take(&mut self.planned_ahead) {
-            self.plan_ahead(batch.map, batch.step, batch.rows);
-            self.planned_ahead = false;
+            self.ask_ahead(batch.map, batch.step, batch.rows);
         }
         if let Some(paths) = &mut self.paths {
             paths.collect();
@@ -158,12 +167,7 @@ impl MacroPolicy for GreedyGuidancePolicy {
     /// Keeps every row's guide path up to date ([`Guides::ask_ahead`]).
     fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
         self.planned_ahead = true;
-        if let Some(paths) = &mut self.paths {
-            paths.new_step(step);
-            for row in rows {
-                paths.ask_ahead(map, row);
-            }
-        }
+        self.ask_ahead(map, step, rows);
     }
     fn decide(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction]) {
         for (row, a) in batch.rows.iter().zip(out.iter_mut()) {
