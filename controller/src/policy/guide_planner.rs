@@ -435,6 +435,9 @@ impl Planner {
         let thread = std::thread::Builder::new()
             .name("hirad-guide-paths".into())
             .spawn(move || {
+                if !lockstep {
+                    yield_to_the_step();
+                }
                 started.store(true, Ordering::Release);
                 plan_forever(&mut core, &mut map, tickets, asks_rx, answers_tx)
             })?;
@@ -466,6 +469,26 @@ impl Drop for Planner {
     }
 }
 
+/// Puts the planner thread under `SCHED_IDLE`: it runs only on a core
+/// the step and its helpers leave free. Off the step nothing waits for a
+/// path (the AGV descends the free-flow field until it comes), and a
+/// planner at normal priority took a whole core in lockstep runs, so a
+/// helper thread lost its core in the middle of a chunk (2,048 AGVs with
+/// one helper on this 2-core machine: step p99 7.9 ms, 2.1 ms with the
+/// planner idle). Lowering one's own class needs no permission; where the
+/// OS refuses it anyway the planner runs as before.
+fn yield_to_the_step() {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let _ = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    );
+}
+
 /// The planner thread: asks in, paths out, until the step's end goes.
 fn plan_forever(
     core: &mut GuidePaths,
@@ -476,10 +499,13 @@ fn plan_forever(
 ) {
     let agents = tickets.len();
     loop {
+        // A step's end that is gone wants no more paths: asks still queued
+        // are dropped, so a controller stops at once (it waited for a
+        // backlog of searches, 6 s at 2,048 AGVs after 350 HR-steps).
+        if asks.is_abandoned() {
+            return;
+        }
         let Ok(ask) = asks.pop() else {
-            if asks.is_abandoned() {
-                return;
-            }
             std::thread::sleep(IDLE);
             continue;
         };
