@@ -1,6 +1,6 @@
 //! AGVs parked for good (faulted from their first state on, as a lost
 //! driver's or a broken vehicle's): the rest of the fleet must still get
-//! home. Random maps and fleets (random:30:0.1, 24 AGVs, seeds 1-30, the
+//! home. Random maps and fleets (random:30:0.1, 24 AGVs, seeds 1-100, the
 //! greedy and the learned policy), a third of the AGVs parked on their
 //! starts; every honest AGV whose goal is reachable around the parked ones
 //! must arrive within a bound, with the safety monitor clean over every
@@ -11,8 +11,9 @@
 //! without a goal planned one-move shuffles of the idle one; before a
 //! planned move was one grid, a run past it sent the AGV back and forth;
 //! and while the look for a knot rotated by HR-step, an AGV whose goal a
-//! parked one holds was found first at every look. 31 of these 60 runs
-//! failed then.
+//! parked one holds was found first at every look. 31 of 60 runs (seeds
+//! 1-30) failed then. Without walls on the routing map for AGVs held long
+//! ([`controller::parked`]) 2 of these 200 failed.
 
 use agv_driver::vehicle::{integrate, rest_state};
 use agv_sim::monitor::SafetyMonitor;
@@ -29,6 +30,9 @@ use shm_types::{AgvCommand, AgvState, heading, state_flags};
 /// HR-steps every honest AGV must be home within: the knot search starts
 /// after a stall of 300 and a failed one waits 200, so a few rounds.
 const BOUND: u64 = 5_000;
+
+/// Seeds per policy and parking.
+const SEEDS: u64 = 100;
 
 fn policy(learned: bool, agents: usize) -> Box<dyn MacroPolicy> {
     let paths = Some(GuidePathConfig::default());
@@ -178,10 +182,10 @@ fn run(
     }
 }
 
-/// Every run of `parking` over seeds 1-30 and both policies; the failures.
+/// Every run of `parking` over seeds 1-SEEDS and both policies; the failures.
 fn failures(parking: Parking) -> Vec<String> {
     let mut failed = Vec::new();
-    for seed in 1..=30 {
+    for seed in 1..=SEEDS {
         for learned in [false, true] {
             if let Err(e) = run("random:30:0.1", 24, seed, learned, parking) {
                 failed.push(e);
@@ -199,15 +203,12 @@ fn the_fleet_gets_home_around_agvs_parked_for_good() {
 
 /// A granted run held for good is a wall of up to 6 grids. Knots route
 /// around walls inside their region ([`controller::untangle::MAX_REGION`]
-/// grids): at 64 grids 4 of these 60 runs left an AGV behind one, at 128
-/// one does. There AGV 22 stands 2 grids from its goal, a parked AGV's
-/// run between them, and the way round is some 16 grids long, out of the
-/// region: the guidance fields do not know that run is blocked. The test
-/// pins that one known failure, so any other fails it and so does its
-/// fix (then drop it from here).
+/// grids), and routing around anything longer is the walls' on the
+/// routing map ([`controller::parked`]): without them 3 of these 200 runs
+/// left an AGV behind one (seed 2: AGV 22 two grids from its goal, a
+/// parked AGV's run between them, the way round some 16 grids long).
 #[test]
 fn the_fleet_gets_home_around_the_runs_parked_agvs_were_granted() {
     let failed = failures(Parking::AfterGrant);
-    let known = ["AfterGrant, seed 2, learned true: not home after 5000 HR-steps: [22]"];
-    assert_eq!(failed, known, "{failed:#?}");
+    assert!(failed.is_empty(), "{failed:#?}");
 }

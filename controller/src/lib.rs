@@ -16,6 +16,7 @@
 //! - [`dead_ends`]: goals in dead ends, filled deepest first.
 //! - [`untangle`]: knots PIBT cannot resolve, solved by joint search.
 //! - [`door_flow`]: crossings of 1-wide grids batched by direction.
+//! - [`parked`]: AGVs held for long as walls for routing.
 //! - [`waiting`]: waiting and stall times (aging, the learned fallback).
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
@@ -32,6 +33,7 @@ pub mod huge;
 pub mod micro;
 pub mod observe;
 pub mod occupancy;
+pub mod parked;
 pub mod pibt;
 pub mod policy;
 pub mod priority;

@@ -14,6 +14,7 @@ use crate::grants::GrantLog;
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
 use crate::occupancy::{Counting, Occupancy};
+use crate::parked::ParkedWalls;
 use crate::pibt::Inheritance;
 use crate::policy::{ACTIONS, GreedyGuidancePolicy, MacroAction, MacroPolicy};
 use crate::untangle::Untangle;
@@ -321,6 +322,7 @@ impl ControllerBuilder {
             order: Vec::with_capacity(n),
             order_scratch: Vec::with_capacity(n),
             door_flow: DoorFlow::new(map.len()),
+            parked: ParkedWalls::new(&map, n),
             now: 0,
             config: self.config,
             policy,

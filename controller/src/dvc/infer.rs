@@ -69,7 +69,8 @@ impl Controller {
             return;
         }
         let obs_len = if needs_obs { rows * OBS_LEN } else { 0 };
-        self.policy.plan_ahead(&self.map, step, &self.rows);
+        self.policy
+            .plan_ahead(self.parked.routing(), step, &self.rows);
         if needs_obs {
             self.observe_rows(rows);
             self.aim_rows(rows);

@@ -70,6 +70,7 @@ use crate::exclusion::{ExclusionZone, ZoneIndex};
 use crate::grants::GrantLog;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::occupancy::Occupancy;
+use crate::parked::ParkedWalls;
 use crate::pibt::Inheritance;
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{PriorityKey, priority_key};
@@ -245,6 +246,8 @@ pub struct Controller {
     order_scratch: Vec<(u64, u32)>,
     /// The direction of the last entry into each 1-wide grid.
     door_flow: DoorFlow,
+    /// The routing map: `map` plus the grids of AGVs held for long.
+    parked: ParkedWalls,
     /// HR-step being decided (or last decided).
     now: u64,
 }
@@ -333,6 +336,12 @@ impl Controller {
             return Err(GoalError::BadGoal { agv, goal });
         }
         self.clear_goal(agv);
+        let (guidance, policy) = (&mut self.guidance, &mut self.policy);
+        self.parked
+            .goal_changed(i, goal, &self.map, |routing, g, blocked| {
+                guidance.map_changed(routing, g, blocked);
+                policy.map_changed(g, blocked);
+            });
         self.guided[i] = self.guidance.acquire(goal);
         self.goal[i] = goal;
         self.anchors[i] = Anchor::NONE;
@@ -351,6 +360,8 @@ impl Controller {
             }
             self.guided[agv as usize] = false;
             self.goal[agv as usize] = NONE_ID;
+            self.parked
+                .goal_changed(agv as usize, NONE_ID, &self.map, |_, _, _| {});
         }
     }
 
@@ -387,6 +398,7 @@ impl Controller {
         self.ingest(t, states, &mut stats);
         self.track_progress();
         self.claim_all(states, &mut stats);
+        self.wall_parked(t, states);
         self.rank_and_zone();
         self.infer(t, &mut stats);
         self.coordinate(t);
@@ -510,6 +522,28 @@ impl Controller {
                 self.waits.progress(i, self.goal_dist[i]);
             }
         }
+    }
+
+    /// Walls on the routing map for AGVs held on their own account for
+    /// long, off for those back under control ([`crate::parked`]).
+    fn wall_parked(&mut self, t: u64, states: &[AgvState]) {
+        let (status, held, out) = (&self.status, &self.held, &self.out_of_service);
+        let own_account = |i: usize| match status[i] {
+            AgvStatus::Invalid => true,
+            AgvStatus::Held => is_held(&states[i]) || held[i] || out[i],
+            AgvStatus::Active | AgvStatus::Conflict => false,
+        };
+        let (guidance, policy) = (&mut self.guidance, &mut self.policy);
+        self.parked.update(
+            t,
+            own_account,
+            &self.claims,
+            &self.map,
+            |routing, g, blocked| {
+                guidance.map_changed(routing, g, blocked);
+                policy.map_changed(g, blocked);
+            },
+        );
     }
 
     /// Priority keys and the zones of moving AGVs.

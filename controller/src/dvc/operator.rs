@@ -24,8 +24,11 @@ impl Controller {
             self.map.set_blocked(g, blocked);
             self.occupancy.map_changed(g, blocked);
             // O(fields); affected fields are recomputed over the next steps.
-            self.guidance.map_changed(&self.map, g, blocked);
-            self.policy.map_changed(g, blocked);
+            // Under a parked AGV's wall routing sees no change.
+            if self.parked.operator_changed(g, blocked) {
+                self.guidance.map_changed(self.parked.routing(), g, blocked);
+                self.policy.map_changed(g, blocked);
+            }
         }
         Ok(())
     }
