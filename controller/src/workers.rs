@@ -20,7 +20,9 @@
 //! the step until it runs again. With one helper, every run of the
 //! deadline bench on this shared 2-core machine showed one step of 29-37
 //! ms in 300 at 2,048 AGVs (never with the loop thread alone); its cause
-//! is not found yet. Helpers are off by default.
+//! is not found yet. A busy background thread at normal priority does the
+//! same, so the guide-path planner runs idle off the step
+//! (`policy::guide_planner`). Helpers are off by default.
 //!
 //! No crate fit: rayon's calling thread blocks on a mutex and condition
 //! variable when it is not a pool thread, paralight's pool synchronises
