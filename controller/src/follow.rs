@@ -170,7 +170,7 @@ fn apart_throughout(x0: i64, x1: i64, y0: i64, y1: i64) -> bool {
 /// Their distance is `hypot(leader past g, follower short of g)`, which
 /// grows with both, so the leader's slowest and the follower's fastest
 /// motion bound it from below at every instant (linear within a step on
-/// each lane, checked exactly by [`apart_throughout`]).
+/// each lane, checked exactly by `apart_throughout`).
 pub fn clears_corner(follower: Fastest, leader: Slowest) -> bool {
     let (mut f, mut l) = (follower, leader);
     if l.pos < 0 || f.pos + i64::from(min_stop_distance(f.v)) > f.limit {

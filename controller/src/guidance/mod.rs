@@ -183,8 +183,9 @@ impl GuidanceFields {
         }
     }
 
-    /// Computes fields on a worker thread from now on: [`acquire`]
-    /// (Self::acquire) and [`refresh`](Self::refresh) only queue jobs, and
+    /// Computes fields on a worker thread from now on:
+    /// [`acquire`](Self::acquire) and [`refresh`](Self::refresh) only queue
+    /// jobs, and
     /// [`install`](Self::install) takes the finished fields. Until its
     /// field is in, a goal reads as without one (Manhattan) and
     /// [`pending`](Self::pending) says so. The BFS scratch moves to the
