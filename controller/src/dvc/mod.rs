@@ -336,11 +336,10 @@ impl Controller {
             return Err(GoalError::BadGoal { agv, goal });
         }
         self.clear_goal(agv);
-        let (guidance, policy) = (&mut self.guidance, &mut self.policy);
+        let (guidance, policy) = (&mut self.guidance, &mut *self.policy);
         self.parked
             .goal_changed(i, goal, &self.map, |routing, g, blocked| {
-                guidance.map_changed(routing, g, blocked);
-                policy.map_changed(g, blocked);
+                reroute(guidance, policy, routing, g, blocked)
             });
         self.guided[i] = self.guidance.acquire(goal);
         self.goal[i] = goal;
@@ -533,16 +532,13 @@ impl Controller {
             AgvStatus::Held => is_held(&states[i]) || held[i] || out[i],
             AgvStatus::Active | AgvStatus::Conflict => false,
         };
-        let (guidance, policy) = (&mut self.guidance, &mut self.policy);
+        let (guidance, policy) = (&mut self.guidance, &mut *self.policy);
         self.parked.update(
             t,
             own_account,
             &self.claims,
             &self.map,
-            |routing, g, blocked| {
-                guidance.map_changed(routing, g, blocked);
-                policy.map_changed(g, blocked);
-            },
+            |routing, g, blocked| reroute(guidance, policy, routing, g, blocked),
         );
     }
 
@@ -626,6 +622,20 @@ fn zone_of(map: &CoarseMap, passive: bool, g: GridId, h: Dir) -> ExclusionZone {
 
 /// Whether the vehicle holds itself: paused, faulted, e-stopped, not
 /// localized or in neither automatic nor semi-automatic mode.
+/// Grid `g` of the routing map `routing` was blocked or freed: the
+/// distance fields and the policy's guide paths follow.
+fn reroute(
+    guidance: &mut GuidanceFields,
+    policy: &mut dyn MacroPolicy,
+    routing: &CoarseMap,
+    g: GridId,
+    blocked: bool,
+) {
+    // O(fields); affected fields are recomputed over the next steps.
+    guidance.map_changed(routing, g, blocked);
+    policy.map_changed(g, blocked);
+}
+
 fn is_held(s: &AgvState) -> bool {
     let hold = state_flags::PAUSED | state_flags::FAULT | state_flags::E_STOP;
     s.flags & hold != 0

@@ -23,11 +23,10 @@ impl Controller {
         if self.map.is_blocked(g) != blocked {
             self.map.set_blocked(g, blocked);
             self.occupancy.map_changed(g, blocked);
-            // O(fields); affected fields are recomputed over the next steps.
             // Under a parked AGV's wall routing sees no change.
             if self.parked.operator_changed(g, blocked) {
-                self.guidance.map_changed(self.parked.routing(), g, blocked);
-                self.policy.map_changed(g, blocked);
+                let routing = self.parked.routing();
+                super::reroute(&mut self.guidance, &mut *self.policy, routing, g, blocked);
             }
         }
         Ok(())
