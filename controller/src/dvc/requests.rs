@@ -3,6 +3,19 @@
 //! for grids ahead (a resting one in the direction coordination chose), the
 //! scheme cuts the request by priority, and the hard claim check grants
 //! what is left.
+//!
+//! How far a run goes (the micro layer's distances ahead) follows the
+//! route the macro layer follows: where an AGV's guide path goes straight
+//! on along its direction, it runs as far as the path does and stops where
+//! the path turns ([`crate::policy::MacroPolicy::straight_ahead`]), elsewhere as far as
+//! the free-flow field keeps falling. Until 2026-12-24 it was always the
+//! field: an AGV whose path turned after one grid ran on as long as the
+//! field fell (on random:40:0.1, 64 AGVs, seed 2: 7 grids up a column
+//! where its path turned right after 1), found itself off its path, got
+//! a new one against the traffic back down, and went back grid by grid,
+//! stopping on each, since every grid of the way back was farther by the
+//! field (63 of its 237 HR-steps). Measured in the README ("Runs along
+//! the route").
 
 use super::claim::Behind;
 use super::{AgvStatus, Controller, StepStats};
@@ -182,6 +195,12 @@ impl Controller {
             }
             open &= !corner;
         }
+        // Where the AGV follows a route (its guide path) along `d`, it runs
+        // as far as the route goes straight on and stops where it turns,
+        // whatever the free-flow field says.
+        if let Some(run) = self.policy.straight_ahead(i as u32, from, d) {
+            dist = along_route(&dist, run);
+        }
         (free, dist)
     }
 
@@ -228,11 +247,45 @@ impl Controller {
     }
 }
 
+/// Goal distances as a route sees them: falling over the `run` grids it
+/// goes straight on, rising after them (it turns there); the goal stays 0
+/// and a blocked grid `u32::MAX`.
+fn along_route(d: &DistancesAhead, run: u32) -> DistancesAhead {
+    let base = d[0].max(d.len() as u32);
+    std::array::from_fn(|k| {
+        let k = k as u32;
+        match d[k as usize] {
+            u32::MAX => u32::MAX,
+            0 => 0,
+            _ if k <= run => base - k,
+            _ => base - run + (k - run),
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::dvc::Controller;
     use hr_model::map::CoarseMap;
+
+    #[test]
+    fn a_route_runs_as_far_as_it_goes_straight_on() {
+        const X: u32 = u32::MAX;
+        // Against the field (distances rising), two grids straight on:
+        // a run of two, then a stop (the route turns there).
+        let d = along_route(&[10, 11, 12, 13], 2);
+        assert_eq!(micro::plan_from_rest(3, &d), (ModeChoice::Mxx, 2));
+        // Cruising, the second grid is still on the route: claimed.
+        assert!(micro::keep_cruising(&d));
+        // Along the field past the route's turn: one grid, then the turn,
+        // and a cruising AGV stops at the next grid.
+        let d = along_route(&[10, 9, 8, 7], 1);
+        assert_eq!(micro::plan_from_rest(3, &d), (ModeChoice::Mvx, 1));
+        assert!(!micro::keep_cruising(&d));
+        // The goal and walls stay what they are.
+        assert_eq!(along_route(&[2, 1, 0, X], 2), [4, 3, 0, X]);
+    }
 
     fn corridor(len: u32, agents: usize) -> Controller {
         let map = CoarseMap::new_free("t", len, 1).unwrap();

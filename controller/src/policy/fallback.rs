@@ -29,7 +29,7 @@
 use super::{
     BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
 };
-use hr_model::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Learned policy, greedy fallback for stalled AGVs.
 pub struct LearnedWithFallback {
@@ -175,6 +175,9 @@ impl MacroPolicy for LearnedWithFallback {
     }
     fn map_changed(&mut self, grid: GridId, blocked: bool) {
         self.greedy.map_changed(grid, blocked);
+    }
+    fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
+        self.greedy.path_straight_ahead(agv, from, d)
     }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);

@@ -293,6 +293,18 @@ impl Guides {
             .filter(|&k| k + 1 < len)
     }
 
+    /// Grids `agv`'s guide path runs straight on along `d` from `from`
+    /// (an entry within `LOOK_AHEAD` of its last known one), if any.
+    pub fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
+        let a = agv as usize;
+        let (at, len) = (*self.at.get(a)? as usize, self.len[a] as usize);
+        let k0 = (at..len.min(at + LOOK_AHEAD)).find(|&k| self.grid(a, k) == from)?;
+        let run = (k0..len - 1)
+            .take_while(|&k| self.heading(a, k) == d)
+            .count();
+        (run > 0).then_some(run as u32)
+    }
+
     /// Ranks the next grid of `row`'s guide path first in `p` (and sets
     /// `out` to it). Masked moves stay masked.
     pub fn steer(&self, row: &BatchRow, out: &mut MacroAction, p: &mut Preference) {
@@ -605,6 +617,32 @@ mod tests {
                 out
             })
             .collect()
+    }
+
+    #[test]
+    fn straight_ahead_counts_the_path_grids_before_its_turn() {
+        let m = CoarseMap::new_free("t", 6, 6).unwrap();
+        let mut gp = guides(&m, 1, Planning::InStep);
+        gp.new_step(0);
+        gp.ask_ahead(&m, &row(0, 0, 35));
+        let p: Vec<_> = gp.path(0).collect();
+        let first = gp.heading(0, 0);
+        let run = (0..p.len() - 1)
+            .take_while(|&k| gp.heading(0, k) == first)
+            .count();
+        assert_eq!(gp.straight_ahead(0, 0, first), Some(run as u32));
+        // From the turn on, the other way; never back, nor off the path.
+        let turn = p[run];
+        let second = gp.heading(0, run);
+        assert_eq!(
+            gp.straight_ahead(0, turn, second),
+            Some((p.len() - 1 - run) as u32)
+        );
+        assert_eq!(gp.straight_ahead(0, turn, first), None);
+        assert_eq!(gp.straight_ahead(0, 0, first.reverse()), None);
+        assert_eq!(gp.straight_ahead(0, 7, first), None, "(1, 1) is off the L");
+        assert_eq!(gp.straight_ahead(0, 35, second), None, "the goal ends it");
+        assert_eq!(gp.straight_ahead(1, 0, first), None, "no such AGV");
     }
 
     #[test]

@@ -10,7 +10,7 @@
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
 use crate::workers::Workers;
-use hr_model::map::{CoarseMap, GridId};
+use hr_model::map::{CoarseMap, Dir, GridId};
 
 pub mod action;
 pub mod fallback;
@@ -119,4 +119,11 @@ pub trait MacroPolicy: Send {
     /// An operator blocked or freed `grid` (the controller calls it
     /// between steps).
     fn map_changed(&mut self, _grid: GridId, _blocked: bool) {}
+    /// Grids the route `agv` follows runs straight on along `d` from
+    /// `from` (its guide path), for the micro layer to run as far and
+    /// stop where the route turns; `None` where it follows no route that
+    /// way.
+    fn straight_ahead(&self, _agv: u32, _from: GridId, _d: Dir) -> Option<u32> {
+        None
+    }
 }
