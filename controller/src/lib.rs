@@ -21,6 +21,7 @@
 //! - [`dvc`]: the control step, Alt-DVC and Asy-DVC.
 #![warn(missing_docs)]
 
+pub mod aisles;
 pub mod claims;
 pub mod dead_ends;
 pub mod door_flow;

@@ -7,7 +7,8 @@
 //! heuristic then ranks the path's next grid first. The free-flow field
 //! makes every AGV take the same aisle, and two streams meeting head-on in a
 //! 1-wide aisle cost pushes, stop by stop; contraflow sends the second
-//! stream down another aisle.
+//! stream down another aisle, and the aisles' direction conventions
+//! ([`crate::aisles`]) send the streams round loops before they meet.
 //!
 //! Every row beyond the last mile follows a guide path: a greedy row (handed
 //! over after a stall; in crowds most rows) ranks its next grid first, and
@@ -24,6 +25,7 @@
 //! Following them, in the step or with the planning on a thread of its own,
 //! is [`super::guide_planner`]'s.
 
+use crate::aisles::AisleConventions;
 use hr_model::map::{CoarseMap, Dir, GridId};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -53,6 +55,9 @@ pub struct GuidePathConfig {
     pub vertex: u32,
     /// Each other guide path over the same edge the other way.
     pub contraflow: u32,
+    /// Each grid of a 1-wide aisle entered against its direction
+    /// convention ([`crate::aisles`]).
+    pub against_aisle: u32,
     /// A* expansions per HR-step over all rows, when planning runs in the
     /// step.
     pub expansions_per_step: u32,
@@ -90,6 +95,7 @@ impl Default for GuidePathConfig {
             turn: 5,
             vertex: 1,
             contraflow: 4,
+            against_aisle: 16,
             expansions_per_step: 32_768,
             planning: Planning::OffStepInLockstep,
             waypoint_ahead: 2,
@@ -110,6 +116,7 @@ pub struct GuidePaths {
     load: Vec<u16>,
     /// Guide paths leaving grid g in direction d, at `4 g + d`.
     flow: Vec<u16>,
+    aisles: AisleConventions,
     search: Search,
     budget: u32,
     planned: u64,
@@ -142,6 +149,7 @@ impl GuidePaths {
             goal: vec![NONE; agents],
             load: vec![0; map.len()],
             flow: vec![0; states],
+            aisles: AisleConventions::derive(map),
             search: Search {
                 g: vec![NONE; states],
                 parent: vec![NONE; states],
@@ -321,10 +329,12 @@ impl GuidePaths {
                     0
                 };
                 let contra = u32::from(self.flow[n as usize * 4 + d.reverse() as usize]);
+                let against = u32::from(self.aisles.against(n, d));
                 let cost = cfg.grid
                     + turn
                     + cfg.vertex * u32::from(self.load[n as usize])
-                    + cfg.contraflow * contra;
+                    + cfg.contraflow * contra
+                    + cfg.against_aisle * against;
                 let t = n * 4 + d as u32;
                 let ng = gs.saturating_add(cost);
                 if ng < g[t as usize] {
