@@ -31,7 +31,7 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 /// obstacles, where a direction is arbitrary: with every run (or runs of
 /// 2 and more) conventions cost the rooms and random maps up to 8%
 /// makespan (six MovingAI scenarios each), and at 3 the few such gaps of
-/// random:160:0.1 cost 2 of 8 seeds of the 1,024-AGV cell 4-11%; from 5
+/// random:160:0.1 cost 2 of 8 seeds of the 1,024-AGV cell 3-11%; from 5
 /// on only aisles proper have one.
 pub const MIN_AISLE: i32 = 5;
 
