@@ -33,7 +33,7 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 /// makespan (six MovingAI scenarios each), and at 3 the few such gaps of
 /// random:160:0.1 cost 2 of 8 seeds of the 1,024-AGV cell 3-11%; from 5
 /// on only aisles proper have one.
-pub const MIN_AISLE: i32 = 5;
+pub const MIN_AISLE: usize = 5;
 
 /// The direction of each corridor grid.
 #[derive(Debug, Clone)]
@@ -46,61 +46,8 @@ impl AisleConventions {
     /// Conventions of the 1-wide straight corridors of `map`.
     pub fn derive(map: &CoarseMap) -> AisleConventions {
         let mut way = vec![0u8; map.len()];
-        let (h, w) = (map.height() as i32, map.width() as i32);
-        let free = |r: i32, c: i32| map.is_free(r, c);
-        let horizontal = |r: i32, c: i32| {
-            free(r, c) && !free(r - 1, c) && !free(r + 1, c) && (free(r, c - 1) || free(r, c + 1))
-        };
-        let vertical = |r: i32, c: i32| {
-            free(r, c) && !free(r, c - 1) && !free(r, c + 1) && (free(r - 1, c) || free(r + 1, c))
-        };
-        // Rank of each horizontal aisle start within its column, top down.
-        for c in 0..w {
-            let mut rank = 0u32;
-            for r in 0..h {
-                if !horizontal(r, c) {
-                    continue;
-                }
-                let starts = c == 0 || !horizontal(r, c - 1);
-                if starts {
-                    let d = if rank.is_multiple_of(2) {
-                        Dir::Right
-                    } else {
-                        Dir::Left
-                    };
-                    let len = (c..w).take_while(|&cc| horizontal(r, cc)).count() as i32;
-                    if len >= MIN_AISLE {
-                        for cc in c..c + len {
-                            way[(r * w + cc) as usize] = d.code() + 1;
-                        }
-                    }
-                }
-                rank += 1;
-            }
-        }
-        for r in 0..h {
-            let mut rank = 0u32;
-            for c in 0..w {
-                if !vertical(r, c) {
-                    continue;
-                }
-                let starts = r == 0 || !vertical(r - 1, c);
-                if starts {
-                    let d = if rank.is_multiple_of(2) {
-                        Dir::Down
-                    } else {
-                        Dir::Up
-                    };
-                    let len = (r..h).take_while(|&rr| vertical(rr, c)).count() as i32;
-                    if len >= MIN_AISLE {
-                        for rr in r..r + len {
-                            way[(rr * w + c) as usize] = d.code() + 1;
-                        }
-                    }
-                }
-                rank += 1;
-            }
-        }
+        mark(map, &mut way, Dir::Right, Dir::Down);
+        mark(map, &mut way, Dir::Down, Dir::Right);
         AisleConventions { way }
     }
 
@@ -119,6 +66,40 @@ impl AisleConventions {
     /// Corridor grids with a convention.
     pub fn corridor_grids(&self) -> usize {
         self.way.iter().filter(|&&w| w != 0).count()
+    }
+}
+
+/// Marks the aisles that run along `along` (right or down): each line
+/// across them (a column for horizontal aisles, a row for vertical ones) is
+/// walked along `across`, every aisle grid met counts one in the line's
+/// rank, and an aisle whose first grid is met at an even rank goes
+/// `along`, at an odd one the other way.
+fn mark(map: &CoarseMap, way: &mut [u8], along: Dir, across: Dir) {
+    let free = |g: Option<GridId>| g.is_some_and(|g| !map.is_blocked(g));
+    let aisle = |g: GridId| {
+        free(Some(g))
+            && !free(map.neighbor(g, across))
+            && !free(map.neighbor(g, across.reverse()))
+            && (free(map.neighbor(g, along)) || free(map.neighbor(g, along.reverse())))
+    };
+    let line = |g: GridId, d: Dir| (0u32..).map_while(move |k| map.grid_ahead(g, d, k));
+    for start in line(0, along) {
+        for (rank, g) in line(start, across).filter(|&g| aisle(g)).enumerate() {
+            if map.neighbor(g, along.reverse()).is_some_and(aisle) {
+                continue; // not the aisle's first grid
+            }
+            let len = line(g, along).take_while(|&x| aisle(x)).count();
+            if len >= MIN_AISLE {
+                let d = if rank % 2 == 0 {
+                    along
+                } else {
+                    along.reverse()
+                };
+                for x in line(g, along).take(len) {
+                    way[x as usize] = d.code() + 1;
+                }
+            }
+        }
     }
 }
 

@@ -620,8 +620,6 @@ fn zone_of(map: &CoarseMap, passive: bool, g: GridId, h: Dir) -> ExclusionZone {
     if passive { z } else { z.active_only() }
 }
 
-/// Whether the vehicle holds itself: paused, faulted, e-stopped, not
-/// localized or in neither automatic nor semi-automatic mode.
 /// Grid `g` of the routing map `routing` was blocked or freed: the
 /// distance fields and the policy's guide paths follow.
 fn reroute(
@@ -636,6 +634,8 @@ fn reroute(
     policy.map_changed(g, blocked);
 }
 
+/// Whether the vehicle holds itself: paused, faulted, e-stopped, not
+/// localized or in neither automatic nor semi-automatic mode.
 fn is_held(s: &AgvState) -> bool {
     let hold = state_flags::PAUSED | state_flags::FAULT | state_flags::E_STOP;
     s.flags & hold != 0

@@ -177,7 +177,7 @@ impl MacroPolicy for LearnedWithFallback {
         self.greedy.map_changed(grid, blocked);
     }
     fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        self.greedy.path_straight_ahead(agv, from, d)
+        self.greedy.straight_ahead(agv, from, d)
     }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);

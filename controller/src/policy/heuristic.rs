@@ -64,11 +64,6 @@ impl GreedyGuidancePolicy {
         self.paths.as_ref()?.waypoint(row, ahead)
     }
 
-    /// [`MacroPolicy::straight_ahead`] along the guide path.
-    pub fn path_straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        self.paths.as_ref()?.straight_ahead(agv, from, d)
-    }
-
     /// Takes in the paths found so far ([`Guides::collect`]).
     pub fn collect(&mut self) {
         if let Some(paths) = &mut self.paths {
@@ -169,8 +164,9 @@ impl MacroPolicy for GreedyGuidancePolicy {
             paths.map_changed(grid, blocked);
         }
     }
+    /// Along the guide path ([`Guides::straight_ahead`]).
     fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        self.path_straight_ahead(agv, from, d)
+        self.paths.as_ref()?.straight_ahead(agv, from, d)
     }
     /// Keeps every row's guide path up to date ([`Guides::ask_ahead`]).
     fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
