@@ -30,6 +30,7 @@ fn hirad_stays_collision_free_under_faults() {
         let r = ep.run(limits).unwrap();
         assert!(r.safety.is_clean(), "seed {seed}: {:?}", r.safety);
         assert!(r.faults.spells > 0 && r.faults.faulty == 6);
+        assert_eq!(r.success, 64, "seed {seed}: every AGV arrives");
     }
 }
 
@@ -60,9 +61,5 @@ fn late_vehicles_are_safe_with_matching_command_latency() {
     let r = ep.run(limits).unwrap();
     assert!(r.safety.is_clean(), "{:?}", r.safety);
     assert!(r.faults.late_commands > 0);
-    assert!(
-        r.success > 45,
-        "the fleet kept moving: {} arrived",
-        r.success
-    );
+    assert_eq!(r.success, 90, "every AGV arrives");
 }

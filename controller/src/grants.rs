@@ -18,7 +18,11 @@
 //!   `r`, which is `k + 1` commands: all `depth + 1` paths are claimed, and
 //!   the log is frozen (nothing is recorded, so nothing expires) until it
 //!   reports again as an active vehicle. With `depth = 0` this still keeps
-//!   the last command of a vehicle whose driver died.
+//!   the last command of a vehicle whose driver died;
+//! - an AGV the controller stops for a claim conflict still reports and
+//!   executes within those bounds: it counts as active, and its STOP
+//!   commands are recorded, so its old paths expire and a conflict between
+//!   two AGVs at rest ends with them.
 //!
 //! `depth = ControllerConfig::command_latency_steps`.
 

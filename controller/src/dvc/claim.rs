@@ -25,13 +25,16 @@ use shm_types::{AgvState, NONE_ID};
 
 /// Largest `command_latency_steps` under which AGVs follow. Each grant
 /// path a late vehicle leaves unexecuted (it ran an older command the other
-/// way) overlaps its leader's claims until it expires, a conflict; the
-/// conflicting pair is then held and its paths frozen, so the conflict
-/// stays. Measured on warehouse-a:g1, 200 AGVs, 20,000 HR-steps, `--faults
-/// 10%` with `--late K --command-latency K`: tasks 5,229 with following
-/// against 5,210 without at K = 1, 4,684 against 4,748 at K = 2 (21,845
-/// conflicts); on random:30:0.1 with every one of 90 AGVs 3 HR-steps late,
-/// 73 of 90 arrived against 90.
+/// way) overlaps its leader's claims until it expires: a conflict, and both
+/// STOP. Measured at K = 2 (`--late 2 --command-latency 2`, 2026-12-24,
+/// conflicts ending as grants expire): warehouse-a:g1, 20,000 HR-steps,
+/// `--faults 10%`, tasks 4,597 with following against 4,534 without at 100
+/// AGVs, 7,523 against 7,404 at 200 (307 conflicts); random:30:0.1 with
+/// every one of 90 AGVs late, seeds 1-3, MS 540 / 567 / 751 against 497 /
+/// 604 / 496. Before conflicts let grants expire, K = 2 cost tasks (4,684
+/// against 4,748 on g1 with 200 AGVs), and at K = 3 73 of the 90 arrived.
+/// It stays at 1: +1-2% with a tenth of the fleet late, +16% mean MS with
+/// all of it late.
 pub const FOLLOW_MAX_LATENCY: u32 = 1;
 
 impl Controller {
@@ -86,10 +89,12 @@ impl Controller {
         result
     }
 
-    /// Whether AGV `i`'s outstanding grants are frozen (it is not under
-    /// control, [`crate::grants`]): all its paths stay claimed.
+    /// Whether AGV `i`'s outstanding grants are frozen (held or invalid at
+    /// ingest, [`crate::grants`]): all its paths stay claimed. An AGV told
+    /// to STOP for a conflict keeps expiring them: frozen, two resting
+    /// AGVs whose old paths share a grid would conflict at every step.
     fn frozen(&self, i: usize) -> bool {
-        self.status[i] != AgvStatus::Active
+        !self.reporting[i]
     }
 
     /// Whether platoon following may pair `a` and `b` (never with a
@@ -238,4 +243,54 @@ fn conflict(status: &mut [AgvStatus], i: usize, other: u32, stats: &mut StepStat
     stats.claim_conflicts += 1;
     status[i] = AgvStatus::Conflict;
     status[other as usize] = AgvStatus::Conflict;
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::dvc::{Controller, ControllerConfig};
+    use hr_model::map::CoarseMap;
+    use shm_types::{AgvCommand, AgvState, state_flags};
+
+    /// AGV `id` at rest on grid `g` of a 1-high map, reported for step `t`.
+    fn at_rest(id: u32, g: u32, t: u64) -> AgvState {
+        AgvState {
+            step: t,
+            agv_id: id,
+            x_cells: g as i32 * 10 + 5,
+            y_cells: 5,
+            last_node_id: g,
+            flags: state_flags::LOCALIZED,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_conflict_between_agvs_at_rest_ends_when_the_old_grant_expires() {
+        let map = CoarseMap::new_free("t", 8, 1).unwrap();
+        let config = ControllerConfig {
+            command_latency_steps: 2,
+            ..ControllerConfig::default()
+        };
+        let mut ctl = Controller::builder(map, 2).config(config).build().unwrap();
+        ctl.set_goal(0, 7).unwrap();
+        let mut cmds = [AgvCommand::default(); 2];
+        ctl.step(0, &[at_rest(0, 0, 0), at_rest(1, 6, 0)], &mut cmds)
+            .unwrap();
+        assert!(cmds[0].target_velocity > 0 && cmds[0].advance_limit_node >= 2);
+        // AGV 1 turns up on grid 2 of AGV 0's grant (it disobeyed), and
+        // AGV 0 has not started yet (a late vehicle): both must STOP.
+        let states = |t| [at_rest(0, 0, t), at_rest(1, 2, t)];
+        let s = ctl.step(1, &states(1), &mut cmds).unwrap();
+        assert!(s.claim_conflicts > 0);
+        assert_eq!(cmds[0].target_velocity, 0);
+        // Both stand and report: after 2 STOPs the grant has expired, and
+        // AGV 0 drives again, up to AGV 1.
+        let mut t = 2;
+        while ctl.step(t, &states(t), &mut cmds).unwrap().claim_conflicts > 0 {
+            assert!(t < 4, "still in conflict at HR-step {t}");
+            t += 1;
+        }
+        assert_eq!(t, 3, "the grant of step 0 is outstanding up to step 2");
+        assert!(cmds[0].target_velocity > 0 && cmds[0].advance_limit_node == 1);
+    }
 }

@@ -296,6 +296,7 @@ impl ControllerBuilder {
             anchors: vec![crate::guidance::Anchor::NONE; n],
             guided: vec![false; n],
             field_pending: vec![false; n],
+            reporting: vec![false; n],
             guidance_status: Default::default(),
             views: vec![None; n],
             status: vec![AgvStatus::Invalid; n],

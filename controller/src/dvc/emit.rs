@@ -19,9 +19,12 @@ impl Controller {
     pub(super) fn emit(&mut self, next: u64, commands: &mut [AgvCommand], stats: &mut StepStats) {
         for (i, slot) in commands.iter_mut().enumerate() {
             let cmd = self.command(i, next);
-            if let (Some(v), AgvStatus::Active, Some(h)) =
-                (self.views[i], self.status[i], Dir::from_code(cmd.heading))
-            {
+            // The STOP of a conflict too: it is what the vehicle executes.
+            if let (Some(v), true, Some(h)) = (
+                self.views[i],
+                self.reporting[i],
+                Dir::from_code(cmd.heading),
+            ) {
                 self.grants
                     .record(&self.map, i, &v, h, cmd.advance_limit_node);
             }

@@ -203,6 +203,12 @@ pub struct Controller {
     waits: WaitTracker,
     /// Paths of recent commands a late vehicle may still execute.
     grants: GrantLog,
+    /// Per AGV: its vehicle reported a valid state and is under control
+    /// this step (Active at ingest), so its outstanding grants expire
+    /// ([`crate::grants`]). A claim conflict found later does not change
+    /// it: STOP is the controller's verdict, and the vehicle still reports
+    /// and executes within the latency bounds.
+    reporting: Vec<bool>,
     // Per-step scratch, sized at construction.
     claims: ClaimTable,
     occupancy: Occupancy,
@@ -467,9 +473,11 @@ impl Controller {
                     } else {
                         AgvStatus::Active
                     };
+                    self.reporting[i] = !held;
                 }
                 None => {
                     self.status[i] = AgvStatus::Invalid;
+                    self.reporting[i] = false;
                     stats.invalid_states += 1;
                     // Within the capacity reserved at start-up: no allocation.
                     if let Some(e) = self.decode_errors[i]
