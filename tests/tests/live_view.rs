@@ -94,8 +94,12 @@ fn live_page_pauses_and_resumes_the_fleet_and_metrics_move() {
         "2",
         "--clock",
         "wall:100",
+        // 300 s of wall clock, so that the demo outlasts the checks on a
+        // loaded machine (at 1,200 steps, with other runs sharing the 2
+        // cores, one CI run gave up waiting for the paused fleet to stop:
+        // 120 s passed); it is stopped at the end.
         "--steps",
-        "1200",
+        "3000",
         "--web",
         &format!("127.0.0.1:{web}"),
         "--metrics",
