@@ -20,11 +20,9 @@ impl Controller {
         for (i, slot) in commands.iter_mut().enumerate() {
             let cmd = self.command(i, next);
             // The STOP of a conflict too: it is what the vehicle executes.
-            if let (Some(v), true, Some(h)) = (
-                self.views[i],
-                self.reporting[i],
-                Dir::from_code(cmd.heading),
-            ) {
+            if self.reporting[i]
+                && let (Some(v), Some(h)) = (self.views[i], Dir::from_code(cmd.heading))
+            {
                 self.grants
                     .record(&self.map, i, &v, h, cmd.advance_limit_node);
             }
