@@ -9,6 +9,9 @@
 //! along a 1-wide aisle for 3,500 HR-steps, makespan 4,689 against 1,516
 //! with the hand-over kept for the task).
 //!
+//! An AGV the network sends straight back in a 1-wide grid is handed over
+//! at once ([`super::turn_back`]).
+//!
 //! Within [`LAST_MILE`] grids of its goal every AGV follows the greedy
 //! heuristic: the network sees its goal only as the straight-line
 //! direction u, so it circles a goal that lies behind an obstacle (traced
@@ -26,9 +29,11 @@
 //! mile, 8,559 of 94,620 rows ran it and the step's p50 fell from 271 to
 //! 143 us with the same decisions.
 
+use super::turn_back::TurnBacks;
 use super::{
     BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
 };
+use crate::door_flow::DoorFlow;
 use hr_model::map::{CoarseMap, Dir, GridId};
 
 /// Learned policy, greedy fallback for stalled AGVs.
@@ -44,6 +49,7 @@ pub struct LearnedWithFallback {
     after: u32,
     /// Per AGV: handed over to the greedy heuristic for the rest of its task.
     stuck: Vec<bool>,
+    turn_backs: TurnBacks,
     /// Guide-path entries ahead of a network row where its u points (0:
     /// at its goal).
     waypoint_ahead: usize,
@@ -69,6 +75,7 @@ impl LearnedWithFallback {
             learned_prefs: vec![[0.0; super::ACTIONS]; n],
             after,
             stuck: vec![false; n],
+            turn_backs: TurnBacks::new(n),
             waypoint_ahead: 0,
         }
     }
@@ -87,6 +94,28 @@ impl LearnedWithFallback {
         for r in rows {
             if let Some(s) = self.stuck.get_mut(r.agv as usize) {
                 *s |= r.stall >= self.after;
+            }
+        }
+    }
+
+    /// Hands over the network rows among `rows` whose decision in `out`
+    /// turns them straight back in a 1-wide grid.
+    fn mark_turned_back(&mut self, map: &CoarseMap, rows: &[BatchRow], out: &[MacroAction]) {
+        for (r, a) in rows.iter().zip(out) {
+            if greedy_row(&self.stuck, r) {
+                continue;
+            }
+            let to = a
+                .dir()
+                .and_then(|d| map.free_neighbor(r.pos, d))
+                .unwrap_or(r.pos);
+            let narrow = DoorFlow::one_wide(map, r.pos);
+            if self
+                .turn_backs
+                .turned_back(r.agv, r.pos, to, r.stall, narrow)
+                && let Some(s) = self.stuck.get_mut(r.agv as usize)
+            {
+                *s = true;
             }
         }
     }
@@ -113,13 +142,15 @@ impl MacroPolicy for LearnedWithFallback {
     }
     /// The network runs only for the rows the greedy heuristic does not
     /// decide, and the heuristic only for those it does (it ranks each row
-    /// on its own).
+    /// on its own); a row the network turns back is then the heuristic's.
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
         let n = batch.rows.len().min(self.greedy_out.len());
         self.mark_stalled(&batch.rows[..n]);
         let stuck = &self.stuck;
-        let greedy = |r: &BatchRow| greedy_row(stuck, r);
-        self.learned.rank_except(batch, out, prefs, &greedy);
+        self.learned
+            .rank_except(batch, out, prefs, &|r: &BatchRow| greedy_row(stuck, r));
+        self.mark_turned_back(batch.map, &batch.rows[..n], &out[..n]);
+        let greedy = |r: &BatchRow| greedy_row(&self.stuck, r);
         self.greedy_rows.clear();
         self.greedy_src.clear();
         for (i, row) in batch.rows[..n].iter().enumerate() {
@@ -185,6 +216,7 @@ impl MacroPolicy for LearnedWithFallback {
         if let Some(s) = self.stuck.get_mut(agv as usize) {
             *s = false;
         }
+        self.turn_backs.reset(agv);
     }
 }
 
