@@ -146,9 +146,10 @@ impl MacroPolicy for LearnedWithFallback {
     fn rank(&mut self, batch: &MacroBatch<'_>, out: &mut [MacroAction], prefs: &mut [Preference]) {
         let n = batch.rows.len().min(self.greedy_out.len());
         self.mark_stalled(&batch.rows[..n]);
-        let stuck = &self.stuck;
         self.learned
-            .rank_except(batch, out, prefs, &|r: &BatchRow| greedy_row(stuck, r));
+            .rank_except(batch, out, prefs, &|r: &BatchRow| {
+                greedy_row(&self.stuck, r)
+            });
         self.mark_turned_back(batch.map, &batch.rows[..n], &out[..n]);
         let greedy = |r: &BatchRow| greedy_row(&self.stuck, r);
         self.greedy_rows.clear();

@@ -53,7 +53,8 @@ impl TurnBacks {
         let Some(last) = self.last.get_mut(agv as usize) else {
             return false;
         };
-        let back = at != last.0 && at == last.1 && to == last.0 && to != at;
+        // Where it was sent, and sent back whence it came (not a stay).
+        let back = at == last.1 && to == last.0 && to != at;
         *last = (at, to);
         back && stall > 0 && narrow
     }
