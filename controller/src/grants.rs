@@ -24,6 +24,11 @@
 //!   commands are recorded, so its old paths expire and a conflict between
 //!   two AGVs at rest ends with them.
 //!
+//!
+//! Of each path, only the grids ahead of the vehicle's last known rear
+//! are claimed ([`GrantLog::reachable`]): it only goes forward along a
+//! path, so a grid it has passed is free for others at once.
+//!
 //! `depth = ControllerConfig::command_latency_steps`.
 
 use hr_model::map::{CoarseMap, Dir, GridId};
@@ -96,6 +101,31 @@ impl GrantLog {
         self.paths(agv, held).flat_map(|p| p.iter().copied())
     }
 
+    /// The grids of [`GrantLog::grids`] the vehicle may still reach, `v`
+    /// being a state it has reached: on a path it drives along, through
+    /// its rear and heading the path's way, the grids behind the rear are
+    /// left out. A vehicle executing a command only goes forward along its
+    /// path, and going back takes another command, whose own path is kept.
+    /// Kept, the grid an AGV has just left stayed closed for one more
+    /// HR-step, long enough for a push along a 1-wide aisle to fall
+    /// apart: the pushed AGV at the front goes home before the one behind
+    /// it may follow.
+    pub fn reachable<'a>(
+        &'a self,
+        map: &'a CoarseMap,
+        agv: usize,
+        held: bool,
+        v: Option<AgvView>,
+    ) -> impl Iterator<Item = GridId> + 'a {
+        self.paths(agv, held).flat_map(move |p| {
+            let passed = v.and_then(|v| {
+                let j = p.iter().position(|&g| g == v.rear)?;
+                (j > 0 && map.dir_between(p[0], p[1]) == Some(v.heading)).then_some(j)
+            });
+            p[passed.unwrap_or(0)..].iter().copied()
+        })
+    }
+
     /// The paths behind [`GrantLog::grids`], each from the grid the AGV was
     /// on when the command was sent to the command's limit.
     pub fn paths(&self, agv: usize, held: bool) -> impl Iterator<Item = &[GridId]> + '_ {
@@ -144,6 +174,28 @@ mod tests {
         g.sort();
         g.dedup();
         assert_eq!(g, vec![0, 1, 2], "a held AGV keeps one more");
+    }
+
+    #[test]
+    fn grids_behind_a_vehicle_on_its_path_are_not_reachable() {
+        let m = CoarseMap::new_free("t", 8, 2).unwrap();
+        let mut log = GrantLog::new(1, 2);
+        log.record(&m, 0, &at(1), Dir::Right, 4);
+        let reach = |log: &GrantLog, v| log.reachable(&m, 0, false, Some(v)).collect::<Vec<_>>();
+        let moved = |rear, heading| AgvView {
+            heading,
+            ..at(rear)
+        };
+        assert_eq!(reach(&log, at(1)), vec![1, 2, 3, 4], "not left yet");
+        assert_eq!(reach(&log, at(3)), vec![3, 4], "passed 1 and 2");
+        assert_eq!(reach(&log, moved(3, Dir::Left)), vec![1, 2, 3, 4], "turned");
+        assert_eq!(reach(&log, at(8 + 3)), vec![1, 2, 3, 4], "off the path");
+        assert_eq!(log.reachable(&m, 0, false, None).count(), 4, "no state");
+        // A second path the other way keeps what it covers.
+        log.record(&m, 0, &at(3), Dir::Left, 1);
+        let mut g = reach(&log, at(3));
+        g.sort();
+        assert_eq!(g, vec![1, 2, 3, 3, 4]);
     }
 
     #[test]

@@ -57,7 +57,8 @@ impl Controller {
         // drive them, so nobody else may be granted them.
         for i in 0..self.n {
             let held = self.frozen(i);
-            for g in self.grants.grids(i, held) {
+            let at = self.views[i].or(self.last_valid[i]);
+            for g in self.grants.reachable(&self.map, i, held, at) {
                 let Err(other) = self.claims.try_claim(g, i as u32) else {
                     continue;
                 };
