@@ -24,7 +24,6 @@
 //!   commands are recorded, so its old paths expire and a conflict between
 //!   two AGVs at rest ends with them.
 //!
-//!
 //! Of each path, only the grids ahead of the vehicle's last known rear
 //! are claimed ([`GrantLog::reachable`]): it only goes forward along a
 //! path, so a grid it has passed is free for others at once.
