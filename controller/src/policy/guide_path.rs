@@ -44,10 +44,11 @@ pub(super) const NONE: u32 = u32::MAX;
 /// for 3,000 HR-steps), while the field and the knot search are complete.
 pub const GIVE_UP_STALL: u32 = 2 * crate::untangle::TRIGGER_STALL;
 
-/// Costs of the guide-path search, in HR-steps.
+/// Costs of the guide-path search, in half HR-steps (so that a path
+/// through a grid can cost half an HR-step).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GuidePathConfig {
-    /// A grid at cruise speed.
+    /// A grid at cruise speed (2 HR-steps).
     pub grid: u32,
     /// A turn: a stop and a new run start.
     pub turn: u32,
@@ -88,14 +89,19 @@ pub enum Planning {
 
 impl Default for GuidePathConfig {
     /// Measured on the shared MovingAI maps (six scenarios, README,
-    /// "Congestion-aware guide paths").
+    /// "Congestion-aware guide paths" and "Half the vertex flow"): half an
+    /// HR-step for each other path through a grid, 2 for each one the
+    /// other way. At a whole HR-step a path each, paths on open floor
+    /// turned to dodge a path or two, and each turn is a stop
+    /// (random:160:0.1, 1,024 AGVs, the first paths: 10.9 turns in their
+    /// first 77 grids, 9.3 at half, 4.9 without traffic).
     fn default() -> Self {
         GuidePathConfig {
-            grid: 2,
-            turn: 5,
+            grid: 4,
+            turn: 10,
             vertex: 1,
-            contraflow: 4,
-            against_aisle: 16,
+            contraflow: 8,
+            against_aisle: 32,
             expansions_per_step: 32_768,
             planning: Planning::OffStepInLockstep,
             waypoint_ahead: 2,
