@@ -20,15 +20,21 @@
 //! drops its path too. A path is planned when the AGV's goal changes and
 //! again when it is found off its path (pushed aside): at most [`PATH_CAP`]
 //! grids are kept and count as traffic, and reaching their end plans again.
-//! Flows are flat arrays by grid and by grid and direction: O(1) per edge.
+//! A grid's traffic (paths through it, paths leaving it by direction, its
+//! aisle convention) is one 12-byte entry of a flat array by grid, and a
+//! search state's best cost and parent sit side by side: a neighbour is
+//! priced in two reads. The open list is Dial's buckets
+//! ([`super::open_list`]), in a binary heap's order. On random:160:0.1
+//! with 1,024 AGVs a search expands about 20,000 states (the traffic makes
+//! the Manhattan bound loose); these layouts cut the planner's time by
+//! about 40%, the same paths found (README, "Guide-path search").
 //! This file is the planner: the paths, their traffic and the search.
 //! Following them, in the step or with the planning on a thread of its own,
 //! is [`super::guide_planner`]'s.
 
+use super::open_list::OpenList;
 use crate::aisles::AisleConventions;
 use hr_model::map::{CoarseMap, Dir, GridId};
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
 
 /// Grids of a guide path kept per AGV.
 pub const PATH_CAP: usize = 128;
@@ -118,24 +124,43 @@ pub struct GuidePaths {
     /// Index of the AGV's last known grid on its path.
     at: Vec<u16>,
     goal: Vec<GridId>,
-    /// Guide paths through each grid (their parts not yet travelled).
-    load: Vec<u16>,
-    /// Guide paths leaving grid g in direction d, at `4 g + d`.
-    flow: Vec<u16>,
-    aisles: AisleConventions,
+    /// By grid: what a search reads of a neighbour.
+    traffic: Vec<GridTraffic>,
     search: Search,
     budget: u32,
     planned: u64,
     deferred: u64,
 }
 
+/// The traffic planned through a grid, and its aisle convention.
+#[derive(Debug, Clone, Copy, Default)]
+struct GridTraffic {
+    /// Guide paths through the grid (their parts not yet travelled).
+    load: u16,
+    /// Guide paths leaving it, by `Dir` code.
+    flow: [u16; 4],
+    /// Bit d: entering along `Dir` d goes against its aisle convention.
+    against: u16,
+}
+
+/// The best cost found to a search state, and the state it came from.
+#[derive(Debug, Clone, Copy)]
+struct Reached {
+    g: u32,
+    parent: u32,
+}
+
+const UNREACHED: Reached = Reached {
+    g: NONE,
+    parent: NONE,
+};
+
 /// A* buffers by state `4 grid + heading`.
 struct Search {
-    g: Vec<u32>,
-    parent: Vec<u32>,
+    reached: Vec<Reached>,
     touched: Vec<u32>,
-    /// (f, larger g first, state).
-    heap: BinaryHeap<Reverse<(u32, u32, u32)>>,
+    /// By f, larger g first, then the smaller state.
+    open: OpenList,
 }
 
 impl GuidePaths {
@@ -153,14 +178,23 @@ impl GuidePaths {
             len: vec![0; agents],
             at: vec![0; agents],
             goal: vec![NONE; agents],
-            load: vec![0; map.len()],
-            flow: vec![0; states],
-            aisles: AisleConventions::derive(map),
+            traffic: {
+                let aisles = AisleConventions::derive(map);
+                (0..map.len() as GridId)
+                    .map(|g| GridTraffic {
+                        against: Dir::ALL
+                            .iter()
+                            .filter(|&&d| aisles.against(g, d))
+                            .map(|&d| 1 << d.code())
+                            .sum(),
+                        ..GridTraffic::default()
+                    })
+                    .collect()
+            },
             search: Search {
-                g: vec![NONE; states],
-                parent: vec![NONE; states],
+                reached: vec![UNREACHED; states],
                 touched: Vec::with_capacity(pushes.min(states)),
-                heap: BinaryHeap::with_capacity(pushes),
+                open: OpenList::with_capacity(pushes),
             },
             budget: cfg.expansions_per_step,
             planned: 0,
@@ -176,7 +210,7 @@ impl GuidePaths {
 
     /// Guide paths through `grid` (their parts not yet travelled).
     pub fn load(&self, grid: GridId) -> u16 {
-        self.load[grid as usize]
+        self.traffic[grid as usize].load
     }
 
     /// The guide path of `agv` from its last known grid on.
@@ -230,10 +264,10 @@ impl GuidePaths {
         };
         for k in from..to {
             let v = self.grid(a, k) as usize;
-            bump(&mut self.load[v]);
+            bump(&mut self.traffic[v].load);
             if k + 1 < len {
-                let e = v * 4 + self.heading(a, k) as usize;
-                bump(&mut self.flow[e]);
+                let d = self.heading(a, k).code() as usize;
+                bump(&mut self.traffic[v].flow[d]);
             }
         }
     }
@@ -267,7 +301,7 @@ impl GuidePaths {
         let mut s = end;
         while s != NONE {
             n += 1;
-            s = self.search.parent[s as usize];
+            s = self.search.reached[s as usize].parent;
         }
         let keep = n.min(PATH_CAP);
         let base = a * PATH_CAP;
@@ -276,7 +310,7 @@ impl GuidePaths {
             if k < keep {
                 self.paths[base + k] = s;
             }
-            s = self.search.parent[s as usize];
+            s = self.search.reached[s as usize].parent;
         }
         self.len[a] = keep as u16;
         self.at[a] = 0;
@@ -285,37 +319,33 @@ impl GuidePaths {
     }
 
     /// A* over (grid, heading); the goal's state, its parents in
-    /// `search.parent`.
+    /// `search.reached`.
     fn search(&mut self, map: &CoarseMap, from: GridId, goal: GridId) -> Option<u32> {
         let Search {
-            g,
-            parent,
+            reached,
             touched,
-            heap,
+            open,
         } = &mut self.search;
         for &s in touched.iter() {
-            g[s as usize] = NONE;
-            parent[s as usize] = NONE;
+            reached[s as usize] = UNREACHED;
         }
         touched.clear();
-        heap.clear();
         let cfg = self.cfg;
         let (gr, gc) = map.row_col(goal);
-        let h = |v: GridId| {
-            let (r, c) = map.row_col(v);
-            cfg.grid * ((r - gr).unsigned_abs() + (c - gc).unsigned_abs())
-        };
+        // Manhattan distance at cruise: consistent, since a move costs at
+        // least a grid (the open list relies on it).
+        let h = |(r, c): (i32, i32)| cfg.grid * ((r - gr).unsigned_abs() + (c - gc).unsigned_abs());
+        open.clear(h(map.row_col(from)));
         // At rest on `from` the AGV may set off in any direction.
         for d in 0..4 {
             let s = from * 4 + d;
-            g[s as usize] = 0;
+            reached[s as usize].g = 0;
             touched.push(s);
-            heap.push(Reverse((h(from), u32::MAX, s)));
+            open.push(h(map.row_col(from)), 0, s);
         }
-        while let Some(Reverse((f, _, s))) = heap.pop() {
+        while let Some((_, gs, s)) = open.pop() {
             let (v, heading) = (s / 4, s % 4);
-            let gs = g[s as usize];
-            if f > gs.saturating_add(h(v)) {
+            if gs > reached[s as usize].g {
                 continue; // a stale entry
             }
             if v == goal {
@@ -325,6 +355,7 @@ impl GuidePaths {
                 return None;
             }
             self.budget -= 1;
+            let (r, c) = map.row_col(v);
             for d in Dir::ALL {
                 let Some(n) = map.free_neighbor(v, d) else {
                     continue;
@@ -334,22 +365,24 @@ impl GuidePaths {
                 } else {
                     0
                 };
-                let contra = u32::from(self.flow[n as usize * 4 + d.reverse() as usize]);
-                let against = u32::from(self.aisles.against(n, d));
+                let at = self.traffic[n as usize];
+                let contra = u32::from(at.flow[d.reverse() as usize]);
+                let against = u32::from(at.against >> d.code() & 1);
                 let cost = cfg.grid
                     + turn
-                    + cfg.vertex * u32::from(self.load[n as usize])
+                    + cfg.vertex * u32::from(at.load)
                     + cfg.contraflow * contra
                     + cfg.against_aisle * against;
                 let t = n * 4 + d as u32;
                 let ng = gs.saturating_add(cost);
-                if ng < g[t as usize] {
-                    if g[t as usize] == NONE {
+                let best = &mut reached[t as usize];
+                if ng < best.g {
+                    if best.g == NONE {
                         touched.push(t);
                     }
-                    g[t as usize] = ng;
-                    parent[t as usize] = s;
-                    heap.push(Reverse((ng.saturating_add(h(n)), u32::MAX - ng, t)));
+                    *best = Reached { g: ng, parent: s };
+                    let (dr, dc) = d.delta();
+                    open.push(ng.saturating_add(h((r + dr, c + dc))), ng, t);
                 }
             }
         }
@@ -379,7 +412,7 @@ mod tests {
         assert!(p.iter().all(|&g| gp.load(g) == 1));
         gp.reset(0);
         assert!(free(&m).all(|g| gp.load(g) == 0));
-        assert!(gp.flow.iter().all(|&f| f == 0));
+        assert!(gp.traffic.iter().all(|t| t.flow == [0; 4]));
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub mod guide_path;
 pub mod guide_planner;
 pub mod heuristic;
 pub mod learned;
+pub mod open_list;
 pub mod turn_back;
 
 pub use action::{ACTIONS, MacroAction};
