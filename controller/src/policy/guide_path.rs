@@ -26,8 +26,9 @@
 //! priced in two reads. The open list is Dial's buckets
 //! ([`super::open_list`]), in a binary heap's order. On random:160:0.1
 //! with 1,024 AGVs a search expands about 20,000 states (the traffic makes
-//! the Manhattan bound loose); these layouts cut the planner's time by
-//! about 40%, the same paths found (README, "Guide-path search").
+//! the Manhattan bound loose); these layouts cut an evaluation's CPU time
+//! there by about 30% (the planner's share was 74%), the same paths found
+//! (README, "Guide-path search").
 //! This file is the planner: the paths, their traffic and the search.
 //! Following them, in the step or with the planning on a thread of its own,
 //! is [`super::guide_planner`]'s.

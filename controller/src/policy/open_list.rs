@@ -13,9 +13,9 @@
 //! ring (a path through a grid with many planned paths) waits in a binary
 //! heap of its own until the ring reaches it.
 //!
-//! Measured on random:160:0.1 with 1,024 AGVs, where each search expands
-//! about 20,000 states: the binary heap's pops were 40% of the planner's
-//! time (README, "Guide-path search").
+//! Measured on random:160:0.1, where a search expands about 20,000
+//! states at 1,024 AGVs: the binary heap's pops were 40% of an
+//! evaluation's CPU at 2,048 AGVs (README, "Guide-path search").
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
