@@ -336,13 +336,14 @@ impl GuidePaths {
         // Manhattan distance at cruise: consistent, since a move costs at
         // least a grid (the open list relies on it).
         let h = |(r, c): (i32, i32)| cfg.grid * ((r - gr).unsigned_abs() + (c - gc).unsigned_abs());
-        open.clear(h(map.row_col(from)));
+        let h_from = h(map.row_col(from));
+        open.clear(h_from);
         // At rest on `from` the AGV may set off in any direction.
         for d in 0..4 {
             let s = from * 4 + d;
             reached[s as usize].g = 0;
             touched.push(s);
-            open.push(h(map.row_col(from)), 0, s);
+            open.push(h_from, 0, s);
         }
         while let Some((_, gs, s)) = open.pop() {
             let (v, heading) = (s / 4, s % 4);

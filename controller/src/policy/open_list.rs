@@ -66,7 +66,8 @@ impl OpenList {
     pub fn clear(&mut self, f: u32) {
         self.f = f;
         self.current.clear();
-        if self.in_ring > 0 || !self.nodes.is_empty() {
+        // Every ring entry is a node: without nodes every head is empty.
+        if !self.nodes.is_empty() {
             self.head.fill(NONE);
         }
         self.nodes.clear();
