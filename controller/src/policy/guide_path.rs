@@ -20,10 +20,21 @@
 //! drops its path too. A path is planned when the AGV's goal changes and
 //! again when it is found off its path (pushed aside): at most [`PATH_CAP`]
 //! grids are kept and count as traffic, and reaching their end plans again.
+//!
+//! Planned traffic is a forecast; what AGVs actually wait is measured: the
+//! step tells the planner each HR-step where every deciding AGV rests,
+//! waiting or just stopped, and the planner counts a visit on each grid a
+//! path was followed over. Entering a grid then also costs the HR-steps
+//! waited there per visit lately (halved every [`HALF_LIFE`] HR-steps).
+//! No fixed vertex weight suited both the open floor (it wanted an eighth
+//! of an HR-step a path) and random-32-32-20 (a half): a quarter plus the
+//! measured delay cut the 1,024-AGV cell's makespan by 3% over seeds 1-8
+//! and room-64-64-8's with 400 AGVs by 18% (README, "Measured delays").
+//!
 //! A grid's traffic (paths through it, paths leaving it by direction, its
-//! aisle convention) is one 12-byte entry of a flat array by grid, and a
-//! search state's best cost and parent sit side by side: a neighbour is
-//! priced in two reads. The open list is Dial's buckets
+//! aisle convention, its measured delay's cost) is one 14-byte entry of
+//! a flat array by grid, and a search state's best cost and parent sit
+//! side by side: a neighbour is priced in two reads. The open list is Dial's buckets
 //! ([`super::open_list`]), in a binary heap's order. On random:160:0.1
 //! with 1,024 AGVs a search expands about 20,000 states (the traffic makes
 //! the Manhattan bound loose); these layouts cut an evaluation's CPU time
@@ -51,16 +62,23 @@ pub(super) const NONE: u32 = u32::MAX;
 /// for 3,000 HR-steps), while the field and the knot search are complete.
 pub const GIVE_UP_STALL: u32 = 2 * crate::untangle::TRIGGER_STALL;
 
-/// Costs of the guide-path search, in half HR-steps (so that a path
-/// through a grid can cost half an HR-step).
+/// Costs of the guide-path search, in eighths of an HR-step (so that a
+/// path through a grid can cost a quarter of one).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GuidePathConfig {
     /// A grid at cruise speed (2 HR-steps).
     pub grid: u32,
     /// A turn: a stop and a new run start.
     pub turn: u32,
-    /// Each other guide path through the grid entered.
+    /// Each other guide path through the grid entered, within `horizon`
+    /// of the search's start.
     pub vertex: u32,
+    /// The same beyond `horizon`.
+    pub vertex_far: u32,
+    /// Cost from the start beyond which the traffic planned through a
+    /// grid counts `vertex_far`: an AGV gets there after the paths planned
+    /// there have moved on.
+    pub horizon: u32,
     /// Each other guide path over the same edge the other way.
     pub contraflow: u32,
     /// Each grid of a 1-wide aisle entered against its direction
@@ -74,6 +92,9 @@ pub struct GuidePathConfig {
     /// Entries ahead on its guide path where the guidance vector u of a
     /// row the network decides points (0: at its goal, as trained).
     pub waypoint_ahead: u32,
+    /// Each HR-step an AGV waited on the grid entered per visit there,
+    /// lately (measured: [`GuidePaths::seen`]).
+    pub delay: u32,
 }
 
 /// Where guide paths are planned ([`super::guide_planner`]).
@@ -96,22 +117,29 @@ pub enum Planning {
 
 impl Default for GuidePathConfig {
     /// Measured on the shared MovingAI maps (six scenarios, README,
-    /// "Congestion-aware guide paths" and "Half the vertex flow"): half an
-    /// HR-step for each other path through a grid, 2 for each one the
-    /// other way. At a whole HR-step a path each, paths on open floor
-    /// turned to dodge a path or two, and each turn is a stop
+    /// "Congestion-aware guide paths", "Half the vertex flow" and
+    /// "Measured delays"): half an HR-step for each other path through a
+    /// grid within 128 HR-steps' cost of the start, a quarter beyond, 4
+    /// HR-steps for each one the other way, and 4 for each HR-step waited
+    /// there per visit lately. At a whole HR-step a path each, paths on
+    /// open floor turned to dodge a path or two, and each turn is a stop
     /// (random:160:0.1, 1,024 AGVs, the first paths: 10.9 turns in their
-    /// first 77 grids, 9.3 at half, 4.9 without traffic).
+    /// first 77 grids, 9.3 at half, 4.9 without traffic). A quarter
+    /// throughout helped that cell and cost random:40:0.1 (64 AGVs, short
+    /// paths) 4%; the measured delay puts weight back where paths do wait.
     fn default() -> Self {
         GuidePathConfig {
-            grid: 4,
-            turn: 10,
-            vertex: 1,
-            contraflow: 8,
-            against_aisle: 32,
+            grid: 16,
+            turn: 40,
+            vertex: 4,
+            vertex_far: 2,
+            horizon: 1024,
+            contraflow: 32,
+            against_aisle: 128,
             expansions_per_step: 32_768,
             planning: Planning::OffStepInLockstep,
             waypoint_ahead: 2,
+            delay: 32,
         }
     }
 }
@@ -127,6 +155,9 @@ pub struct GuidePaths {
     goal: Vec<GridId>,
     /// By grid: what a search reads of a neighbour.
     traffic: Vec<GridTraffic>,
+    /// By grid: HR-steps waited on it and visits, lately.
+    seen: Vec<Seen>,
+    ticks: u32,
     search: Search,
     budget: u32,
     planned: u64,
@@ -142,7 +173,20 @@ struct GridTraffic {
     flow: [u16; 4],
     /// Bit d: entering along `Dir` d goes against its aisle convention.
     against: u16,
+    /// The measured delay's cost of entering it.
+    delay: u16,
 }
+
+/// What the step saw of a grid lately: HR-steps AGVs waited on it, and
+/// visits (stops and passes along paths).
+#[derive(Debug, Clone, Copy, Default)]
+struct Seen {
+    waits: u16,
+    visits: u16,
+}
+
+/// HR-steps after which what was seen counts half.
+const HALF_LIFE: u32 = 64;
 
 /// The best cost found to a search state, and the state it came from.
 #[derive(Debug, Clone, Copy)]
@@ -192,6 +236,8 @@ impl GuidePaths {
                     })
                     .collect()
             },
+            seen: vec![Seen::default(); map.len()],
+            ticks: 0,
             search: Search {
                 reached: vec![UNREACHED; states],
                 touched: Vec::with_capacity(pushes.min(states)),
@@ -219,6 +265,46 @@ impl GuidePaths {
     pub(super) fn path(&self, agv: u32) -> impl Iterator<Item = GridId> + '_ {
         let a = agv as usize;
         (self.at[a] as usize..self.len[a] as usize).map(move |k| self.grid(a, k))
+    }
+
+    /// An AGV rests on `grid` to decide: it waited there since the last
+    /// HR-step (`waited`), or it just stopped (a visit).
+    pub(super) fn seen(&mut self, grid: GridId, waited: bool) {
+        let Some(s) = self.seen.get_mut(grid as usize) else {
+            return;
+        };
+        if waited {
+            s.waits = s.waits.saturating_add(1);
+        } else {
+            s.visits = s.visits.saturating_add(1);
+        }
+        let s = *s;
+        self.traffic[grid as usize].delay = self.delay_cost(s);
+    }
+
+    /// The cost of the HR-steps waited per visit (a wait without a visit
+    /// seen is one visit's: the stop before it has faded).
+    fn delay_cost(&self, s: Seen) -> u16 {
+        let per_visit = self.cfg.delay * u32::from(s.waits) / u32::from(s.visits.max(1));
+        per_visit.min(u32::from(u16::MAX)) as u16
+    }
+
+    /// An HR-step ended: what was seen fades.
+    pub(super) fn tick(&mut self) {
+        self.ticks += 1;
+        if !self.ticks.is_multiple_of(HALF_LIFE) || self.cfg.delay == 0 {
+            return;
+        }
+        for g in 0..self.seen.len() {
+            let s = &mut self.seen[g];
+            if s.waits | s.visits == 0 {
+                continue;
+            }
+            s.waits /= 2;
+            s.visits /= 2;
+            let s = *s;
+            self.traffic[g].delay = self.delay_cost(s);
+        }
     }
 
     /// Starts a new HR-step's expansion budget.
@@ -271,6 +357,17 @@ impl GuidePaths {
                 bump(&mut self.traffic[v].flow[d]);
             }
         }
+    }
+
+    /// `a` has passed the path grids before index `to`: each is a visit,
+    /// and leaves the traffic.
+    pub(super) fn passed(&mut self, a: usize, to: usize) {
+        for k in self.at[a] as usize..to.min(self.len[a] as usize) {
+            let g = self.grid(a, k) as usize;
+            self.seen[g].visits = self.seen[g].visits.saturating_add(1);
+            self.traffic[g].delay = self.delay_cost(self.seen[g]);
+        }
+        self.release(a, to);
     }
 
     /// Takes the path grids before index `to` of `a` out of the traffic.
@@ -336,6 +433,13 @@ impl GuidePaths {
         // Manhattan distance at cruise: consistent, since a move costs at
         // least a grid (the open list relies on it).
         let h = |(r, c): (i32, i32)| cfg.grid * ((r - gr).unsigned_abs() + (c - gc).unsigned_abs());
+        let vertex = |g: u32| {
+            if g < cfg.horizon {
+                cfg.vertex
+            } else {
+                cfg.vertex_far
+            }
+        };
         let h_from = h(map.row_col(from));
         open.clear(h_from);
         // At rest on `from` the AGV may set off in any direction.
@@ -372,9 +476,10 @@ impl GuidePaths {
                 let against = u32::from(at.against >> d.code() & 1);
                 let cost = cfg.grid
                     + turn
-                    + cfg.vertex * u32::from(at.load)
+                    + vertex(gs) * u32::from(at.load)
                     + cfg.contraflow * contra
-                    + cfg.against_aisle * against;
+                    + cfg.against_aisle * against
+                    + u32::from(at.delay);
                 let t = n * 4 + d as u32;
                 let ng = gs.saturating_add(cost);
                 let best = &mut reached[t as usize];
@@ -430,12 +535,55 @@ mod tests {
         // Without traffic costs both take the straight run.
         let cfg = GuidePathConfig {
             vertex: 0,
+            vertex_far: 0,
             contraflow: 0,
             ..GuidePathConfig::default()
         };
         let mut gp = GuidePaths::new(&m, 2, cfg);
         assert!(gp.plan(&m, 0, l, r) && gp.plan(&m, 1, r, l));
         assert_eq!(gp.path(1).count(), 9);
+    }
+
+    #[test]
+    fn a_grid_where_agvs_waited_is_routed_around_until_the_waits_fade() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, mid, r) = (2 * 9, 2 * 9 + 4, 2 * 9 + 8);
+        let mut gp = GuidePaths::new(&m, 1, GuidePathConfig::default());
+        assert!(gp.plan(&m, 0, l, r));
+        assert!(gp.path(0).any(|g| g == mid), "the straight run");
+        // An AGV stopped in the middle and waited 20 HR-steps.
+        gp.seen(mid, false);
+        for _ in 0..20 {
+            gp.seen(mid, true);
+        }
+        assert_eq!(gp.traffic[mid as usize].delay, 32 * 20);
+        assert!(gp.plan(&m, 0, l, r));
+        assert!(gp.path(0).all(|g| g != mid), "around it");
+        // Five half-lives later nothing of the waits is left.
+        for _ in 0..5 * HALF_LIFE {
+            gp.tick();
+        }
+        assert_eq!(gp.traffic[mid as usize].delay, 0);
+        assert!(gp.plan(&m, 0, l, r));
+        assert!(gp.path(0).any(|g| g == mid), "straight again");
+    }
+
+    #[test]
+    fn a_grid_passed_on_a_path_counts_a_visit_that_dilutes_its_waits() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, mid, r) = (2 * 9, 2 * 9 + 4, 2 * 9 + 8);
+        let mut gp = GuidePaths::new(&m, 1, GuidePathConfig::default());
+        assert!(gp.plan(&m, 0, l, r));
+        assert_eq!(gp.path(0).nth(4), Some(mid));
+        // One AGV stopped there and waited 4 HR-steps; this one passes.
+        gp.seen(mid, false);
+        for _ in 0..4 {
+            gp.seen(mid, true);
+        }
+        gp.passed(0, 5);
+        assert_eq!(gp.traffic[mid as usize].delay, 32 * 4 / 2);
+        assert_eq!(gp.seen[r as usize].visits, 0, "not passed yet");
+        assert_eq!(gp.path(0).next(), Some(2 * 9 + 5));
     }
 
     #[test]

@@ -17,6 +17,10 @@
 //! ([`Planning::OffStepInLockstep`]) it waits for the answers to its own
 //! asks, so a run decides the same every time.
 //!
+//! Each row also tells the planner where it rests, waiting or just
+//! stopped, and each step's start is a tick: the waits measured per grid
+//! price the searches ([`GuidePaths::seen`]).
+//!
 //! Each AGV's path also gives the network its waypoint
 //! ([`Guides::waypoint`]): the grid a few entries ahead on it, where the
 //! guidance vector u points.
@@ -62,6 +66,10 @@ enum Ask {
     Drop { agv: u32 },
     /// An operator blocked or freed a grid.
     Blocked { grid: GridId, blocked: bool },
+    /// An AGV decided on `grid`, after waiting there or on arrival.
+    Seen { grid: GridId, waited: bool },
+    /// An HR-step ended.
+    Tick,
 }
 
 /// A path the planner thread found (`len` 0: none).
@@ -165,11 +173,14 @@ impl Guides {
         self.step = step;
         let planner = match &mut self.backend {
             Backend::InStep(p) => {
+                p.tick();
                 p.new_step();
                 return;
             }
             Backend::OffThread(p) => p,
         };
+        // A tick lost to a full ring only lets the waits seen fade later.
+        let _ = planner.asks.push(Ask::Tick);
         while let Some(&(grid, blocked)) = self.blocked_unsent.front() {
             if planner.asks.push(Ask::Blocked { grid, blocked }).is_err() {
                 break;
@@ -266,6 +277,7 @@ impl Guides {
         if a >= self.len.len() {
             return;
         }
+        self.see(row);
         if !follows_path(row) {
             self.drop_path(a);
             return;
@@ -278,6 +290,22 @@ impl Guides {
             }
             Some(_) => {}
             None => self.ask(map, a, row.pos, row.goal),
+        }
+    }
+
+    /// Tells the planner that `row` rests on its grid, waiting there or
+    /// just stopped ([`GuidePaths::seen`]). Off the step a sample is
+    /// dropped while the ring is more than half full: the plans keep their
+    /// room (in lockstep it never is: two steps of everything fit).
+    fn see(&mut self, row: &BatchRow) {
+        let (grid, waited) = (row.pos, row.waited > 0);
+        match &mut self.backend {
+            Backend::InStep(p) => p.seen(grid, waited),
+            Backend::OffThread(p) => {
+                if p.lockstep || 2 * p.asks.slots() > p.asks.buffer().capacity() {
+                    let _ = p.asks.push(Ask::Seen { grid, waited });
+                }
+            }
         }
     }
 
@@ -406,7 +434,7 @@ impl Guides {
             Backend::InStep(p) => {
                 match ask {
                     Ask::Drop { .. } => p.reset(a as u32),
-                    _ => p.release(a, self.at[a] as usize),
+                    _ => p.passed(a, self.at[a] as usize),
                 }
                 true
             }
@@ -427,9 +455,10 @@ impl Planner {
         cfg: GuidePathConfig,
         lockstep: bool,
     ) -> std::io::Result<Planner> {
-        // Per AGV and step at most a drop or a pass and an ask; room for
-        // two steps of everything, answers for every AGV at once.
-        let (asks, asks_rx) = RingBuffer::new(4 * agents + 1024);
+        // Per AGV and step at most a sighting, a drop or a pass, and an
+        // ask; room for two steps of everything, answers for every AGV at
+        // once.
+        let (asks, asks_rx) = RingBuffer::new(6 * agents + 1024);
         let (answers_tx, answers) = RingBuffer::new(agents + 64);
         let mut map = map.clone();
         // One expansion per A* state: every search ends, within buffers
@@ -554,7 +583,7 @@ fn plan_forever(
             Ask::Passed { agv, ticket, to } => {
                 let a = agv as usize;
                 if a < agents && tickets[a] == ticket {
-                    core.release(a, to as usize);
+                    core.passed(a, to as usize);
                 }
             }
             Ask::Drop { agv } => {
@@ -568,6 +597,8 @@ fn plan_forever(
                     map.set_blocked(grid, blocked);
                 }
             }
+            Ask::Seen { grid, waited } => core.seen(grid, waited),
+            Ask::Tick => core.tick(),
         }
     }
 }
@@ -747,6 +778,32 @@ mod tests {
             on.path(1).collect::<Vec<_>>(),
             off.path(1).collect::<Vec<_>>()
         );
+    }
+
+    /// The waits the step sees reach the planner thread in lockstep as
+    /// they reach the step's own planner: a path then goes round the grid
+    /// where an AGV stood waiting, the same in both.
+    #[test]
+    fn waits_seen_in_the_step_steer_the_planner_thread_as_the_step() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, mid, r) = (2 * 9, 2 * 9 + 4, 2 * 9 + 8);
+        let mut on = guides(&m, 2, Planning::InStep);
+        let mut off = guides(&m, 2, Planning::OffStepInLockstep);
+        // AGV 1 stands on `mid` for 20 HR-steps, its goal straight below.
+        let mut waiting = row(1, mid, 4 * 9 + 4);
+        for t in 0..20 {
+            waiting.waited = t as u32;
+            let (a, b) = (
+                step(&mut on, &m, t, &[waiting]),
+                step(&mut off, &m, t, &[waiting]),
+            );
+            assert_eq!(a, b, "HR-step {t}");
+        }
+        let rows = [row(0, l, r)];
+        assert_eq!(step(&mut on, &m, 20, &rows), step(&mut off, &m, 20, &rows));
+        let (x, y): (Vec<_>, Vec<_>) = (on.path(0).collect(), off.path(0).collect());
+        assert_eq!(x, y);
+        assert!(x.ends_with(&[r]) && !x.contains(&mid), "{x:?}");
     }
 
     /// Off the step, unwaited: a path comes a step or more later.
