@@ -10,7 +10,15 @@
 //! with the hand-over kept for the task).
 //!
 //! An AGV the network sends straight back in a 1-wide grid is handed over
-//! at once ([`super::turn_back`]).
+//! at once ([`super::turn_back`]), and so is one it sends into a one-way
+//! aisle against its way ([`crate::aisles`]): the network never saw the
+//! conventions, the guide paths keep them. On warehouse-10-20-10-2-1 (six
+//! MovingAI scenarios, 100 / 200 / 400 AGVs) one AGV the network drove
+//! the wrong way along the top aisle was pushed back 30 grids and took
+//! the run from 478 to 995 HR-steps; with the hand-over makespan went to
+//! 0.81 / 0.99 / 1.01 of before under Asy-DVC and 0.88 / 0.95 / 0.90
+//! under Alt-DVC, flowtime to 0.98-0.99 and 0.94-0.98 (README, "One-way
+//! aisles for the network"). Maps without such aisles decide as before.
 //!
 //! Within [`LAST_MILE`] grids of its goal every AGV follows the greedy
 //! heuristic: the network sees its goal only as the straight-line
@@ -33,6 +41,7 @@ use super::turn_back::TurnBacks;
 use super::{
     BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
 };
+use crate::aisles::AisleConventions;
 use crate::door_flow::DoorFlow;
 use hr_model::map::{CoarseMap, Dir, GridId};
 
@@ -50,6 +59,8 @@ pub struct LearnedWithFallback {
     /// Per AGV: handed over to the greedy heuristic for the rest of its task.
     stuck: Vec<bool>,
     turn_backs: TurnBacks,
+    /// The map's one-way aisles (none until [`MacroPolicy::prepare`]).
+    aisles: Option<AisleConventions>,
     /// Guide-path entries ahead of a network row where its u points (0:
     /// at its goal).
     waypoint_ahead: usize,
@@ -76,6 +87,7 @@ impl LearnedWithFallback {
             after,
             stuck: vec![false; n],
             turn_backs: TurnBacks::new(n),
+            aisles: None,
             waypoint_ahead: 0,
         }
     }
@@ -99,7 +111,8 @@ impl LearnedWithFallback {
     }
 
     /// Hands over the network rows among `rows` whose decision in `out`
-    /// turns them straight back in a 1-wide grid.
+    /// turns them straight back in a 1-wide grid, or enters a one-way
+    /// aisle against its way.
     fn mark_turned_back(&mut self, map: &CoarseMap, rows: &[BatchRow], out: &[MacroAction]) {
         for (r, a) in rows.iter().zip(out) {
             if greedy_row(&self.stuck, r) {
@@ -110,9 +123,13 @@ impl LearnedWithFallback {
                 .and_then(|d| map.free_neighbor(r.pos, d))
                 .unwrap_or(r.pos);
             let narrow = DoorFlow::one_wide(map, r.pos);
-            if self
+            let against = a.dir().is_some_and(|d| {
+                to != r.pos && self.aisles.as_ref().is_some_and(|w| w.against(to, d))
+            });
+            if (self
                 .turn_backs
                 .turned_back(r.agv, r.pos, to, r.stall, narrow)
+                || against)
                 && let Some(s) = self.stuck.get_mut(r.agv as usize)
             {
                 *s = true;
@@ -184,6 +201,7 @@ impl MacroPolicy for LearnedWithFallback {
     }
     fn prepare(&mut self, map: &CoarseMap, max_agents: usize) {
         self.greedy.prepare(map, max_agents);
+        self.aisles = Some(AisleConventions::derive(map));
     }
     fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {
         self.greedy.plan_ahead(map, step, rows);
@@ -271,6 +289,36 @@ mod tests {
         assert_eq!((out[0], prefs[0]), (g_out[0], g_prefs[0]));
         assert_eq!(out[0], MacroAction::Right);
         assert_ne!(prefs[1], g_prefs[1], "the network ranks AGV 1");
+    }
+
+    /// A network row sent into a one-way aisle against its way is the
+    /// greedy heuristic's from then on; one sent with the way stays the
+    /// network's.
+    #[test]
+    fn a_row_sent_against_a_one_way_aisle_is_handed_over() {
+        // Row 1 is a 1-wide aisle of 7 grids: one way, to the right.
+        let mut map = CoarseMap::new_free("aisle", 9, 3).unwrap();
+        for c in 1..8 {
+            map.set_blocked(c, true);
+            map.set_blocked(18 + c, true);
+        }
+        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150);
+        p.prepare(&map, 2);
+        let rows = [0, 1].map(|agv| BatchRow {
+            agv,
+            pos: 9 + 4,
+            goal: 9 + 8 * agv,
+            dist: 99,
+            waited: 0,
+            stall: 0,
+            valid: [true; ACTIONS],
+        });
+        p.mark_turned_back(&map, &rows, &[MacroAction::Left, MacroAction::Right]);
+        assert_eq!(p.stuck, [true, false]);
+        // Without conventions (a map not prepared) nothing is handed over.
+        let mut p = LearnedWithFallback::new(LearnedPolicy::load_default(2).unwrap(), 150);
+        p.mark_turned_back(&map, &rows, &[MacroAction::Left, MacroAction::Right]);
+        assert_eq!(p.stuck, [false, false]);
     }
 
     /// A network row's u points two entries along its guide path; a row in
