@@ -179,10 +179,11 @@ impl Guides {
             }
             Backend::OffThread(p) => p,
         };
-        // A tick lost to a full ring only lets the waits seen fade later.
-        let _ = planner.asks.push(Ask::Tick);
+        // Off lockstep a tick lost to a full ring only lets the waits seen
+        // fade later.
+        planner.send(Ask::Tick);
         while let Some(&(grid, blocked)) = self.blocked_unsent.front() {
-            if planner.asks.push(Ask::Blocked { grid, blocked }).is_err() {
+            if !planner.send(Ask::Blocked { grid, blocked }) {
                 break;
             }
             self.blocked_unsent.pop_front();
@@ -236,8 +237,7 @@ impl Guides {
     /// map it is given; the thread keeps a copy).
     pub fn map_changed(&mut self, grid: GridId, blocked: bool) {
         if let Backend::OffThread(p) = &mut self.backend
-            && (!self.blocked_unsent.is_empty()
-                || p.asks.push(Ask::Blocked { grid, blocked }).is_err())
+            && (!self.blocked_unsent.is_empty() || !p.send(Ask::Blocked { grid, blocked }))
         {
             self.blocked_unsent.push_back((grid, blocked));
         }
@@ -296,14 +296,14 @@ impl Guides {
     /// Tells the planner that `row` rests on its grid, waiting there or
     /// just stopped ([`GuidePaths::seen`]). Off the step a sample is
     /// dropped while the ring is more than half full: the plans keep their
-    /// room (in lockstep it never is: two steps of everything fit).
+    /// room. In lockstep none is dropped ([`Planner::send`]).
     fn see(&mut self, row: &BatchRow) {
         let (grid, waited) = (row.pos, row.waited > 0);
         match &mut self.backend {
             Backend::InStep(p) => p.seen(grid, waited),
             Backend::OffThread(p) => {
                 if p.lockstep || 2 * p.asks.slots() > p.asks.buffer().capacity() {
-                    let _ = p.asks.push(Ask::Seen { grid, waited });
+                    p.send(Ask::Seen { grid, waited });
                 }
             }
         }
@@ -394,7 +394,7 @@ impl Guides {
                     from,
                     goal,
                 };
-                if p.asks.push(plan).is_ok() {
+                if p.send(plan) {
                     p.asked += 1;
                     self.ticket[a] = ticket;
                     self.waiting[a] = true;
@@ -438,7 +438,7 @@ impl Guides {
                 }
                 true
             }
-            Backend::OffThread(p) => p.asks.push(ask).is_ok(),
+            Backend::OffThread(p) => p.send(ask),
         };
         if sent {
             self.unsent[a] = 0;
@@ -449,6 +449,28 @@ impl Guides {
 }
 
 impl Planner {
+    /// Sends `ask`; whether it went. In lockstep a full ring is waited
+    /// on, so what the planner sees never depends on the thread timing:
+    /// the planner sleeps while its ring is empty, and an unpaced run of
+    /// steps without plans fills the ring meanwhile (51 AGVs on a 25 x 25
+    /// map lost sightings, and two runs of it differed, 1 in 40). Off
+    /// lockstep a full ring refuses it (the caller asks again, or loses a
+    /// sighting).
+    fn send(&mut self, mut ask: Ask) -> bool {
+        loop {
+            match self.asks.push(ask) {
+                Ok(()) => return true,
+                Err(rtrb::PushError::Full(back)) => {
+                    if !self.lockstep || self.asks.is_abandoned() {
+                        return false;
+                    }
+                    ask = back;
+                    std::thread::sleep(LOCKSTEP_POLL);
+                }
+            }
+        }
+    }
+
     fn spawn(
         map: &CoarseMap,
         agents: usize,
