@@ -27,15 +27,16 @@
 //! path was followed over. Entering a grid then also costs the HR-steps
 //! waited there per visit lately (halved every [`HALF_LIFE`] HR-steps).
 //! No fixed vertex weight suited both the open floor (it wanted an eighth
-//! of an HR-step a path) and random-32-32-20 (a half): a quarter plus the
-//! measured delay cut the 1,024-AGV cell's makespan by 3% over seeds 1-8
-//! and room-64-64-8's with 400 AGVs by 18% (README, "Measured delays").
+//! of an HR-step a path) and random-32-32-20 (a half). Half within 128
+//! HR-steps' cost of the start, a quarter beyond, plus the measured delay
+//! cut the 1,024-AGV cell's makespan by 2% over seeds 1-8 and
+//! room-64-64-8's with 400 AGVs by 10% (README, "Measured delays").
 //!
 //! A grid's traffic (paths through it, paths leaving it by direction, its
 //! aisle convention, its measured delay's cost) is one 14-byte entry of
 //! a flat array by grid, and a search state's best cost and parent sit
-//! side by side: a neighbour is priced in two reads. The open list is Dial's buckets
-//! ([`super::open_list`]), in a binary heap's order. On random:160:0.1
+//! side by side: a neighbour is priced in two reads. The open list is
+//! Dial's buckets ([`super::open_list`]), in a binary heap's order. On random:160:0.1
 //! with 1,024 AGVs a search expands about 20,000 states (the traffic makes
 //! the Manhattan bound loose); these layouts cut an evaluation's CPU time
 //! there by about 30% (the planner's share was 74%), the same paths found
@@ -270,7 +271,8 @@ impl GuidePaths {
     /// An AGV rests on `grid` to decide: it waited there since the last
     /// HR-step (`waited`), or it just stopped (a visit).
     pub(super) fn seen(&mut self, grid: GridId, waited: bool) {
-        let Some(s) = self.seen.get_mut(grid as usize) else {
+        let g = grid as usize;
+        let Some(s) = self.seen.get_mut(g) else {
             return;
         };
         if waited {
@@ -278,15 +280,15 @@ impl GuidePaths {
         } else {
             s.visits = s.visits.saturating_add(1);
         }
-        let s = *s;
-        self.traffic[grid as usize].delay = self.delay_cost(s);
+        self.reprice(g);
     }
 
-    /// The cost of the HR-steps waited per visit (a wait without a visit
-    /// seen is one visit's: the stop before it has faded).
-    fn delay_cost(&self, s: Seen) -> u16 {
+    /// Prices grid `g`'s HR-steps waited per visit into its traffic (a wait
+    /// without a visit seen is one visit's: the stop before it has faded).
+    fn reprice(&mut self, g: usize) {
+        let s = self.seen[g];
         let per_visit = self.cfg.delay * u32::from(s.waits) / u32::from(s.visits.max(1));
-        per_visit.min(u32::from(u16::MAX)) as u16
+        self.traffic[g].delay = per_visit.min(u32::from(u16::MAX)) as u16;
     }
 
     /// An HR-step ended: what was seen fades.
@@ -302,8 +304,7 @@ impl GuidePaths {
             }
             s.waits /= 2;
             s.visits /= 2;
-            let s = *s;
-            self.traffic[g].delay = self.delay_cost(s);
+            self.reprice(g);
         }
     }
 
@@ -365,7 +366,7 @@ impl GuidePaths {
         for k in self.at[a] as usize..to.min(self.len[a] as usize) {
             let g = self.grid(a, k) as usize;
             self.seen[g].visits = self.seen[g].visits.saturating_add(1);
-            self.traffic[g].delay = self.delay_cost(self.seen[g]);
+            self.reprice(g);
         }
         self.release(a, to);
     }
@@ -544,6 +545,14 @@ mod tests {
         assert_eq!(gp.path(1).count(), 9);
     }
 
+    /// An AGV stops on `grid` and waits there `steps` HR-steps.
+    fn stop_and_wait(gp: &mut GuidePaths, grid: GridId, steps: u32) {
+        gp.seen(grid, false);
+        for _ in 0..steps {
+            gp.seen(grid, true);
+        }
+    }
+
     #[test]
     fn a_grid_where_agvs_waited_is_routed_around_until_the_waits_fade() {
         let m = CoarseMap::new_free("t", 9, 5).unwrap();
@@ -552,10 +561,7 @@ mod tests {
         assert!(gp.plan(&m, 0, l, r));
         assert!(gp.path(0).any(|g| g == mid), "the straight run");
         // An AGV stopped in the middle and waited 20 HR-steps.
-        gp.seen(mid, false);
-        for _ in 0..20 {
-            gp.seen(mid, true);
-        }
+        stop_and_wait(&mut gp, mid, 20);
         assert_eq!(gp.traffic[mid as usize].delay, 32 * 20);
         assert!(gp.plan(&m, 0, l, r));
         assert!(gp.path(0).all(|g| g != mid), "around it");
@@ -576,10 +582,7 @@ mod tests {
         assert!(gp.plan(&m, 0, l, r));
         assert_eq!(gp.path(0).nth(4), Some(mid));
         // One AGV stopped there and waited 4 HR-steps; this one passes.
-        gp.seen(mid, false);
-        for _ in 0..4 {
-            gp.seen(mid, true);
-        }
+        stop_and_wait(&mut gp, mid, 4);
         gp.passed(0, 5);
         assert_eq!(gp.traffic[mid as usize].delay, 32 * 4 / 2);
         assert_eq!(gp.seen[r as usize].visits, 0, "not passed yet");
