@@ -54,6 +54,8 @@ pub struct TrainEnv {
     pub goal_reward: f32,
     /// Times each grid was entered (saturating).
     visits: Vec<u8>,
+    /// Seed of the map and task, to replay the world.
+    pub seed: u64,
 }
 
 /// Result of one step.
@@ -70,7 +72,17 @@ pub struct Step {
 impl TrainEnv {
     /// A fresh world.
     pub fn new(spec: &WorldSpec, rng: &mut ChaCha8Rng) -> Result<TrainEnv, MapError> {
-        let mut ep = Episode::random(spec.size, spec.density, rng.random())?;
+        let seed = rng.random();
+        TrainEnv::with_seed(spec, seed, rng)
+    }
+
+    /// The world of `seed` (map, start and goal); other AGVs from `rng`.
+    pub fn with_seed(
+        spec: &WorldSpec,
+        seed: u64,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<TrainEnv, MapError> {
+        let mut ep = Episode::random(spec.size, spec.density, seed)?;
         place_agvs(&mut ep, spec.agv_density, rng);
         let mut cost = expert_costs(&ep);
         if cost[ep.pos as usize] == UNREACHABLE {
@@ -88,6 +100,7 @@ impl TrainEnv {
             limit,
             goal_reward: spec.goal_reward,
             visits,
+            seed,
         })
     }
 

@@ -12,6 +12,7 @@
 pub mod checkpoint;
 pub mod env;
 pub mod learner;
+pub mod replay;
 pub mod rollout;
 
 use std::fs::OpenOptions;
@@ -32,6 +33,7 @@ use controller::policy::learned::model::PolicyConfig;
 use env::WorldSpec;
 use hr_model::map::MapError;
 use learner::{Learner, LossWeights, Losses};
+use replay::FailedWorlds;
 use rollout::{Collector, EpisodeStats, Rollout};
 
 /// Errors of a training run.
@@ -155,6 +157,10 @@ pub struct TrainConfig {
     pub loss: LossWeights,
     /// Extra imitation weight of steps from revisited grids.
     pub loop_weight: f32,
+    /// Share of new episodes that replay a world a greedy lane failed.
+    pub replay_share: f64,
+    /// Failed worlds kept for replay.
+    pub replay_capacity: usize,
     /// Curriculum.
     pub stages: Vec<Stage>,
     /// Updates between log lines.
@@ -189,6 +195,8 @@ impl TrainConfig {
                 ent: 0.001,
             },
             loop_weight: 0.0,
+            replay_share: 0.0,
+            replay_capacity: 256,
             stages: default_stages(),
             log_every: 50,
             eval_every: 400,
@@ -200,6 +208,12 @@ impl TrainConfig {
     fn check(&self) -> Result<(), TrainError> {
         if self.stages.is_empty() || self.lanes == 0 || self.horizon == 0 {
             return Err(TrainError::Config("need stages, lanes and horizon".into()));
+        }
+        if !(0.0..=1.0).contains(&self.replay_share) {
+            return Err(TrainError::Config(format!(
+                "replay share {} is not in [0, 1]",
+                self.replay_share
+            )));
         }
         if self.greedy_lanes > self.lanes {
             return Err(TrainError::Config("more greedy lanes than lanes".into()));
@@ -270,7 +284,9 @@ impl Run {
         let stage = cfg.stages[progress.stage];
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ progress.updates.wrapping_mul(0x9E37));
         let fast = FastNet::new(learner.fast_weights()?, cfg.lanes);
-        let collector = Collector::new(fast, stage.world, cfg.lanes, cfg.greedy_lanes, rng)?;
+        let failed = FailedWorlds::new(cfg.replay_capacity, cfg.replay_share);
+        let collector =
+            Collector::new(fast, stage.world, cfg.lanes, cfg.greedy_lanes, failed, rng)?;
         let rollout = Rollout::new(cfg.horizon, cfg.lanes, net_cfg.hidden);
         let log = OpenOptions::new()
             .create(true)
@@ -296,7 +312,7 @@ impl Run {
             bar,
         };
         run.say(&format!(
-            "start: stage {} updates {} resume {} init {:?} lanes {} horizon {} seed {} lr {} loss {:?} loop weight {}",
+            "start: stage {} updates {} resume {} init {:?} lanes {} horizon {} seed {} lr {} loss {:?} loop weight {} replay {} of {}",
             run.progress.stage,
             run.progress.updates,
             run.cfg.resume,
@@ -306,7 +322,9 @@ impl Run {
             run.cfg.seed,
             run.cfg.lr,
             run.cfg.loss,
-            run.cfg.loop_weight
+            run.cfg.loop_weight,
+            run.cfg.replay_share,
+            run.cfg.replay_capacity
         ));
         Ok(run)
     }
@@ -377,7 +395,7 @@ impl Run {
         let mean = |f: fn(&Losses) -> f32| self.losses.iter().map(f).sum::<f32>() / n;
         let w = self.window;
         let line = format!(
-            "stage {} size {} dens {} | upd {} ({} in stage) {:.0}s | greedy SR {:.3} ({} eps) steps {:.1} ratio {:.3} | sampled SR {:.3} | loss {:.4} bc {:.4} pg {:.4} v {:.3} H {:.3} agree {:.3}",
+            "stage {} size {} dens {} | upd {} ({} in stage) {:.0}s | greedy SR {:.3} ({} eps) steps {:.1} ratio {:.3} | sampled SR {:.3} | replayed {} solved {} kept {} | loss {:.4} bc {:.4} pg {:.4} v {:.3} H {:.3} agree {:.3}",
             self.progress.stage,
             self.stage().world.size,
             self.stage().world.density,
@@ -389,6 +407,9 @@ impl Run {
             w.greedy_mean_steps(),
             w.greedy_ratio(),
             w.sampled_rate(),
+            w.replayed,
+            w.replayed_success,
+            self.collector.failed_worlds(),
             mean(|l| l.total),
             mean(|l| l.bc),
             mean(|l| l.pg),
@@ -533,4 +554,6 @@ fn add_stats(acc: &mut EpisodeStats, s: &EpisodeStats) {
     acc.greedy_shortest += s.greedy_shortest;
     acc.sampled += s.sampled;
     acc.sampled_success += s.sampled_success;
+    acc.replayed += s.replayed;
+    acc.replayed_success += s.replayed_success;
 }

@@ -61,6 +61,13 @@ struct TrainArgs {
     /// Extra imitation weight of steps taken from already visited grids.
     #[arg(long, default_value_t = 0.0)]
     loop_weight: f32,
+    /// Share of new episodes that replay a world a greedy lane failed
+    /// (prioritized level replay; 0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    replay_share: f64,
+    /// Failed worlds kept for replay.
+    #[arg(long, default_value_t = 256)]
+    replay_capacity: usize,
     /// Curriculum stage SIZE:DENSITY:AGV_DENSITY:GOAL_REWARD:MAX_UPDATES,
     /// repeated in order (default: 10:0 -> 20:0.1 -> 40:0.1 -> 40:0.2 ->
     /// 70:0.2 -> 100:0.2 with rewards 5, 5, 25, 25, 55, 55).
@@ -104,6 +111,8 @@ fn train(a: TrainArgs) -> Result<(), String> {
     cfg.loss.vf = a.vf;
     cfg.loss.ent = a.ent;
     cfg.loop_weight = a.loop_weight;
+    cfg.replay_share = a.replay_share;
+    cfg.replay_capacity = a.replay_capacity;
     cfg.eval_every = a.eval_every.max(1);
     cfg.eval_episodes = a.eval_episodes;
     cfg.ship = a.ship;

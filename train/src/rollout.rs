@@ -7,12 +7,15 @@
 //! Lanes below `greedy_lanes` act greedily (the inference behaviour, so the
 //! imitation term sees the states the deployed policy visits, as in DAgger);
 //! the others sample from the policy, and with probability `expert_prob` a
-//! step follows the expert instead.
+//! step follows the expert instead. Worlds a greedy lane failed come back
+//! ([`FailedWorlds`]); their episodes train but are not counted in the
+//! stats, which stay those of fresh worlds.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::env::{TrainEnv, WorldSpec};
+use super::replay::FailedWorlds;
 use controller::observe::OBS_LEN;
 use controller::policy::learned::fast::{FastNet, StateTable, masked_argmax};
 use controller::policy::{ACTIONS, MacroAction};
@@ -113,6 +116,10 @@ pub struct EpisodeStats {
     pub sampled: u32,
     /// Of those, reached the goal.
     pub sampled_success: u32,
+    /// Episodes on replayed failed worlds (not in the counts above).
+    pub replayed: u32,
+    /// Of those, reached the goal.
+    pub replayed_success: u32,
 }
 
 impl EpisodeStats {
@@ -142,6 +149,8 @@ impl EpisodeStats {
 pub struct Collector {
     envs: Vec<TrainEnv>,
     fresh: Vec<bool>,
+    replaying: Vec<bool>,
+    failed: FailedWorlds,
     net: FastNet,
     table: StateTable,
     spec: WorldSpec,
@@ -155,12 +164,13 @@ pub struct Collector {
 }
 
 impl Collector {
-    /// `lanes` worlds of `spec`.
+    /// `lanes` worlds of `spec`; `failed` holds the worlds to replay.
     pub fn new(
         net: FastNet,
         spec: WorldSpec,
         lanes: usize,
         greedy_lanes: usize,
+        failed: FailedWorlds,
         mut rng: ChaCha8Rng,
     ) -> Result<Collector, MapError> {
         let envs = (0..lanes)
@@ -170,6 +180,8 @@ impl Collector {
         Ok(Collector {
             envs,
             fresh: vec![true; lanes],
+            replaying: vec![false; lanes],
+            failed,
             net,
             table: StateTable::new(lanes, hidden),
             spec,
@@ -187,9 +199,16 @@ impl Collector {
         self.net = net;
     }
 
-    /// Worlds of `spec` for every episode started from now on.
+    /// Worlds of `spec` for every episode started from now on (failed
+    /// worlds of the last spec are forgotten).
     pub fn set_spec(&mut self, spec: WorldSpec) {
         self.spec = spec;
+        self.failed.clear();
+    }
+
+    /// Failed worlds waiting for replay.
+    pub fn failed_worlds(&self) -> usize {
+        self.failed.len()
     }
 
     /// Fills `ro` with one segment.
@@ -285,7 +304,20 @@ impl Collector {
         ro.done[k] = step.done;
         if step.done {
             self.record(lane, step.success, greedy);
-            self.envs[lane] = TrainEnv::new(&self.spec, &mut self.rng)?;
+            if greedy && !step.success {
+                self.failed.failed(self.envs[lane].seed);
+            }
+            let draw = self.rng.random::<f64>();
+            self.envs[lane] = match self.failed.next(draw) {
+                Some(seed) => {
+                    self.replaying[lane] = true;
+                    TrainEnv::with_seed(&self.spec, seed, &mut self.rng)?
+                }
+                None => {
+                    self.replaying[lane] = false;
+                    TrainEnv::new(&self.spec, &mut self.rng)?
+                }
+            };
             self.fresh[lane] = true;
         }
         Ok(())
@@ -294,7 +326,10 @@ impl Collector {
     fn record(&mut self, lane: usize, success: bool, greedy: bool) {
         let ep = &self.envs[lane].ep;
         let s = &mut self.stats;
-        if greedy {
+        if self.replaying[lane] {
+            s.replayed += 1;
+            s.replayed_success += u32::from(success);
+        } else if greedy {
             s.greedy += 1;
             if success {
                 s.greedy_success += 1;
@@ -371,4 +406,62 @@ fn sample(logits: &[f32], valid: &[bool; ACTIONS], rng: &mut ChaCha8Rng) -> Macr
         }
     }
     masked_argmax(logits, valid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+    use controller::policy::learned::fast::FastWeights;
+    use controller::policy::learned::model::PolicyConfig;
+    use rand::SeedableRng;
+    use std::collections::HashSet;
+
+    /// An untrained network fails most worlds; with every new episode a
+    /// replay, the failed worlds come back (their seeds were seen before:
+    /// fresh seeds are random 64-bit numbers) and are counted apart.
+    #[test]
+    fn failed_worlds_are_replayed_and_counted_apart() {
+        let net = PolicyConfig::new().init(&Device::flex());
+        let lanes = 4;
+        let fast = FastNet::new(FastWeights::from_net(&net).unwrap(), lanes);
+        let spec = WorldSpec {
+            size: 12,
+            density: 0.2,
+            agv_density: 0.0,
+            goal_reward: 5.0,
+        };
+        let mut c = Collector::new(
+            fast,
+            spec,
+            lanes,
+            lanes,
+            FailedWorlds::new(16, 1.0),
+            ChaCha8Rng::seed_from_u64(5),
+        )
+        .unwrap();
+        let mut ro = Rollout::new(16, lanes, c.net.hidden());
+        let mut seen = HashSet::new();
+        let (mut replays, mut finished) = (0, 0);
+        for _ in 0..40 {
+            for (lane, env) in c.envs.iter().enumerate() {
+                if c.replaying[lane] {
+                    replays += 1;
+                    assert!(
+                        seen.contains(&env.seed),
+                        "lane {lane} replays a world never run"
+                    );
+                }
+                seen.insert(env.seed);
+            }
+            c.collect(&mut ro, 0.0, 0.0).unwrap();
+            let s = c.stats.take();
+            assert_eq!(s.sampled, 0, "every lane is greedy");
+            finished += s.greedy + s.replayed;
+        }
+        assert!(
+            finished > 0 && replays > 0,
+            "{finished} episodes, {replays} replays"
+        );
+    }
 }
