@@ -77,6 +77,10 @@ pub struct EvalArgs {
     /// u points (0: at its goal, as the network was trained).
     #[arg(long, default_value_t = 2, value_name = "N")]
     pub waypoint_ahead: u32,
+    /// HR-steps after its last ask when the guide path of an AGV that
+    /// waited since is planned again (0: never, the rule before).
+    #[arg(long, default_value_t = GuidePathConfig::default().replan_after, value_name = "N")]
+    pub replan_after: u32,
 }
 
 impl EvalArgs {
@@ -146,6 +150,7 @@ pub fn run_eval_recorded(
             (!a.free_flow).then_some(GuidePathConfig {
                 planning: a.planning.into(),
                 waypoint_ahead: a.waypoint_ahead,
+                replan_after: a.replan_after,
                 ..GuidePathConfig::default()
             }),
         )?)

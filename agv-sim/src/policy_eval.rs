@@ -78,6 +78,7 @@ pub fn eval_policy_main(a: &EvalPolicyArgs) -> Result<ExitCode, Box<dyn std::err
         free_flow: false,
         planning: crate::policy::GuidePlanning::Lockstep,
         waypoint_ahead: 2,
+        replan_after: controller::policy::guide_path::GuidePathConfig::default().replan_after,
     };
     let r = run_eval(&eval)?;
     let sr2 = r.success as f64 / r.agents as f64;

@@ -96,6 +96,11 @@ pub struct GuidePathConfig {
     /// Each HR-step an AGV waited on the grid entered per visit there,
     /// lately (measured: [`GuidePaths::seen`]).
     pub delay: u32,
+    /// HR-steps after its last ask when the path of an AGV that has waited
+    /// at rest since is planned again (0: never): the traffic it was
+    /// planned against has moved on, and the waits measured since price
+    /// the jam it is in ([`super::guide_planner`]).
+    pub replan_after: u32,
 }
 
 /// Where guide paths are planned ([`super::guide_planner`]).
@@ -141,6 +146,7 @@ impl Default for GuidePathConfig {
             planning: Planning::OffStepInLockstep,
             waypoint_ahead: 2,
             delay: 32,
+            replan_after: 32,
         }
     }
 }

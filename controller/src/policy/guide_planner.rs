@@ -21,6 +21,16 @@
 //! stopped, and each step's start is a tick: the waits measured per grid
 //! price the searches ([`GuidePaths::seen`]).
 //!
+//! A path is planned against the traffic of its moment, and an AGV that
+//! meets a jam on it would keep it until pushed off. So the path of an
+//! AGV that waited at rest since its last ask is planned again
+//! `replan_after` HR-steps after that ask, against the traffic and the
+//! waits of now (after Chen et al., whose guide paths are recomputed
+//! periodically); it keeps following the old one until the new one
+//! comes. Only AGVs that wait replan: on free floor a new path only adds
+//! turns (every path every 32 HR-steps cost the shared MovingAI maps' cells of
+//! 100 AGVs 5% of their makespan; README, "Re-planned guide paths").
+//!
 //! Each AGV's path also gives the network its waypoint
 //! ([`Guides::waypoint`]): the grid a few entries ahead on it, where the
 //! guidance vector u points.
@@ -103,6 +113,14 @@ fn follows_path(row: &BatchRow) -> bool {
     row.dist > LAST_MILE && row.stall < GIVE_UP_STALL
 }
 
+/// Plans the planner thread may have in hand when a replan is asked off
+/// lockstep. A replan can wait and a search is the planner's dearest work
+/// (random:160:0.1, 1,024 AGVs: 3,171 plans a run without replans, 5,900
+/// with them): replans use the planner's spare time, and a planner
+/// behind with the plans AGVs lack gets none (in lockstep it keeps up by
+/// construction; in the step they share its expansion budget).
+const REPLAN_BACKLOG: u64 = 16;
+
 /// Unsent news of an AGV, sent again at the next step's start.
 const UNSENT_PASSED: u8 = 1;
 const UNSENT_DROP: u8 = 2;
@@ -126,6 +144,11 @@ pub struct Guides {
     backlog: bool,
     blocked_unsent: VecDeque<(GridId, bool)>,
     step: u64,
+    /// HR-step of each AGV's latest ask, and whether it waited at rest
+    /// since.
+    asked_at: Vec<u64>,
+    waited_since: Vec<bool>,
+    replan_after: u64,
 }
 
 impl Guides {
@@ -154,6 +177,9 @@ impl Guides {
             backlog: false,
             blocked_unsent: VecDeque::with_capacity(1024),
             step: 0,
+            asked_at: vec![0; agents],
+            waited_since: vec![false; agents],
+            replan_after: u64::from(cfg.replan_after),
         }
     }
 
@@ -269,9 +295,9 @@ impl Guides {
 
     /// Keeps `row`'s path up to date (once per row and step): drops it
     /// within the last mile or after a long stall, drops what is behind,
-    /// and asks for a new one where it is missing, stale or left behind
-    /// (planned at once in the step; off it, it comes with a later
-    /// [`collect`](Self::collect)).
+    /// and asks for a new one where it is missing, stale, left behind or
+    /// due again after waits (planned at once in the step; off it, it
+    /// comes with a later [`collect`](Self::collect)).
     pub fn ask_ahead(&mut self, map: &CoarseMap, row: &BatchRow) {
         let a = row.agv as usize;
         if a >= self.len.len() {
@@ -282,14 +308,35 @@ impl Guides {
             self.drop_path(a);
             return;
         }
+        self.waited_since[a] |= row.waited > 0;
         match self.find(row) {
+            // While a new path is on its way the planner owns the old
+            // one no more: passes on it are not news.
             Some(k) if k > self.at[a] as usize => {
                 self.at[a] = k as u16;
-                self.unsent[a] |= UNSENT_PASSED;
-                self.send_news(a);
+                if !self.waiting[a] {
+                    self.unsent[a] |= UNSENT_PASSED;
+                    self.send_news(a);
+                }
             }
             Some(_) => {}
-            None => self.ask(map, a, row.pos, row.goal),
+            None => return self.ask(map, a, row.pos, row.goal),
+        }
+        let due = self.asked_at[a] + self.replan_after;
+        if self.replan_after > 0
+            && self.waited_since[a]
+            && self.step >= due
+            && self.planner_has_room()
+        {
+            self.ask(map, a, row.pos, row.goal);
+        }
+    }
+
+    /// Whether a replan may be asked now ([`REPLAN_BACKLOG`]).
+    fn planner_has_room(&self) -> bool {
+        match &self.backend {
+            Backend::InStep(_) => true,
+            Backend::OffThread(p) => p.lockstep || p.asked - p.answered < REPLAN_BACKLOG,
         }
     }
 
@@ -375,11 +422,19 @@ impl Guides {
         if same_goal && (self.waiting[a] || self.step < self.retry_at[a]) {
             return; // asked already, or found no path lately
         }
+        // A replan (same goal, a path in hand) keeps following the old
+        // path until the new one comes.
+        let replan = same_goal && self.len[a] > 0;
         self.goal[a] = goal;
-        (self.len[a], self.at[a]) = (0, 0);
+        if !replan {
+            (self.len[a], self.at[a]) = (0, 0);
+        }
         self.unsent[a] = 0;
+        self.asked_at[a] = self.step;
+        self.waited_since[a] = false;
         match &mut self.backend {
             Backend::InStep(p) => {
+                (self.len[a], self.at[a]) = (0, 0);
                 if p.plan(map, a, from, goal) {
                     let e = p.entries(a);
                     self.paths[a * PATH_CAP..][..e.len()].copy_from_slice(e);
@@ -398,7 +453,7 @@ impl Guides {
                     p.asked += 1;
                     self.ticket[a] = ticket;
                     self.waiting[a] = true;
-                } else {
+                } else if !replan {
                     self.goal[a] = NONE; // asked again next time
                 }
             }
@@ -649,6 +704,16 @@ mod tests {
         Guides::new(m, agents, cfg)
     }
 
+    /// Guides that plan a waiting AGV's path again `after` HR-steps on.
+    fn replanning(m: &CoarseMap, agents: usize, planning: Planning, after: u32) -> Guides {
+        let cfg = GuidePathConfig {
+            planning,
+            replan_after: after,
+            ..GuidePathConfig::default()
+        };
+        Guides::new(m, agents, cfg)
+    }
+
     fn traffic(g: &Guides) -> &GuidePaths {
         match &g.backend {
             Backend::InStep(p) => p,
@@ -826,6 +891,72 @@ mod tests {
         let (x, y): (Vec<_>, Vec<_>) = (on.path(0).collect(), off.path(0).collect());
         assert_eq!(x, y);
         assert!(x.ends_with(&[r]) && !x.contains(&mid), "{x:?}");
+    }
+
+    /// AGV 0 is planned straight through `mid` and waits at its start;
+    /// AGV 1 then stands waiting on `mid`. `replan_after` HR-steps after
+    /// its ask AGV 0's path is planned again, round `mid`; unless AGV 0
+    /// never waited, and then it keeps its path. The step's planner and
+    /// the thread in lockstep agree.
+    #[test]
+    fn a_waiting_agvs_path_is_planned_again_round_the_waits_seen_since() {
+        let m = CoarseMap::new_free("t", 9, 5).unwrap();
+        let (l, mid, r) = (2 * 9, 2 * 9 + 4, 2 * 9 + 8);
+        let after = 32;
+        for (planning, waits) in [
+            (Planning::InStep, true),
+            (Planning::OffStepInLockstep, true),
+            (Planning::InStep, false),
+        ] {
+            let mut g = replanning(&m, 2, planning, after as u32);
+            let mut rows = [row(0, l, r), row(1, mid, 4 * 9 + 4)];
+            step(&mut g, &m, 0, &rows[..1]);
+            assert!(g.path(0).any(|x| x == mid), "the first path is straight");
+            for t in 1..=after {
+                rows[0].waited = if waits { t as u32 } else { 0 };
+                rows[1].waited = t as u32;
+                step(&mut g, &m, t, &rows);
+                let through = g.path(0).any(|x| x == mid);
+                let replanned = waits && t == after;
+                assert_eq!(through, !replanned, "{planning:?}, HR-step {t}");
+            }
+            assert!(g.path(0).last() == Some(r));
+        }
+    }
+
+    /// Off the step a path planned again keeps being followed until the
+    /// new one comes.
+    #[test]
+    fn off_the_step_the_old_path_is_followed_until_the_new_one_comes() {
+        let m = CoarseMap::new_free("t", 30, 30).unwrap();
+        let mut off = replanning(&m, 1, Planning::OffStep, 32);
+        let mut r = row(0, 0, 899);
+        let mut t = 0;
+        let poll = |g: &mut Guides, r: &BatchRow, t: &mut u64, until: &dyn Fn(&Guides) -> bool| {
+            while !until(g) {
+                assert!(*t < 100_000, "no answer after {t} polls");
+                std::thread::sleep(Duration::from_millis(1));
+                *t += 1;
+                g.new_step(*t);
+                g.ask_ahead(&m, r);
+                g.collect();
+            }
+        };
+        off.new_step(0);
+        off.ask_ahead(&m, &r);
+        poll(&mut off, &r, &mut t, &|g| g.path(0).count() > 0);
+        let old: Vec<_> = off.path(0).collect();
+        // Waiting on its start until the replan is due: asked, still kept.
+        r.waited = 1;
+        t += 32;
+        off.new_step(t);
+        off.ask_ahead(&m, &r);
+        assert!(off.waiting[0], "a new path was asked");
+        assert_eq!(off.path(0).collect::<Vec<_>>(), old);
+        assert_eq!(off.waypoint(&r, 2), Some(old[2]));
+        r.waited = 0;
+        poll(&mut off, &r, &mut t, &|g| !g.waiting[0]);
+        assert!(off.path(0).count() > 0 && off.path(0).last() == Some(899));
     }
 
     /// Off the step, unwaited: a path comes a step or more later.
