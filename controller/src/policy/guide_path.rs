@@ -133,6 +133,9 @@ impl Default for GuidePathConfig {
     /// first 77 grids, 9.3 at half, 4.9 without traffic). A quarter
     /// throughout helped that cell and cost random:40:0.1 (64 AGVs, short
     /// paths) 4%; the measured delay puts weight back where paths do wait.
+    /// The path of an AGV that waited is planned again 32 HR-steps after
+    /// its last ask (16 and 64 gained less; README, "Re-planned guide
+    /// paths").
     fn default() -> Self {
         GuidePathConfig {
             grid: 16,
