@@ -557,3 +557,21 @@ fn add_stats(acc: &mut EpisodeStats, s: &EpisodeStats) {
     acc.replayed += s.replayed;
     acc.replayed_success += s.replayed_success;
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_replay_share_outside_zero_to_one_is_refused_by_name() {
+        for share in [-0.1, 1.5, f64::NAN] {
+            let mut cfg = TrainConfig::new(PathBuf::from("unused"));
+            cfg.replay_share = share;
+            let e = cfg.check().unwrap_err().to_string();
+            assert!(e.contains("replay share"), "{e}");
+        }
+        let mut cfg = TrainConfig::new(PathBuf::from("unused"));
+        cfg.replay_share = 0.25;
+        assert!(cfg.check().is_ok());
+    }
+}

@@ -422,19 +422,18 @@ impl Guides {
         if same_goal && (self.waiting[a] || self.step < self.retry_at[a]) {
             return; // asked already, or found no path lately
         }
-        // A replan (same goal, a path in hand) keeps following the old
-        // path until the new one comes.
         let replan = same_goal && self.len[a] > 0;
         self.goal[a] = goal;
-        if !replan {
-            (self.len[a], self.at[a]) = (0, 0);
-        }
         self.unsent[a] = 0;
         self.asked_at[a] = self.step;
         self.waited_since[a] = false;
+        // Off the step a replan (same goal, a path in hand) keeps following
+        // the old path until the new one comes; in the step it comes now.
+        if !replan || matches!(self.backend, Backend::InStep(_)) {
+            (self.len[a], self.at[a]) = (0, 0);
+        }
         match &mut self.backend {
             Backend::InStep(p) => {
-                (self.len[a], self.at[a]) = (0, 0);
                 if p.plan(map, a, from, goal) {
                     let e = p.entries(a);
                     self.paths[a * PATH_CAP..][..e.len()].copy_from_slice(e);
