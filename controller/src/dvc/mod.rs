@@ -425,6 +425,10 @@ impl Controller {
         // O(pool) per look for room, at most once per try.
         let mut room = self.guidance.can_take();
         for i in 0..self.n {
+            // The first look-up of each AGV's goal in a step.
+            if let Some(&g) = self.goal.get(i + 2 * PREFETCH_AHEAD) {
+                self.guidance.prefetch_goal(g);
+            }
             let goal = self.goal[i];
             if goal == NONE_ID {
                 self.field_pending[i] = false;
@@ -506,6 +510,14 @@ impl Controller {
             &mut self.goal_dist,
             AGV_CHUNK,
             |i, a, d| {
+                // The field words of the AGV PREFETCH_AHEAD places on.
+                if let (Some(Some(w)), Some(&g)) =
+                    (views.get(i + PREFETCH_AHEAD), goals.get(i + PREFETCH_AHEAD))
+                    && g != NONE_ID
+                {
+                    guidance.prefetch(g, w.rear);
+                    guidance.prefetch(g, w.current(map));
+                }
                 let (Some(v), goal) = (views[i], goals[i]) else {
                     return;
                 };
@@ -618,6 +630,11 @@ impl Controller {
         })
     }
 }
+
+/// How many AGVs ahead a per-AGV loop prefetches the words of guidance
+/// fields ([`GuidanceFields::prefetch`]): enough misses in flight to
+/// cover a trip to memory, few enough that the lines are still there.
+pub(super) const PREFETCH_AHEAD: usize = 8;
 
 /// AGVs per chunk of the step's per-AGV phases over the workers.
 const AGV_CHUNK: usize = 256;

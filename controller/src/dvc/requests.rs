@@ -18,7 +18,7 @@
 //! the route").
 
 use super::claim::Behind;
-use super::{AgvStatus, Controller, StepStats};
+use super::{AgvStatus, Controller, PREFETCH_AHEAD, StepStats};
 use crate::guidance::Anchor;
 use crate::micro::{self, DistancesAhead};
 use crate::untangle::Order;
@@ -60,6 +60,7 @@ impl Controller {
     pub(super) fn make_requests(&mut self, stats: &mut StepStats) {
         self.requesters.clear();
         for i in 0..self.n {
+            self.prefetch_ahead(i + PREFETCH_AHEAD);
             let Some(v) = self.views[i] else { continue };
             if self.status[i] != AgvStatus::Active {
                 continue;
@@ -70,6 +71,30 @@ impl Controller {
                 DecisionPoint::None => continue,
             }
             stats.decisions += 1;
+        }
+    }
+
+    /// Prefetches the field words [`look_ahead`](Self::look_ahead) will
+    /// read for AGV `i` (the grids ahead where it goes; its own grid's
+    /// word was read when its progress was tracked).
+    fn prefetch_ahead(&self, i: usize) {
+        let (Some(Some(v)), Some(&goal)) = (self.views.get(i), self.goal.get(i)) else {
+            return;
+        };
+        if goal == NONE_ID {
+            return;
+        }
+        let d = match v.motion.decision_point() {
+            DecisionPoint::AtRest => self.coordinated_move(i),
+            DecisionPoint::Cruising => Some(v.heading),
+            DecisionPoint::None => None,
+        };
+        if let Some(d) = d {
+            for k in 1..=3 {
+                if let Some(g) = self.map.grid_ahead(v.rear, d, k) {
+                    self.guidance.prefetch(goal, g);
+                }
+            }
         }
     }
 

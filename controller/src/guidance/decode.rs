@@ -7,6 +7,33 @@ use hr_model::map::{GridId, MAX_DISTANCE};
 use std::sync::atomic::Ordering;
 
 impl GuidanceFields {
+    /// Starts loading the word of `goal`'s field that holds `g`, so that a
+    /// read of it a few AGVs later finds it in the cache. Each AGV reads
+    /// its own field (10,000 AGVs: 400 MB of fields), so nearly every
+    /// first read of a step is a miss to memory, and one AGV's reads
+    /// depend on each other: prefetching the next AGVs' words lets those
+    /// misses overlap. Never changes a result.
+    #[inline]
+    pub fn prefetch(&self, goal: GridId, g: GridId) {
+        let Some(s) = self.slot_of(goal) else { return };
+        if let Some(word) = self
+            .fields
+            .get(s * self.words + g as usize / super::PER_WORD)
+        {
+            prefetch_read(word);
+        }
+    }
+
+    /// Starts loading `goal`'s entry of the flat goal-to-slot table, which
+    /// every query looks up first: by goal grid, so as scattered as the
+    /// goals (4 bytes a grid: 640 KB on a 400 x 400 map).
+    #[inline]
+    pub fn prefetch_goal(&self, goal: GridId) {
+        if let Some(entry) = self.goal_slot.get(goal as usize) {
+            prefetch_read(entry);
+        }
+    }
+
     /// Whether `goal` has a field (else its distances are Manhattan).
     pub fn has_field(&self, goal: GridId) -> bool {
         self.slot(goal).is_some()
@@ -182,4 +209,19 @@ impl GuidanceFields {
         self.exact(goal, from)
             .unwrap_or_else(|| self.manhattan(goal, from))
     }
+}
+
+/// A hint to load `x`'s cache line; no effect on any value.
+#[inline(always)]
+fn prefetch_read<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: the intrinsic needs SSE, which every x86_64 CPU has (it
+        // is in the target's baseline features), and a prefetch never
+        // faults or writes; the address is a live reference besides.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
 }

@@ -252,3 +252,23 @@ fn a_goal_off_the_map_gets_no_field() {
     assert!(!f.has_field(9) && !f.pending(9));
     assert!(f.acquire(8));
 }
+
+/// Prefetches are hints: any goal and grid, a field or none, in range or
+/// not (the step prefetches for AGVs past the fleet's end as `NONE_ID`),
+/// neither panics nor changes a distance.
+#[test]
+fn prefetches_take_any_goal_and_grid_and_change_nothing() {
+    let m = CoarseMap::new_free("t", 5, 5).unwrap();
+    let mut f = GuidanceFields::new(&m, 1);
+    assert!(f.acquire(12));
+    let before: Vec<u32> = (0..25).map(|g| f.distance(12, g)).collect();
+    for goal in [12, 3, 24, 25, GridId::MAX] {
+        f.prefetch_goal(goal);
+        for g in [0, 12, 24, 25, 1 << 20, GridId::MAX] {
+            f.prefetch(goal, g);
+        }
+    }
+    let after: Vec<u32> = (0..25).map(|g| f.distance(12, g)).collect();
+    assert_eq!(before, after);
+    assert_eq!(after[0], 4);
+}
