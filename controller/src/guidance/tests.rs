@@ -254,7 +254,7 @@ fn a_goal_off_the_map_gets_no_field() {
 }
 
 /// Prefetches are hints: any goal and grid, a field or none, in range or
-/// not (the step prefetches for AGVs past the fleet's end as `NONE_ID`),
+/// not (the step also asks for AGVs without a goal, `NONE_ID`),
 /// neither panics nor changes a distance.
 #[test]
 fn prefetches_take_any_goal_and_grid_and_change_nothing() {
