@@ -510,10 +510,10 @@ impl Controller {
             &mut self.goal_dist,
             AGV_CHUNK,
             |i, a, d| {
-                // The field words of the AGV PREFETCH_AHEAD places on.
+                // The field words of the AGV PREFETCH_AHEAD places on
+                // (none without a goal: `prefetch` finds no slot).
                 if let (Some(Some(w)), Some(&g)) =
                     (views.get(i + PREFETCH_AHEAD), goals.get(i + PREFETCH_AHEAD))
-                    && g != NONE_ID
                 {
                     guidance.prefetch(g, w.rear);
                     guidance.prefetch(g, w.current(map));
