@@ -15,7 +15,12 @@
 //! inside it so that receiving states, publishing commands over shared
 //! memory and the vehicles' own control loops fit too (Lemma "RL Real-Time
 //! Applicability Conditions", condition 3: decision time below the moving
-//! time unit). We hold the controller to 2-20% of the step on one core.
+//! time unit). The whole loop over iceoryx2 is held to 1.5 / 2.5 / 12 ms
+//! at 1,024 / 2,048 / 10,000 AGVs (`--bench loop_deadline`); the step in
+//! process gets 0.7 / 1.5 / 7 ms of that, with or without a helper, so
+//! that transport, the per-step hook and the driver processes fit in the
+//! rest (issue 14). Until 2026-12-25 this bench held the step to the
+//! older 2 / 4 / 20 ms.
 
 use agv_sim::runner::Episode;
 use benches::{Policy, scenario};
@@ -24,12 +29,12 @@ use std::process::ExitCode;
 
 /// (map, AGVs, scheduler, helper threads, p99 budget in microseconds).
 const BUDGETS: [(&str, usize, Scheduler, usize, u64); 6] = [
-    ("random:160:0.1", 1024, Scheduler::Asy, 0, 2_000),
-    ("random:160:0.1", 2048, Scheduler::Asy, 0, 4_000),
-    ("random:400:0.1", 10_000, Scheduler::Asy, 0, 20_000),
-    ("random:160:0.1", 1024, Scheduler::Asy, 1, 2_000),
-    ("random:160:0.1", 2048, Scheduler::Asy, 1, 4_000),
-    ("random:400:0.1", 10_000, Scheduler::Asy, 1, 20_000),
+    ("random:160:0.1", 1024, Scheduler::Asy, 0, 700),
+    ("random:160:0.1", 2048, Scheduler::Asy, 0, 1_500),
+    ("random:400:0.1", 10_000, Scheduler::Asy, 0, 7_000),
+    ("random:160:0.1", 1024, Scheduler::Asy, 1, 700),
+    ("random:160:0.1", 2048, Scheduler::Asy, 1, 1_500),
+    ("random:400:0.1", 10_000, Scheduler::Asy, 1, 7_000),
 ];
 /// The paper's headline: Asy-DVC at least 71% below Alt-DVC at 2,048 AGVs.
 const ASY_VS_ALT: (&str, usize, f64) = ("random:160:0.1", 2048, 0.71);

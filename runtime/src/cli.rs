@@ -72,7 +72,8 @@ pub struct ControllerArgs {
     #[arg(long, value_enum, value_name = "WHERE")]
     pub guide_planning: Option<GuidePlanning>,
     /// Helper threads for the step's per-AGV phases (observations, the
-    /// learned policy's forward pass, decoding, priority keys), besides
+    /// learned policy's forward pass, decoding, priority keys, the look
+    /// ahead of requests), besides
     /// the loop's own: 0 keeps the step on one thread. Decisions are the
     /// same for every count.
     #[arg(long, default_value_t = 0, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=MAX_WORKERS))]

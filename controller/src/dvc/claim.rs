@@ -16,9 +16,11 @@
 //! A real conflict still claims the rest of each span, and nobody follows
 //! into a grid whose owner is in conflict: the other party may be on it.
 
-use super::{AgvStatus, Controller, Following, StepStats};
+use super::{AgvStatus, Controller, ControllerConfig, Following, StepStats};
+use crate::claims::ClaimTable;
 use crate::follow::{self, LanePoint, Staleness};
-use hr_model::map::{Dir, GridId};
+use crate::grants::GrantLog;
+use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::view::AgvView;
 use shm_types::link::driver_of_agv;
 use shm_types::{AgvState, NONE_ID};
@@ -56,13 +58,13 @@ impl Controller {
         // Outstanding grants after every span: a late vehicle may still
         // drive them, so nobody else may be granted them.
         for i in 0..self.n {
-            let held = self.frozen(i);
+            let held = self.lanes().frozen(i);
             let at = self.views[i].or(self.last_valid[i]);
             for g in self.grants.reachable(&self.map, i, held, at) {
                 let Err(other) = self.claims.try_claim(g, i as u32) else {
                     continue;
                 };
-                match self.follower_sharing(i as u32, other, g) {
+                match self.lanes().follower_sharing(i as u32, other, g) {
                     Some(f) => self.claims.hand_over(g, f),
                     None => conflict(&mut self.status, i, other, stats),
                 }
@@ -81,7 +83,7 @@ impl Controller {
                 continue;
             };
             if let Err(other) = self.claims.try_claim(g, agv) {
-                match self.follower_sharing(agv, other, g) {
+                match self.lanes().follower_sharing(agv, other, g) {
                     Some(f) => self.claims.hand_over(g, f),
                     None => result = Err(other),
                 }
@@ -90,6 +92,37 @@ impl Controller {
         result
     }
 
+    /// What platoon following reads this step ([`Lanes`]).
+    pub(super) fn lanes(&self) -> Lanes<'_> {
+        Lanes {
+            map: &self.map,
+            claims: &self.claims,
+            views: &self.views,
+            status: &self.status,
+            grants: &self.grants,
+            reporting: &self.reporting,
+            config: &self.config,
+            n: self.n,
+        }
+    }
+}
+
+/// The step's state that platoon following reads: views, statuses,
+/// claims and outstanding grants. Shared refs only, so the request pass
+/// may ask it from the workers ([`super::requests`]).
+#[derive(Clone, Copy)]
+pub(super) struct Lanes<'a> {
+    pub(super) map: &'a CoarseMap,
+    pub(super) claims: &'a ClaimTable,
+    pub(super) views: &'a [Option<AgvView>],
+    pub(super) status: &'a [AgvStatus],
+    pub(super) grants: &'a GrantLog,
+    pub(super) reporting: &'a [bool],
+    pub(super) config: &'a ControllerConfig,
+    pub(super) n: usize,
+}
+
+impl Lanes<'_> {
     /// Whether AGV `i`'s outstanding grants are frozen (held or invalid at
     /// ingest, [`crate::grants`]): all its paths stay claimed. An AGV told
     /// to STOP for a conflict keeps expiring them: frozen, two resting
@@ -125,7 +158,7 @@ impl Controller {
                 let d = vl.heading;
                 let lane = || {
                     let reach = self.reach(*f, vf, d, g);
-                    follow::may_follow(&self.map, vf, d, reach, vl, stale)
+                    follow::may_follow(self.map, vf, d, reach, vl, stale)
                 };
                 // At right angles: the way it drives, or from rest to `g`.
                 let corner = || {
@@ -135,7 +168,7 @@ impl Controller {
                     };
                     d.is_some_and(|d| {
                         self.reach(*f, vf, d, g) == g
-                            && follow::may_turn_in_behind(&self.map, vf, d, g, vl, stale)
+                            && follow::may_turn_in_behind(self.map, vf, d, g, vl, stale)
                     })
                 };
                 self.leads_through(*l, vl, g) && (lane() || corner())
@@ -166,11 +199,11 @@ impl Controller {
         }
         let stale = self.staleness(i as u32);
         let reach = self.reach(i as u32, &vf, d, g);
-        if follow::may_follow(&self.map, &vf, d, reach, &vl, stale) {
+        if follow::may_follow(self.map, &vf, d, reach, &vl, stale) {
             return Some(Behind::Lane);
         }
         let next_to = vf.motion.velocity == 0 && self.map.grid_ahead(vf.rear, d, 1) == Some(g);
-        (next_to && reach == g && follow::may_turn_in_behind(&self.map, &vf, d, g, &vl, stale))
+        (next_to && reach == g && follow::may_turn_in_behind(self.map, &vf, d, g, &vl, stale))
             .then_some(Behind::Corner)
     }
 
@@ -201,13 +234,13 @@ impl Controller {
     /// along its heading from `g` or from behind it (none turns back).
     fn leads_through(&self, leader: u32, vl: &AgvView, g: GridId) -> bool {
         let d = vl.heading;
-        let at = LanePoint::of(&self.map, g, 0, d);
+        let at = LanePoint::of(self.map, g, 0, d);
         let held = self.frozen(leader as usize);
         self.grants
             .paths(leader as usize, held)
             .filter(|p| p.contains(&g))
             .all(|p| {
-                let start = LanePoint::of(&self.map, p[0], 0, d);
+                let start = LanePoint::of(self.map, p[0], 0, d);
                 start.lane == at.lane && start.along <= at.along
             })
     }

@@ -123,8 +123,9 @@ pub struct ControllerConfig {
     /// until its field is in. Off (inline BFS at `set_goal`, every run
     /// reproducible): offline evaluation, tests, training.
     pub guidance_off_thread: bool,
-    /// Helper threads for the step's per-AGV phases (observations and the
-    /// learned policy's forward pass), besides the loop's own; 0: the loop
+    /// Helper threads for the step's per-AGV phases (decoding, anchors,
+    /// priority keys, observations, the learned policy's forward pass, the
+    /// request pass's look ahead), besides the loop's own; 0: the loop
     /// thread alone. Decisions are the same for every count
     /// ([`crate::workers`]).
     pub workers: usize,
@@ -303,6 +304,7 @@ impl ControllerBuilder {
             keys: vec![0; n],
             zones: vec![ExclusionZone::default(); n],
             requests: vec![Request::NONE; n],
+            ahead: vec![None; n],
             rows: Vec::with_capacity(n),
             row_agent: Vec::with_capacity(n),
             aims: vec![NONE_ID; n],

@@ -81,7 +81,7 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
-use requests::Request;
+use requests::{Ahead, Request};
 use scheme::Contest;
 use shm_types::{AgvCommand, AgvState, NONE_ID, operating_mode, state_flags};
 
@@ -218,6 +218,8 @@ pub struct Controller {
     keys: Vec<PriorityKey>,
     zones: Vec<ExclusionZone>,
     requests: Vec<Request>,
+    /// Per AGV: what the request pass found ahead of it this step.
+    ahead: Vec<Option<Ahead>>,
     requesters: Vec<u32>,
     rows: Vec<BatchRow>,
     row_agent: Vec<u32>,

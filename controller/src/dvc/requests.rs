@@ -17,10 +17,12 @@
 //! field (63 of its 237 HR-steps). Measured in the README ("Runs along
 //! the route").
 
-use super::claim::Behind;
-use super::{AgvStatus, Controller, PREFETCH_AHEAD, StepStats};
-use crate::guidance::Anchor;
+use super::claim::{Behind, Lanes};
+use super::{AGV_CHUNK, AgvStatus, Controller, PREFETCH_AHEAD, StepStats};
+use crate::dead_ends::DeadEnds;
+use crate::guidance::{Anchor, GuidanceFields};
 use crate::micro::{self, DistancesAhead};
+use crate::pibt::Inheritance;
 use crate::untangle::Order;
 use hr_model::map::{Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice};
@@ -54,19 +56,65 @@ impl Request {
     };
 }
 
+/// What the request pass found ahead of one AGV at a decision point:
+/// the direction it would go, its claimable grids that way and the goal
+/// distances there (before its route's say, [`Controller::make_requests`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Ahead {
+    dir: Dir,
+    free: u32,
+    dist: DistancesAhead,
+}
+
+/// What the look ahead of the request pass reads: shared refs only, so
+/// the workers may run it per AGV.
+struct Looking<'a> {
+    lanes: Lanes<'a>,
+    goal: &'a [GridId],
+    anchors: &'a [Anchor],
+    guidance: &'a GuidanceFields,
+    dead_ends: &'a DeadEnds,
+    inheritance: &'a Inheritance,
+}
+
 impl Controller {
     /// Turns coordinated moves (AGVs at rest) and cruise decisions into
-    /// requests for grids ahead.
+    /// requests for grids ahead. The look ahead reads only this step's
+    /// claims and coordination, so it runs per AGV over the workers; the
+    /// requests are then made in fleet order, as the grants take them.
     pub(super) fn make_requests(&mut self, stats: &mut StepStats) {
+        let looking = Looking {
+            lanes: Lanes {
+                map: &self.map,
+                claims: &self.claims,
+                views: &self.views,
+                status: &self.status,
+                grants: &self.grants,
+                reporting: &self.reporting,
+                config: &self.config,
+                n: self.n,
+            },
+            goal: &self.goal,
+            anchors: &self.anchors,
+            guidance: &self.guidance,
+            dead_ends: &self.dead_ends,
+            inheritance: &self.inheritance,
+        };
+        self.workers
+            .for_chunks(&mut self.ahead, AGV_CHUNK, |first, chunk| {
+                for (j, out) in chunk.iter_mut().enumerate() {
+                    looking.prefetch_ahead(first + j + PREFETCH_AHEAD);
+                    *out = looking.ahead_of(first + j);
+                }
+            });
         self.requesters.clear();
         for i in 0..self.n {
-            self.prefetch_ahead(i + PREFETCH_AHEAD);
             let Some(v) = self.views[i] else { continue };
             if self.status[i] != AgvStatus::Active {
                 continue;
             }
             match v.motion.decision_point() {
-                DecisionPoint::AtRest => self.request_from_rest(i, self.coordinated_move(i)),
+                DecisionPoint::AtRest => self.request_from_rest(i, &v),
                 DecisionPoint::Cruising => self.request_cruise(i, &v),
                 DecisionPoint::None => continue,
             }
@@ -74,34 +122,23 @@ impl Controller {
         }
     }
 
-    /// Prefetches the field words [`look_ahead`](Self::look_ahead) will
-    /// read for AGV `i` (the grids ahead where it goes; its own grid's
-    /// word was read when its progress was tracked).
-    fn prefetch_ahead(&self, i: usize) {
-        let (Some(Some(v)), Some(&goal)) = (self.views.get(i), self.goal.get(i)) else {
-            return;
+    /// The look ahead of AGV `i` with its route's say: where it follows a
+    /// route (its guide path) along the direction, it runs as far as the
+    /// route goes straight on and stops where it turns, whatever the
+    /// free-flow field says.
+    fn routed_ahead(&self, i: usize, from: GridId) -> Option<(Dir, u32, DistancesAhead)> {
+        let a = self.ahead[i]?;
+        let dist = match self.policy.straight_ahead(i as u32, from, a.dir) {
+            Some(run) => along_route(&a.dist, run),
+            None => a.dist,
         };
-        if goal == NONE_ID {
-            return;
-        }
-        let d = match v.motion.decision_point() {
-            DecisionPoint::AtRest => self.coordinated_move(i),
-            DecisionPoint::Cruising => Some(v.heading),
-            DecisionPoint::None => None,
-        };
-        if let Some(d) = d {
-            for k in 1..=3 {
-                if let Some(g) = self.map.grid_ahead(v.rear, d, k) {
-                    self.guidance.prefetch(goal, g);
-                }
-            }
-        }
+        Some((a.dir, a.free, dist))
     }
 
-    fn request_from_rest(&mut self, i: usize, dir: Option<Dir>) {
-        let Some(v) = self.views[i] else { return };
-        let Some(d) = dir else { return };
-        let (free, dist) = self.look_ahead(i, v.rear, d);
+    fn request_from_rest(&mut self, i: usize, v: &AgvView) {
+        let Some((d, free, dist)) = self.routed_ahead(i, v.rear) else {
+            return;
+        };
         // A knot's plan moves one grid at a time: a run past the planned
         // grid left the plan waiting for a move that never came, and the
         // AGV went back and forth between the two (seen beside a parked
@@ -119,7 +156,9 @@ impl Controller {
     }
 
     fn request_cruise(&mut self, i: usize, v: &AgvView) {
-        let (free, dist) = self.look_ahead(i, v.rear, v.heading);
+        let Some((_, free, dist)) = self.routed_ahead(i, v.rear) else {
+            return;
+        };
         self.zones[i] = self.zone(v.rear, v.heading);
         // The next grid is already held; keep going needs the one after.
         if free >= 2 && micro::keep_cruising(&dist) {
@@ -156,9 +195,102 @@ impl Controller {
         self.requesters.push(i as u32);
     }
 
+    /// The hard check: a request keeps only a prefix of grids nobody else
+    /// claims; granted grids become claims at once. Cruising AGVs go first
+    /// (velocity ranks first in the paper's priority): a move from rest
+    /// never makes a moving AGV brake.
+    pub(super) fn grant_claims(&mut self, stats: &mut StepStats) {
+        for cruising in [true, false] {
+            for k in 0..self.requesters.len() {
+                let i = self.requesters[k] as usize;
+                if self.requests[i].cruising == cruising {
+                    self.grant(i, stats);
+                }
+            }
+        }
+    }
+
+    fn grant(&mut self, i: usize, stats: &mut StepStats) {
+        let r = &self.requests[i];
+        let mut granted = 0;
+        for &g in &r.grids[..r.granted as usize] {
+            let behind = if self.claims.clear_for(g, i as u32) {
+                self.claims.claim(g, i as u32);
+                None
+            } else if let Some(behind) = self.lanes().may_follow_into(i, g, r.dir) {
+                self.claims.hand_over(g, i as u32);
+                stats.followed += 1;
+                Some(behind)
+            } else {
+                break;
+            };
+            granted += 1;
+            if behind == Some(Behind::Corner) {
+                stats.turned_in += 1;
+                break; // its grant ends there
+            }
+        }
+        let r = &mut self.requests[i];
+        if granted < r.grids.len() as u8 {
+            stats.yielded += 1;
+        }
+        r.granted = granted;
+    }
+}
+
+impl Looking<'_> {
+    /// Where AGV `i` would go from its decision point, and what it finds
+    /// there; `None` when it decides nothing this step.
+    fn ahead_of(&self, i: usize) -> Option<Ahead> {
+        let l = &self.lanes;
+        let v = l.views[i]?;
+        if l.status[i] != AgvStatus::Active {
+            return None;
+        }
+        let dir = match v.motion.decision_point() {
+            DecisionPoint::AtRest => self.coordinated_move(i, &v)?,
+            DecisionPoint::Cruising => v.heading,
+            DecisionPoint::None => return None,
+        };
+        let (free, dist) = self.look_ahead(i, v.rear, dir);
+        Some(Ahead { dir, free, dist })
+    }
+
+    /// The direction coordination gave resting AGV `i`, if any.
+    fn coordinated_move(&self, i: usize, v: &AgvView) -> Option<Dir> {
+        let next = self.inheritance.next(i as u32)?;
+        self.lanes.map.dir_between(v.rear, next)
+    }
+
+    /// Prefetches the field words [`look_ahead`](Self::look_ahead) will
+    /// read for AGV `i` (the grids ahead where it goes; its own grid's
+    /// word was read when its progress was tracked).
+    fn prefetch_ahead(&self, i: usize) {
+        let (Some(Some(v)), Some(&goal)) = (self.lanes.views.get(i), self.goal.get(i)) else {
+            return;
+        };
+        if goal == NONE_ID {
+            return;
+        }
+        let d = match v.motion.decision_point() {
+            DecisionPoint::AtRest => self.coordinated_move(i, v),
+            DecisionPoint::Cruising => Some(v.heading),
+            DecisionPoint::None => None,
+        };
+        if let Some(d) = d {
+            for k in 1..=3 {
+                if let Some(g) = self.lanes.map.grid_ahead(v.rear, d, k) {
+                    self.guidance.prefetch(goal, g);
+                }
+            }
+        }
+    }
+
     /// Claimable grids ahead of `from` along `d` (up to 3; the AGV's own
     /// claims count as free) and goal distances of the grids there.
     fn look_ahead(&self, i: usize, from: GridId, d: Dir) -> (u32, DistancesAhead) {
+        let map = self.lanes.map;
+        let claims = self.lanes.claims;
         let goal = self.goal[i];
         // Without a goal every open grid is as good (and finite: a pushed
         // AGV without a task must still be able to step aside).
@@ -182,10 +314,10 @@ impl Controller {
         let mut open = true;
         let mut prev = from;
         for k in 1..=3u32 {
-            let Some(g) = self.map.grid_ahead(from, d, k) else {
+            let Some(g) = map.grid_ahead(from, d, k) else {
                 break;
             };
-            if self.map.is_blocked(g) {
+            if map.is_blocked(g) {
                 break;
             }
             // A deferred AGV goes no deeper into its dead end, on a run
@@ -195,10 +327,10 @@ impl Controller {
             dist[k as usize] = dist_of(g);
             // Beyond the first grid, one another resting AGV was given is
             // not ours either.
-            let clear = self.claims.clear_for(g, i as u32);
+            let clear = claims.clear_for(g, i as u32);
             let behind = match clear {
                 true => None,
-                false => self.may_follow_into(i, g, d),
+                false => self.lanes.may_follow_into(i, g, d),
             };
             // Turned in behind a leader, a move stops on the leader's grid:
             // taken only where it could not go on past it now anyway (a
@@ -206,9 +338,8 @@ impl Controller {
             // run: measured, README).
             let corner = behind == Some(Behind::Corner);
             let past_open = || {
-                self.map
-                    .grid_ahead(from, d, k + 1)
-                    .is_some_and(|n| !self.map.is_blocked(n) && self.claims.clear_for(n, i as u32))
+                map.grid_ahead(from, d, k + 1)
+                    .is_some_and(|n| !map.is_blocked(n) && claims.clear_for(n, i as u32))
             };
             open &= (clear || behind == Some(Behind::Lane) || (corner && !past_open()))
                 && self
@@ -220,55 +351,7 @@ impl Controller {
             }
             open &= !corner;
         }
-        // Where the AGV follows a route (its guide path) along `d`, it runs
-        // as far as the route goes straight on and stops where it turns,
-        // whatever the free-flow field says.
-        if let Some(run) = self.policy.straight_ahead(i as u32, from, d) {
-            dist = along_route(&dist, run);
-        }
         (free, dist)
-    }
-
-    /// The hard check: a request keeps only a prefix of grids nobody else
-    /// claims; granted grids become claims at once. Cruising AGVs go first
-    /// (velocity ranks first in the paper's priority): a move from rest
-    /// never makes a moving AGV brake.
-    pub(super) fn grant_claims(&mut self, stats: &mut StepStats) {
-        for cruising in [true, false] {
-            for k in 0..self.requesters.len() {
-                let i = self.requesters[k] as usize;
-                if self.requests[i].cruising == cruising {
-                    self.grant(i, stats);
-                }
-            }
-        }
-    }
-
-    fn grant(&mut self, i: usize, stats: &mut StepStats) {
-        let r = &self.requests[i];
-        let mut granted = 0;
-        for &g in &r.grids[..r.granted as usize] {
-            let behind = if self.claims.clear_for(g, i as u32) {
-                self.claims.claim(g, i as u32);
-                None
-            } else if let Some(behind) = self.may_follow_into(i, g, r.dir) {
-                self.claims.hand_over(g, i as u32);
-                stats.followed += 1;
-                Some(behind)
-            } else {
-                break;
-            };
-            granted += 1;
-            if behind == Some(Behind::Corner) {
-                stats.turned_in += 1;
-                break; // its grant ends there
-            }
-        }
-        let r = &mut self.requests[i];
-        if granted < r.grids.len() as u8 {
-            stats.yielded += 1;
-        }
-        r.granted = granted;
     }
 }
 
