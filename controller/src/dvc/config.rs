@@ -129,6 +129,10 @@ pub struct ControllerConfig {
     /// thread alone. Decisions are the same for every count
     /// ([`crate::workers`]).
     pub workers: usize,
+    /// Time each phase of the step into [`super::StepStats::phase_ns`]
+    /// (names: [`super::STEP_PHASES`]): for benchmarks; off, the step
+    /// reads no clock.
+    pub phase_clock: bool,
 }
 
 impl Default for ControllerConfig {
@@ -144,6 +148,7 @@ impl Default for ControllerConfig {
             counting: Counting::Bits,
             guidance_off_thread: false,
             workers: 0,
+            phase_clock: false,
         }
     }
 }
@@ -243,6 +248,11 @@ impl ControllerBuilder {
     /// Helper threads for the per-AGV phases ([`ControllerConfig::workers`]).
     pub fn workers(mut self, helpers: usize) -> Self {
         self.config.workers = helpers;
+        self
+    }
+    /// Times each phase of the step ([`ControllerConfig::phase_clock`]).
+    pub fn phase_clock(mut self, on: bool) -> Self {
+        self.config.phase_clock = on;
         self
     }
     /// The macro policy (default: [`GreedyGuidancePolicy`]).

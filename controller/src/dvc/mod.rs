@@ -29,8 +29,8 @@
 //! `operator.rs` (operator controls), `claim.rs` (step 2, with platoon
 //! following), `infer.rs` (step 4), `coordinate.rs`
 //! (step 5), `requests.rs` (steps 6 and 7: requests and grants), `emit.rs`
-//! (step 8: commands),
-//! `scheme.rs` (the scheduler seam), `alt.rs` and `asy.rs` (the schemes);
+//! (step 8: commands), `phases.rs` (the optional clock of the step's
+//! phases), `scheme.rs` (the scheduler seam), `alt.rs` and `asy.rs` (the schemes);
 //! this file holds the controller, its step and its accessors.
 //!
 //! # Adding a scheduler
@@ -54,6 +54,7 @@ mod coordinate;
 mod emit;
 mod infer;
 mod operator;
+mod phases;
 mod requests;
 mod scheme;
 
@@ -81,6 +82,8 @@ use hr_model::map::{CoarseMap, Dir, GridId};
 use hr_model::validate::{self, StateError};
 use hr_model::velocity_modes::DecisionPoint;
 use hr_model::view::AgvView;
+use phases::PhaseClock;
+pub use phases::STEP_PHASES;
 use requests::{Ahead, Request};
 use scheme::Contest;
 use shm_types::{AgvCommand, AgvState, NONE_ID, operating_mode, state_flags};
@@ -147,6 +150,9 @@ pub struct StepStats {
     /// AGVs with a goal but no field (the guidance memory is spent): they
     /// route by Manhattan distance until a field frees up.
     pub guidance_degraded: u32,
+    /// Nanoseconds each of the step's phases took ([`STEP_PHASES`]), with
+    /// [`ControllerConfig::phase_clock`] on; zeros otherwise.
+    pub phase_ns: [u32; STEP_PHASES.len()],
 }
 
 /// Guidance of the fleet at the last step (see [`StepStats`]).
@@ -393,6 +399,7 @@ impl Controller {
             });
         }
         let mut stats = StepStats::default();
+        let mut clock = PhaseClock::start(self.config.phase_clock);
         self.now = t;
         // Fields an operator's map change made stale: a bounded share per
         // step (at most one field on maps above the budget).
@@ -402,17 +409,29 @@ impl Controller {
             GUIDANCE_WAIT,
         );
         self.retry_guidance(&mut stats);
+        clock.lap(&mut stats, 0);
         self.ingest(t, states, &mut stats);
+        clock.lap(&mut stats, 1);
         self.track_progress();
+        clock.lap(&mut stats, 2);
         self.claim_all(states, &mut stats);
+        clock.lap(&mut stats, 3);
         self.wall_parked(t, states);
+        clock.lap(&mut stats, 4);
         self.rank_and_zone();
+        clock.lap(&mut stats, 5);
         self.infer(t, &mut stats);
+        clock.lap(&mut stats, 6);
         self.coordinate(t);
+        clock.lap(&mut stats, 7);
         self.make_requests(&mut stats);
+        clock.lap(&mut stats, 8);
         stats.potential_collisions = self.resolve_priorities();
+        clock.lap(&mut stats, 9);
         self.grant_claims(&mut stats);
+        clock.lap(&mut stats, 10);
         self.emit(t + 1, commands, &mut stats);
+        clock.lap(&mut stats, 11);
         Ok(stats)
     }
 

@@ -1,0 +1,112 @@
+//! The step's phase clock: how long each of [`Controller::step`]'s calls
+//! took, for people benchmarking deadlines (`cargo bench -p benches
+//! --bench deadline` prints it). Off by default
+//! ([`super::ControllerConfig::phase_clock`]); off, the step reads no
+//! clock. On, it reads the monotonic clock once per phase (13 reads, a
+//! fraction of a microsecond; no allocation, no lock).
+//!
+//! ```
+//! use controller::dvc::{Controller, STEP_PHASES};
+//! use hr_model::map::CoarseMap;
+//! use shm_types::{AgvCommand, AgvState, state_flags};
+//!
+//! let map = CoarseMap::new_free("demo", 8, 8).unwrap();
+//! let mut ctl = Controller::builder(map, 1).phase_clock(true).build().unwrap();
+//! ctl.set_goal(0, 7).unwrap();
+//! let states = [AgvState { agv_id: 0, x_cells: 5, y_cells: 5, flags: state_flags::LOCALIZED, ..Default::default() }];
+//! let mut cmds = [AgvCommand::default()];
+//! let stats = ctl.step(0, &states, &mut cmds).unwrap();
+//! for (name, ns) in STEP_PHASES.iter().zip(stats.phase_ns) {
+//!     println!("{name}: {ns} ns");
+//! }
+//! ```
+
+use super::StepStats;
+use std::time::Instant;
+
+/// The step's calls in order, as [`StepStats::phase_ns`] holds them.
+pub const STEP_PHASES: [&str; 12] = [
+    "guidance",
+    "decode",
+    "anchors",
+    "claims",
+    "parked walls",
+    "keys and zones",
+    "inference",
+    "coordination",
+    "requests",
+    "priorities",
+    "grants",
+    "emit",
+];
+
+/// Laps of one step: each [`lap`](Self::lap) writes the time since the
+/// last one into its phase's slot.
+pub(super) struct PhaseClock(Option<Instant>);
+
+impl PhaseClock {
+    /// Starts the clock, or a clock that reads nothing when `on` is false.
+    pub(super) fn start(on: bool) -> PhaseClock {
+        PhaseClock(on.then(Instant::now))
+    }
+
+    /// Ends phase `phase` (an index into [`STEP_PHASES`]).
+    pub(super) fn lap(&mut self, stats: &mut StepStats, phase: usize) {
+        if let Some(t) = self.0 {
+            let now = Instant::now();
+            let ns = now.duration_since(t).as_nanos();
+            stats.phase_ns[phase] = u32::try_from(ns).unwrap_or(u32::MAX);
+            self.0 = Some(now);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dvc::Controller;
+    use hr_model::map::CoarseMap;
+    use shm_types::{AgvCommand, AgvState, state_flags};
+
+    fn run(clock: bool) -> (StepStats, u128) {
+        let map = CoarseMap::new_free("t", 12, 12).unwrap();
+        let mut ctl = Controller::builder(map, 4)
+            .phase_clock(clock)
+            .build()
+            .unwrap();
+        let states: Vec<AgvState> = (0..4)
+            .map(|i| AgvState {
+                agv_id: i,
+                x_cells: 5 + 30 * i as i32,
+                y_cells: 5,
+                flags: state_flags::LOCALIZED,
+                ..Default::default()
+            })
+            .collect();
+        for i in 0..4 {
+            ctl.set_goal(i, 140 - i).unwrap();
+        }
+        let mut cmds = vec![AgvCommand::default(); 4];
+        let t0 = Instant::now();
+        let stats = ctl.step(0, &states, &mut cmds).unwrap();
+        (stats, t0.elapsed().as_nanos())
+    }
+
+    #[test]
+    fn the_phases_add_up_to_at_most_the_step_and_are_zero_when_off() {
+        let (on, wall) = run(true);
+        let sum: u128 = on.phase_ns.iter().map(|&ns| ns as u128).sum();
+        assert!(sum > 0, "a step takes time: {:?}", on.phase_ns);
+        assert!(sum <= wall, "phases {sum} ns, whole step {wall} ns");
+        let (off, _) = run(false);
+        assert_eq!(off.phase_ns, [0; STEP_PHASES.len()]);
+        // The clock changes no decision.
+        assert_eq!(
+            StepStats {
+                phase_ns: [0; STEP_PHASES.len()],
+                ..on
+            },
+            off
+        );
+    }
+}
