@@ -116,10 +116,10 @@ pub(super) struct Lanes<'a> {
     pub(super) claims: &'a ClaimTable,
     pub(super) views: &'a [Option<AgvView>],
     pub(super) status: &'a [AgvStatus],
-    pub(super) grants: &'a GrantLog,
-    pub(super) reporting: &'a [bool],
-    pub(super) config: &'a ControllerConfig,
-    pub(super) n: usize,
+    grants: &'a GrantLog,
+    reporting: &'a [bool],
+    config: &'a ControllerConfig,
+    n: usize,
 }
 
 impl Lanes<'_> {

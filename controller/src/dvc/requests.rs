@@ -83,17 +83,11 @@ impl Controller {
     /// claims and coordination, so it runs per AGV over the workers; the
     /// requests are then made in fleet order, as the grants take them.
     pub(super) fn make_requests(&mut self, stats: &mut StepStats) {
+        // Out of `self` while the workers fill it (no allocation: an
+        // empty Vec takes its place), so they may read the rest.
+        let mut ahead = std::mem::take(&mut self.ahead);
         let looking = Looking {
-            lanes: Lanes {
-                map: &self.map,
-                claims: &self.claims,
-                views: &self.views,
-                status: &self.status,
-                grants: &self.grants,
-                reporting: &self.reporting,
-                config: &self.config,
-                n: self.n,
-            },
+            lanes: self.lanes(),
             goal: &self.goal,
             anchors: &self.anchors,
             guidance: &self.guidance,
@@ -101,12 +95,13 @@ impl Controller {
             inheritance: &self.inheritance,
         };
         self.workers
-            .for_chunks(&mut self.ahead, AGV_CHUNK, |first, chunk| {
+            .for_chunks(&mut ahead, AGV_CHUNK, |first, chunk| {
                 for (j, out) in chunk.iter_mut().enumerate() {
                     looking.prefetch_ahead(first + j + PREFETCH_AHEAD);
                     *out = looking.ahead_of(first + j);
                 }
             });
+        self.ahead = ahead;
         self.requesters.clear();
         for i in 0..self.n {
             let Some(v) = self.views[i] else { continue };
