@@ -110,7 +110,6 @@ impl Controller {
 /// The step's state that platoon following reads: views, statuses,
 /// claims and outstanding grants. Shared refs only, so the request pass
 /// may ask it from the workers ([`super::requests`]).
-#[derive(Clone, Copy)]
 pub(super) struct Lanes<'a> {
     pub(super) map: &'a CoarseMap,
     pub(super) claims: &'a ClaimTable,

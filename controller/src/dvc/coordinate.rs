@@ -44,7 +44,7 @@ use super::{AgvStatus, Controller};
 use crate::claims::ClaimTable;
 use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
-use crate::pibt::{Access, CANDIDATES, Ground};
+use crate::pibt::{Access, CANDIDATES, Ground, Inheritance};
 use crate::policy::{MacroAction, Preference};
 use crate::untangle::{MAX_AGENTS, Member, Order, SMALL_KNOT, TRIGGER_STALL, Untangle};
 use crate::waiting::WaitTracker;
@@ -289,10 +289,19 @@ impl Controller {
 
     /// The direction coordination chose for participant `i`, if it moves.
     pub(super) fn coordinated_move(&self, i: usize) -> Option<Dir> {
-        let v = self.views[i]?;
-        let next = self.inheritance.next(i as u32)?;
-        self.map.dir_between(v.rear, next)
+        coordinated_dir(&self.map, &self.inheritance, i, &self.views[i]?)
     }
+}
+
+/// The direction `inheritance` chose for AGV `i` resting in view `v`, if
+/// it moves (also read by the request pass on the workers).
+pub(super) fn coordinated_dir(
+    map: &CoarseMap,
+    inheritance: &Inheritance,
+    i: usize,
+    v: &AgvView,
+) -> Option<Dir> {
+    map.dir_between(v.rear, inheritance.next(i as u32)?)
 }
 
 /// Sorts `v` by key, ascending, in O(len): least significant byte first,

@@ -409,29 +409,29 @@ impl Controller {
             GUIDANCE_WAIT,
         );
         self.retry_guidance(&mut stats);
-        clock.lap(&mut stats, 0);
+        clock.lap(&mut stats);
         self.ingest(t, states, &mut stats);
-        clock.lap(&mut stats, 1);
+        clock.lap(&mut stats);
         self.track_progress();
-        clock.lap(&mut stats, 2);
+        clock.lap(&mut stats);
         self.claim_all(states, &mut stats);
-        clock.lap(&mut stats, 3);
+        clock.lap(&mut stats);
         self.wall_parked(t, states);
-        clock.lap(&mut stats, 4);
+        clock.lap(&mut stats);
         self.rank_and_zone();
-        clock.lap(&mut stats, 5);
+        clock.lap(&mut stats);
         self.infer(t, &mut stats);
-        clock.lap(&mut stats, 6);
+        clock.lap(&mut stats);
         self.coordinate(t);
-        clock.lap(&mut stats, 7);
+        clock.lap(&mut stats);
         self.make_requests(&mut stats);
-        clock.lap(&mut stats, 8);
+        clock.lap(&mut stats);
         stats.potential_collisions = self.resolve_priorities();
-        clock.lap(&mut stats, 9);
+        clock.lap(&mut stats);
         self.grant_claims(&mut stats);
-        clock.lap(&mut stats, 10);
+        clock.lap(&mut stats);
         self.emit(t + 1, commands, &mut stats);
-        clock.lap(&mut stats, 11);
+        clock.lap(&mut stats);
         Ok(stats)
     }
 

@@ -40,24 +40,30 @@ pub const STEP_PHASES: [&str; 12] = [
     "emit",
 ];
 
-/// Laps of one step: each [`lap`](Self::lap) writes the time since the
-/// last one into its phase's slot.
-pub(super) struct PhaseClock(Option<Instant>);
+/// Laps of one step: each [`lap`](Self::lap) ends the next phase of
+/// [`STEP_PHASES`], writing the time since the last lap into its slot.
+pub(super) struct PhaseClock {
+    last: Option<Instant>,
+    phase: usize,
+}
 
 impl PhaseClock {
     /// Starts the clock, or a clock that reads nothing when `on` is false.
     pub(super) fn start(on: bool) -> PhaseClock {
-        PhaseClock(on.then(Instant::now))
+        PhaseClock {
+            last: on.then(Instant::now),
+            phase: 0,
+        }
     }
 
-    /// Ends phase `phase` (an index into [`STEP_PHASES`]).
-    pub(super) fn lap(&mut self, stats: &mut StepStats, phase: usize) {
-        if let Some(t) = self.0 {
+    /// Ends the current phase.
+    pub(super) fn lap(&mut self, stats: &mut StepStats) {
+        if let (Some(t), Some(slot)) = (self.last, stats.phase_ns.get_mut(self.phase)) {
             let now = Instant::now();
-            let ns = now.duration_since(t).as_nanos();
-            stats.phase_ns[phase] = u32::try_from(ns).unwrap_or(u32::MAX);
-            self.0 = Some(now);
+            *slot = u32::try_from(now.duration_since(t).as_nanos()).unwrap_or(u32::MAX);
+            self.last = Some(now);
         }
+        self.phase += 1;
     }
 }
 

@@ -18,6 +18,7 @@
 //! the route").
 
 use super::claim::{Behind, Lanes};
+use super::coordinate::coordinated_dir;
 use super::{AGV_CHUNK, AgvStatus, Controller, PREFETCH_AHEAD, StepStats};
 use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
@@ -237,24 +238,23 @@ impl Looking<'_> {
     /// Where AGV `i` would go from its decision point, and what it finds
     /// there; `None` when it decides nothing this step.
     fn ahead_of(&self, i: usize) -> Option<Ahead> {
-        let l = &self.lanes;
-        let v = l.views[i]?;
-        if l.status[i] != AgvStatus::Active {
+        let v = self.lanes.views[i]?;
+        if self.lanes.status[i] != AgvStatus::Active {
             return None;
         }
-        let dir = match v.motion.decision_point() {
-            DecisionPoint::AtRest => self.coordinated_move(i, &v)?,
-            DecisionPoint::Cruising => v.heading,
-            DecisionPoint::None => return None,
-        };
+        let dir = self.dir_of(i, &v)?;
         let (free, dist) = self.look_ahead(i, v.rear, dir);
         Some(Ahead { dir, free, dist })
     }
 
-    /// The direction coordination gave resting AGV `i`, if any.
-    fn coordinated_move(&self, i: usize, v: &AgvView) -> Option<Dir> {
-        let next = self.inheritance.next(i as u32)?;
-        self.lanes.map.dir_between(v.rear, next)
+    /// Where AGV `i` in view `v` goes from its decision point: the way
+    /// coordination gave it at rest, its heading cruising.
+    fn dir_of(&self, i: usize, v: &AgvView) -> Option<Dir> {
+        match v.motion.decision_point() {
+            DecisionPoint::AtRest => coordinated_dir(self.lanes.map, self.inheritance, i, v),
+            DecisionPoint::Cruising => Some(v.heading),
+            DecisionPoint::None => None,
+        }
     }
 
     /// Prefetches the field words [`look_ahead`](Self::look_ahead) will
@@ -267,12 +267,7 @@ impl Looking<'_> {
         if goal == NONE_ID {
             return;
         }
-        let d = match v.motion.decision_point() {
-            DecisionPoint::AtRest => self.coordinated_move(i, v),
-            DecisionPoint::Cruising => Some(v.heading),
-            DecisionPoint::None => None,
-        };
-        if let Some(d) = d {
+        if let Some(d) = self.dir_of(i, v) {
             for k in 1..=3 {
                 if let Some(g) = self.lanes.map.grid_ahead(v.rear, d, k) {
                     self.guidance.prefetch(goal, g);
