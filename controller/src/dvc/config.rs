@@ -315,6 +315,7 @@ impl ControllerBuilder {
             zones: vec![ExclusionZone::default(); n],
             requests: vec![Request::NONE; n],
             ahead: vec![None; n],
+            first_choice: vec![[NONE_ID; crate::pibt::CANDIDATES]; n],
             rows: Vec::with_capacity(n),
             row_agent: Vec::with_capacity(n),
             aims: vec![NONE_ID; n],

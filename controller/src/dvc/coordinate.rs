@@ -40,7 +40,7 @@
 //! a radix sort of the participants by their 64-bit priority (eight passes
 //! of 256 buckets): O(n) per HR-step, as the rest of Asy-DVC.
 
-use super::{AgvStatus, Controller};
+use super::{AGV_CHUNK, AgvStatus, Controller};
 use crate::claims::ClaimTable;
 use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
@@ -130,6 +130,8 @@ impl Controller {
             self.order.push((elapsed << 32 | tie, i as u32));
         }
         radix_sort(&mut self.order, &mut self.order_scratch);
+        // Out of `self` while the workers fill it (no allocation).
+        let mut first = std::mem::take(&mut self.first_choice);
         let mut ground = Terrain {
             map: &self.map,
             claims: &self.claims,
@@ -144,12 +146,29 @@ impl Controller {
             untangle: &self.untangle,
             waits: &self.waits,
             step: t,
+            first: &[],
         };
+        // An AGV's ranking on its own turn reads only what the solve does
+        // not change, so with helpers it is made per AGV over the workers
+        // beforehand; alone, on demand (one pushed first never needs it).
+        if self.workers.helpers() > 0 {
+            self.workers.for_chunks(&mut first, AGV_CHUNK, |lo, chunk| {
+                for (j, out) in chunk.iter_mut().enumerate() {
+                    let i = lo + j;
+                    *out = match participant(ground.status, ground.views, i) {
+                        true => ground.ranked(i as u32, NONE_ID),
+                        false => [NONE_ID; CANDIDATES],
+                    };
+                }
+            });
+            ground.first = &first;
+        }
         // Highest priority first.
         for k in (0..self.order.len()).rev() {
             let agv = self.order[k].1;
             self.inheritance.solve(agv, &mut ground);
         }
+        self.first_choice = first;
         for k in 0..self.order.len() {
             let i = self.order[k].1 as usize;
             if let (Some(v), Some(d)) = (self.views[i], self.coordinated_move(i)) {
@@ -351,6 +370,8 @@ struct Terrain<'a> {
     untangle: &'a Untangle,
     waits: &'a WaitTracker,
     step: u64,
+    /// Per AGV: [`Terrain::ranked`] unpushed, made before the solve.
+    first: &'a [[GridId; CANDIDATES]],
 }
 
 impl Terrain<'_> {
@@ -428,12 +449,11 @@ impl Terrain<'_> {
             + f64::from(u8::from(!inline)) * 2.0
             + f64::from(u8::from(free))
     }
-}
 
-impl Ground for Terrain<'_> {
     /// The policy's ranking for AGVs it was asked about; the others (no
     /// goal, at it) rest unless pushed, then go by their goal distance.
-    fn candidates(&mut self, agv: u32, pusher: u32) -> [GridId; CANDIDATES] {
+    /// Reads nothing the solve changes.
+    fn ranked(&self, agv: u32, pusher: u32) -> [GridId; CANDIDATES] {
         let i = agv as usize;
         let mut out = [NONE_ID; CANDIDATES];
         let Some(v) = self.views[i] else { return out };
@@ -489,6 +509,15 @@ impl Ground for Terrain<'_> {
             *o = s.2;
         }
         out
+    }
+}
+
+impl Ground for Terrain<'_> {
+    fn candidates(&mut self, agv: u32, pusher: u32) -> [GridId; CANDIDATES] {
+        match self.first.get(agv as usize) {
+            Some(&ranked) if pusher == NONE_ID => ranked,
+            _ => self.ranked(agv, pusher),
+        }
     }
 
     fn access(&self, agv: u32, g: GridId) -> Access {
@@ -581,6 +610,7 @@ mod tests {
             untangle: &untangle,
             waits: &waits,
             step: 0,
+            first: &[],
         };
         assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
         let c = ground.candidates(0, NONE_ID);

@@ -72,7 +72,7 @@ use crate::grants::GrantLog;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::occupancy::Occupancy;
 use crate::parked::ParkedWalls;
-use crate::pibt::Inheritance;
+use crate::pibt::{CANDIDATES, Inheritance};
 use crate::policy::{BatchRow, MacroAction, MacroPolicy, Preference};
 use crate::priority::{PriorityKey, priority_key};
 use crate::untangle::{Member, Untangle};
@@ -226,6 +226,9 @@ pub struct Controller {
     requests: Vec<Request>,
     /// Per AGV: what the request pass found ahead of it this step.
     ahead: Vec<Option<Ahead>>,
+    /// Per AGV: its grids best first on its own turn (coordination's
+    /// candidates when nobody pushes it), ranked over the workers.
+    first_choice: Vec<[GridId; CANDIDATES]>,
     requesters: Vec<u32>,
     rows: Vec<BatchRow>,
     row_agent: Vec<u32>,

@@ -7,7 +7,7 @@
 //! How far a run goes (the micro layer's distances ahead) follows the
 //! route the macro layer follows: where an AGV's guide path goes straight
 //! on along its direction, it runs as far as the path does and stops where
-//! the path turns ([`crate::policy::MacroPolicy::straight_ahead`]), elsewhere as far as
+//! the path turns ([`crate::policy::Routes::straight_ahead`]), elsewhere as far as
 //! the free-flow field keeps falling. Until 2026-12-24 it was always the
 //! field: an AGV whose path turned after one grid ran on as long as the
 //! field fell (on random:40:0.1, 64 AGVs, seed 2: 7 grids up a column
@@ -24,6 +24,7 @@ use crate::dead_ends::DeadEnds;
 use crate::guidance::{Anchor, GuidanceFields};
 use crate::micro::{self, DistancesAhead};
 use crate::pibt::Inheritance;
+use crate::policy::Routes;
 use crate::untangle::Order;
 use hr_model::map::{Dir, GridId};
 use hr_model::velocity_modes::{DecisionPoint, ModeChoice};
@@ -59,7 +60,7 @@ impl Request {
 
 /// What the request pass found ahead of one AGV at a decision point:
 /// the direction it would go, its claimable grids that way and the goal
-/// distances there (before its route's say, [`Controller::make_requests`]).
+/// distances there, with its route's say ([`Looking::ahead_of`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) struct Ahead {
     dir: Dir,
@@ -76,13 +77,15 @@ struct Looking<'a> {
     guidance: &'a GuidanceFields,
     dead_ends: &'a DeadEnds,
     inheritance: &'a Inheritance,
+    routes: Option<Routes<'a>>,
 }
 
 impl Controller {
     /// Turns coordinated moves (AGVs at rest) and cruise decisions into
     /// requests for grids ahead. The look ahead reads only this step's
-    /// claims and coordination, so it runs per AGV over the workers; the
-    /// requests are then made in fleet order, as the grants take them.
+    /// claims, coordination and routes, so it runs per AGV over the
+    /// workers; the requests are then made in fleet order, as the grants
+    /// take them.
     pub(super) fn make_requests(&mut self, stats: &mut StepStats) {
         // Out of `self` while the workers fill it (no allocation: an
         // empty Vec takes its place), so they may read the rest.
@@ -94,6 +97,7 @@ impl Controller {
             guidance: &self.guidance,
             dead_ends: &self.dead_ends,
             inheritance: &self.inheritance,
+            routes: self.policy.routes(),
         };
         self.workers
             .for_chunks(&mut ahead, AGV_CHUNK, |first, chunk| {
@@ -118,21 +122,8 @@ impl Controller {
         }
     }
 
-    /// The look ahead of AGV `i` with its route's say: where it follows a
-    /// route (its guide path) along the direction, it runs as far as the
-    /// route goes straight on and stops where it turns, whatever the
-    /// free-flow field says.
-    fn routed_ahead(&self, i: usize, from: GridId) -> Option<(Dir, u32, DistancesAhead)> {
-        let a = self.ahead[i]?;
-        let dist = match self.policy.straight_ahead(i as u32, from, a.dir) {
-            Some(run) => along_route(&a.dist, run),
-            None => a.dist,
-        };
-        Some((a.dir, a.free, dist))
-    }
-
     fn request_from_rest(&mut self, i: usize, v: &AgvView) {
-        let Some((d, free, dist)) = self.routed_ahead(i, v.rear) else {
+        let Some(Ahead { dir: d, free, dist }) = self.ahead[i] else {
             return;
         };
         // A knot's plan moves one grid at a time: a run past the planned
@@ -152,7 +143,7 @@ impl Controller {
     }
 
     fn request_cruise(&mut self, i: usize, v: &AgvView) {
-        let Some((_, free, dist)) = self.routed_ahead(i, v.rear) else {
+        let Some(Ahead { free, dist, .. }) = self.ahead[i] else {
             return;
         };
         self.zones[i] = self.zone(v.rear, v.heading);
@@ -236,7 +227,10 @@ impl Controller {
 
 impl Looking<'_> {
     /// Where AGV `i` would go from its decision point, and what it finds
-    /// there; `None` when it decides nothing this step.
+    /// there; `None` when it decides nothing this step. Where it follows
+    /// a route (its guide path) along the direction, it runs as far as
+    /// the route goes straight on and stops where it turns, whatever the
+    /// free-flow field says.
     fn ahead_of(&self, i: usize) -> Option<Ahead> {
         let v = self.lanes.views[i]?;
         if self.lanes.status[i] != AgvStatus::Active {
@@ -244,6 +238,10 @@ impl Looking<'_> {
         }
         let dir = self.dir_of(i, &v)?;
         let (free, dist) = self.look_ahead(i, v.rear, dir);
+        let run = self
+            .routes
+            .and_then(|r| r.straight_ahead(i as u32, v.rear, dir));
+        let dist = run.map_or(dist, |run| along_route(&dist, run));
         Some(Ahead { dir, free, dist })
     }
 

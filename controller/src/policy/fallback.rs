@@ -39,11 +39,12 @@
 
 use super::turn_back::TurnBacks;
 use super::{
-    BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy, Preference,
+    BatchRow, GreedyGuidancePolicy, LearnedPolicy, MacroAction, MacroBatch, MacroPolicy,
+    Preference, Routes,
 };
 use crate::aisles::AisleConventions;
 use crate::door_flow::DoorFlow;
-use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, GridId};
 
 /// Learned policy, greedy fallback for stalled AGVs.
 pub struct LearnedWithFallback {
@@ -226,8 +227,8 @@ impl MacroPolicy for LearnedWithFallback {
     fn map_changed(&mut self, grid: GridId, blocked: bool) {
         self.greedy.map_changed(grid, blocked);
     }
-    fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        self.greedy.straight_ahead(agv, from, d)
+    fn routes(&self) -> Option<Routes<'_>> {
+        self.greedy.routes()
     }
     fn reset_agent(&mut self, agv: u32) {
         self.learned.reset_agent(agv);

@@ -151,6 +151,40 @@ pub struct Guides {
     replan_after: u64,
 }
 
+/// The guide paths as the step reads them: shared refs only, so the
+/// request pass may read them from the workers
+/// ([`MacroPolicy::routes`](super::MacroPolicy::routes)).
+#[derive(Clone, Copy)]
+pub struct Routes<'a> {
+    paths: &'a [u32],
+    len: &'a [u16],
+    at: &'a [u16],
+}
+
+impl Routes<'_> {
+    /// Grids `agv`'s guide path runs straight on along `d` from `from`
+    /// (an entry within `LOOK_AHEAD` of its last known one), if any.
+    pub fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
+        let a = agv as usize;
+        let (at, len) = (*self.at.get(a)? as usize, self.len[a] as usize);
+        let k0 = (at..len.min(at + LOOK_AHEAD)).find(|&k| self.grid(a, k) == from)?;
+        let run = (k0..len - 1)
+            .take_while(|&k| self.heading(a, k) == d)
+            .count();
+        (run > 0).then_some(run as u32)
+    }
+
+    /// Grid of path entry `k` of `a`.
+    fn grid(&self, a: usize, k: usize) -> GridId {
+        self.paths[a * PATH_CAP + k] / 4
+    }
+
+    /// Direction of the move from path entry `k` of `a` to entry `k + 1`.
+    fn heading(&self, a: usize, k: usize) -> Dir {
+        Dir::ALL[(self.paths[a * PATH_CAP + k + 1] % 4) as usize]
+    }
+}
+
 impl Guides {
     /// Paths of `agents` AGVs on `map`, planned where `cfg.planning` says
     /// (if the system refuses a thread, in the step:
@@ -285,12 +319,11 @@ impl Guides {
     }
 
     fn grid(&self, a: usize, k: usize) -> GridId {
-        self.paths[a * PATH_CAP + k] / 4
+        self.routes().grid(a, k)
     }
 
-    /// Direction of the move from path entry `k` of `a` to entry `k + 1`.
     fn heading(&self, a: usize, k: usize) -> Dir {
-        Dir::ALL[(self.paths[a * PATH_CAP + k + 1] % 4) as usize]
+        self.routes().heading(a, k)
     }
 
     /// Keeps `row`'s path up to date (once per row and step): drops it
@@ -368,16 +401,13 @@ impl Guides {
             .filter(|&k| k + 1 < len)
     }
 
-    /// Grids `agv`'s guide path runs straight on along `d` from `from`
-    /// (an entry within `LOOK_AHEAD` of its last known one), if any.
-    pub fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        let a = agv as usize;
-        let (at, len) = (*self.at.get(a)? as usize, self.len[a] as usize);
-        let k0 = (at..len.min(at + LOOK_AHEAD)).find(|&k| self.grid(a, k) == from)?;
-        let run = (k0..len - 1)
-            .take_while(|&k| self.heading(a, k) == d)
-            .count();
-        (run > 0).then_some(run as u32)
+    /// The paths as the step reads them ([`Routes`]).
+    pub fn routes(&self) -> Routes<'_> {
+        Routes {
+            paths: &self.paths,
+            len: &self.len,
+            at: &self.at,
+        }
     }
 
     /// Ranks the next grid of `row`'s guide path first in `p` (and sets
@@ -747,19 +777,27 @@ mod tests {
         let run = (0..p.len() - 1)
             .take_while(|&k| gp.heading(0, k) == first)
             .count();
-        assert_eq!(gp.straight_ahead(0, 0, first), Some(run as u32));
+        assert_eq!(gp.routes().straight_ahead(0, 0, first), Some(run as u32));
         // From the turn on, the other way; never back, nor off the path.
         let turn = p[run];
         let second = gp.heading(0, run);
         assert_eq!(
-            gp.straight_ahead(0, turn, second),
+            gp.routes().straight_ahead(0, turn, second),
             Some((p.len() - 1 - run) as u32)
         );
-        assert_eq!(gp.straight_ahead(0, turn, first), None);
-        assert_eq!(gp.straight_ahead(0, 0, first.reverse()), None);
-        assert_eq!(gp.straight_ahead(0, 7, first), None, "(1, 1) is off the L");
-        assert_eq!(gp.straight_ahead(0, 35, second), None, "the goal ends it");
-        assert_eq!(gp.straight_ahead(1, 0, first), None, "no such AGV");
+        assert_eq!(gp.routes().straight_ahead(0, turn, first), None);
+        assert_eq!(gp.routes().straight_ahead(0, 0, first.reverse()), None);
+        assert_eq!(
+            gp.routes().straight_ahead(0, 7, first),
+            None,
+            "(1, 1) is off the L"
+        );
+        assert_eq!(
+            gp.routes().straight_ahead(0, 35, second),
+            None,
+            "the goal ends it"
+        );
+        assert_eq!(gp.routes().straight_ahead(1, 0, first), None, "no such AGV");
     }
 
     #[test]

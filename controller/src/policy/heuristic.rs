@@ -9,7 +9,7 @@
 
 use super::BatchRow;
 use super::guide_path::GuidePathConfig;
-use super::guide_planner::Guides;
+use super::guide_planner::{Guides, Routes};
 use super::{MacroAction, MacroBatch, MacroPolicy, Preference};
 use hr_model::map::{CoarseMap, Dir, GridId};
 
@@ -164,9 +164,9 @@ impl MacroPolicy for GreedyGuidancePolicy {
             paths.map_changed(grid, blocked);
         }
     }
-    /// Along the guide path ([`Guides::straight_ahead`]).
-    fn straight_ahead(&self, agv: u32, from: GridId, d: Dir) -> Option<u32> {
-        self.paths.as_ref()?.straight_ahead(agv, from, d)
+    /// The guide paths ([`Guides::routes`]).
+    fn routes(&self) -> Option<Routes<'_>> {
+        self.paths.as_ref().map(Guides::routes)
     }
     /// Keeps every row's guide path up to date ([`Guides::ask_ahead`]).
     fn plan_ahead(&mut self, map: &CoarseMap, step: u64, rows: &[BatchRow]) {

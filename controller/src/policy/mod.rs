@@ -10,7 +10,7 @@
 use crate::guidance::GuidanceFields;
 use crate::observe::OBS_LEN;
 use crate::workers::Workers;
-use hr_model::map::{CoarseMap, Dir, GridId};
+use hr_model::map::{CoarseMap, GridId};
 
 pub mod action;
 pub mod fallback;
@@ -23,6 +23,7 @@ pub mod turn_back;
 
 pub use action::{ACTIONS, MacroAction};
 pub use fallback::LearnedWithFallback;
+pub use guide_planner::Routes;
 pub use heuristic::GreedyGuidancePolicy;
 pub use learned::LearnedPolicy;
 
@@ -121,11 +122,10 @@ pub trait MacroPolicy: Send {
     /// An operator blocked or freed `grid` (the controller calls it
     /// between steps).
     fn map_changed(&mut self, _grid: GridId, _blocked: bool) {}
-    /// Grids the route `agv` follows runs straight on along `d` from
-    /// `from` (its guide path), for the micro layer to run as far and
-    /// stop where the route turns; `None` where it follows no route that
-    /// way.
-    fn straight_ahead(&self, _agv: u32, _from: GridId, _d: Dir) -> Option<u32> {
+    /// The routes the AGVs follow (their guide paths), for the micro
+    /// layer to run as far as a route goes straight on and stop where it
+    /// turns ([`Routes::straight_ahead`]); `None` without routes.
+    fn routes(&self) -> Option<Routes<'_>> {
         None
     }
 }
