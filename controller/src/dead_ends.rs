@@ -38,6 +38,11 @@ pub struct DeadEnds {
     pending_below: Vec<u32>,
     /// The goal each AGV is counted for ([`NONE_ID`]: none).
     counted: Vec<GridId>,
+    /// The goal each AGV was last tracked with, inside or not: the O(1)
+    /// case reads only this per-AGV entry, not the map-wide `parent`
+    /// (at 10,000 AGVs on 400 x 400 grids, a cache miss per AGV and
+    /// HR-step).
+    tracked: Vec<GridId>,
 }
 
 impl DeadEnds {
@@ -143,6 +148,7 @@ impl DeadEnds {
             tout,
             pending_below: vec![0; n],
             counted: vec![NONE_ID; agents],
+            tracked: vec![NONE_ID; agents],
         }
     }
 
@@ -167,6 +173,11 @@ impl DeadEnds {
     /// Counts `agv` as not home, heading for `goal` ([`NONE_ID`]: home or
     /// without a goal). O(depth) when it changes, O(1) otherwise.
     pub fn track(&mut self, agv: u32, goal: GridId) {
+        // Dead ends never change (built once), so neither does the goal's
+        // inside.
+        if std::mem::replace(&mut self.tracked[agv as usize], goal) == goal {
+            return;
+        }
         let goal = if goal != NONE_ID && self.inside(goal) {
             goal
         } else {
@@ -269,6 +280,29 @@ mod tests {
         assert!(d.deferred(g(4)) && d.closed(g(4), g(4), g(5)));
         d.track(0, NONE_ID); // home
         assert!(!d.deferred(g(4)));
+    }
+
+    #[test]
+    fn tracking_a_goal_again_counts_it_once_and_a_core_goal_never() {
+        let map = room_with_bay();
+        let g = |c: i32| map.id(1, c).unwrap();
+        let mut d = DeadEnds::new(&map, 2);
+        for _ in 0..3 {
+            d.track(0, g(5)); // every step, until home
+        }
+        assert_eq!(d.pending_below[g(4) as usize], 1);
+        assert_eq!(d.pending_below[g(2) as usize], 1, "the mouth too");
+        d.track(1, g(0)); // in the core: never counted
+        d.track(1, g(0));
+        d.track(0, g(4)); // a new goal, one up
+        assert_eq!(d.pending_below[g(4) as usize], 0);
+        assert_eq!(d.pending_below[g(3) as usize], 1);
+        d.track(0, NONE_ID);
+        d.track(0, g(4)); // pushed off it: pending again
+        assert_eq!(d.pending_below[g(3) as usize], 1);
+        d.track(0, NONE_ID);
+        d.track(1, NONE_ID);
+        assert!(d.pending_below.iter().all(|&c| c == 0));
     }
 
     #[test]
