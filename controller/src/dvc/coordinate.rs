@@ -478,6 +478,14 @@ impl Terrain<'_> {
             false => self.row_of[i],
         };
         let deferred = self.dead_ends.deferred(self.goal[i]);
+        if pusher == NONE_ID && row == NONE_ID && !deferred {
+            // Resting on its own turn: its grid ranks first and is open
+            // to it then (an occupied grid is reserved only by pushing its
+            // AGV, which decides it before its turn), so the rest would
+            // never be tried.
+            out[0] = here;
+            return out;
+        }
         let outward = self.dead_ends.outward(here).unwrap_or(NONE_ID);
         for a in MacroAction::ALL {
             let g = match a.dir() {
@@ -615,6 +623,63 @@ mod tests {
         assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
         let c = ground.candidates(0, NONE_ID);
         [c[0], c[1], c[2]]
+    }
+
+    #[test]
+    fn an_agv_home_ranks_only_its_grid_on_its_turn_and_steps_aside_when_pushed() {
+        let map = CoarseMap::new_free("open", 3, 3).unwrap();
+        let mut claims = ClaimTable::new(&map, 2);
+        claims.claim(4, 0);
+        claims.claim(3, 1);
+        let views = [4, 3].map(|rear| {
+            Some(AgvView {
+                rear,
+                heading: Dir::Up,
+                offset: 0,
+                motion: Motion::REST,
+                stop_distance: 0,
+            })
+        });
+        let status = [AgvStatus::Active; 2];
+        let goal = [4, 5]; // AGV 0 is home; AGV 1 wants its grid's far side
+        let mut guidance = GuidanceFields::new(&map, 2);
+        let anchors = goal.map(|g| {
+            guidance.acquire(g);
+            guidance.locate(g, 4, Anchor::NONE)
+        });
+        let (dead_ends, untangle, waits) = (
+            DeadEnds::new(&map, 2),
+            Untangle::new(&map, 2),
+            WaitTracker::new(2),
+        );
+        let ground = Terrain {
+            map: &map,
+            claims: &claims,
+            views: &views,
+            status: &status,
+            goal: &goal,
+            anchors: &anchors,
+            guidance: &guidance,
+            prefs: &[],
+            row_of: &[NONE_ID; 2],
+            dead_ends: &dead_ends,
+            untangle: &untangle,
+            waits: &waits,
+            step: 0,
+            first: &[],
+        };
+        assert_eq!(
+            ground.ranked(0, NONE_ID),
+            [4, NONE_ID, NONE_ID, NONE_ID, NONE_ID]
+        );
+        let pushed = ground.ranked(0, 1);
+        assert_eq!(pushed[0], 4, "nearest its goal: its own grid");
+        assert!(
+            pushed[1..]
+                .iter()
+                .all(|&g| [1, 5, 7].contains(&g) || g == 3)
+        );
+        assert_eq!(pushed.iter().filter(|&&g| g != NONE_ID).count(), 5);
     }
 
     /// Up (1, 2), here (2, 2), Right (2, 3) on the 5 x 5 map.
