@@ -557,6 +557,80 @@ mod tests {
     use hr_model::velocity_modes::{Motion, VelocityMode};
     use rand::{Rng, SeedableRng};
 
+    /// What [`Terrain`] borrows, owned by a test: two AGVs under control
+    /// on `map`, each claiming its stopping span, with a field to its goal;
+    /// the policy asked about neither until a test says so.
+    struct Site {
+        map: CoarseMap,
+        claims: ClaimTable,
+        views: [Option<AgvView>; 2],
+        status: [AgvStatus; 2],
+        goal: [GridId; 2],
+        anchors: [Anchor; 2],
+        guidance: GuidanceFields,
+        prefs: Vec<Preference>,
+        row_of: [u32; 2],
+        dead_ends: DeadEnds,
+        untangle: Untangle,
+        waits: WaitTracker,
+    }
+
+    impl Site {
+        fn new(map: CoarseMap, views: [AgvView; 2], goal: [GridId; 2]) -> Site {
+            let mut claims = ClaimTable::new(&map, 2);
+            let mut guidance = GuidanceFields::new(&map, 2);
+            let mut anchors = [Anchor::NONE; 2];
+            for (i, v) in views.iter().enumerate() {
+                claims.claim_span(&map, i as u32, v).unwrap();
+                guidance.acquire(goal[i]);
+                anchors[i] = guidance.locate(goal[i], v.rear, Anchor::NONE);
+            }
+            Site {
+                claims,
+                views: views.map(Some),
+                status: [AgvStatus::Active; 2],
+                goal,
+                anchors,
+                guidance,
+                prefs: Vec::new(),
+                row_of: [NONE_ID; 2],
+                dead_ends: DeadEnds::new(&map, 2),
+                untangle: Untangle::new(&map, 2),
+                waits: WaitTracker::new(2),
+                map,
+            }
+        }
+
+        fn ground(&self) -> Terrain<'_> {
+            Terrain {
+                map: &self.map,
+                claims: &self.claims,
+                views: &self.views,
+                status: &self.status,
+                goal: &self.goal,
+                anchors: &self.anchors,
+                guidance: &self.guidance,
+                prefs: &self.prefs,
+                row_of: &self.row_of,
+                dead_ends: &self.dead_ends,
+                untangle: &self.untangle,
+                waits: &self.waits,
+                step: 0,
+                first: &[],
+            }
+        }
+    }
+
+    fn view(rear: GridId, heading: Dir, motion: Motion) -> AgvView {
+        AgvView {
+            rear,
+            heading,
+            offset: 0,
+            motion,
+            stop_distance: motion.stop_distance(),
+        }
+    }
+
     /// AGV 0 rests on (2, 2) of a 5 x 5 map (`wall`: row 1 blocked but for
     /// the door (1, 2)), its goal at (0, 4), and ranks Up first, then
     /// Right. AGV 1 moves with its rear on `rear`, heading `heading`, and
@@ -570,57 +644,27 @@ mod tests {
             }
         }
         let id = |r, c| map.id(r, c).unwrap();
-        let mut claims = ClaimTable::new(&map, 2);
-        claims.claim(id(2, 2), 0);
-        claims.claim(id(rear.0, rear.1), 1);
-        claims.claim(id(1, 2), 1);
-        let view = |rear, heading, motion: Motion| AgvView {
-            rear,
-            heading,
-            offset: 0,
-            motion,
-            stop_distance: motion.stop_distance(),
-        };
         let cruise = Motion {
             mode: VelocityMode::Mvv,
             phase: 1,
             velocity: 5,
         };
         let views = [
-            Some(view(id(2, 2), Dir::Up, Motion::REST)),
-            Some(view(id(rear.0, rear.1), heading, cruise)),
+            view(id(2, 2), Dir::Up, Motion::REST),
+            view(id(rear.0, rear.1), heading, cruise),
         ];
-        assert!(views[1].unwrap().span() > 0, "the mover holds two grids");
-        let status = [AgvStatus::Active; 2];
+        assert!(views[1].span() > 0, "the mover holds two grids");
         let goal = [id(0, 4), id(4, 2)];
-        let mut guidance = GuidanceFields::new(&map, 2);
-        guidance.acquire(goal[0]);
-        let anchors = [guidance.locate(goal[0], id(2, 2), Anchor::NONE); 2];
-        let prefs = [[2.0, 1.0, -3.0, -3.0, -5.0]];
-        let row_of = [0, NONE_ID];
-        let dead_ends = DeadEnds::new(&map, 2);
-        let untangle = Untangle::new(&map, 2);
-        let mut waits = WaitTracker::new(2);
+        let above = id(1, 2);
+        let mut site = Site::new(map, views, goal);
+        assert_eq!(site.claims.owner(above), 1);
+        site.prefs.push([2.0, 1.0, -3.0, -3.0, -5.0]);
+        site.row_of[0] = 0;
         for _ in 0..waited {
-            waits.record(0, false, false);
+            site.waits.record(0, false, false);
         }
-        let mut ground = Terrain {
-            map: &map,
-            claims: &claims,
-            views: &views,
-            status: &status,
-            goal: &goal,
-            anchors: &anchors,
-            guidance: &guidance,
-            prefs: &prefs,
-            row_of: &row_of,
-            dead_ends: &dead_ends,
-            untangle: &untangle,
-            waits: &waits,
-            step: 0,
-            first: &[],
-        };
-        assert_eq!(ground.access(0, id(1, 2)), Access::Closed);
+        let mut ground = site.ground();
+        assert_eq!(ground.access(0, above), Access::Closed);
         let c = ground.candidates(0, NONE_ID);
         [c[0], c[1], c[2]]
     }
@@ -628,58 +672,19 @@ mod tests {
     #[test]
     fn an_agv_home_ranks_only_its_grid_on_its_turn_and_steps_aside_when_pushed() {
         let map = CoarseMap::new_free("open", 3, 3).unwrap();
-        let mut claims = ClaimTable::new(&map, 2);
-        claims.claim(4, 0);
-        claims.claim(3, 1);
-        let views = [4, 3].map(|rear| {
-            Some(AgvView {
-                rear,
-                heading: Dir::Up,
-                offset: 0,
-                motion: Motion::REST,
-                stop_distance: 0,
-            })
-        });
-        let status = [AgvStatus::Active; 2];
-        let goal = [4, 5]; // AGV 0 is home; AGV 1 wants its grid's far side
-        let mut guidance = GuidanceFields::new(&map, 2);
-        let anchors = goal.map(|g| {
-            guidance.acquire(g);
-            guidance.locate(g, 4, Anchor::NONE)
-        });
-        let (dead_ends, untangle, waits) = (
-            DeadEnds::new(&map, 2),
-            Untangle::new(&map, 2),
-            WaitTracker::new(2),
-        );
-        let ground = Terrain {
-            map: &map,
-            claims: &claims,
-            views: &views,
-            status: &status,
-            goal: &goal,
-            anchors: &anchors,
-            guidance: &guidance,
-            prefs: &[],
-            row_of: &[NONE_ID; 2],
-            dead_ends: &dead_ends,
-            untangle: &untangle,
-            waits: &waits,
-            step: 0,
-            first: &[],
-        };
+        let views = [4, 3].map(|rear| view(rear, Dir::Up, Motion::REST));
+        // AGV 0 is home; AGV 1 wants its grid's far side.
+        let site = Site::new(map, views, [4, 5]);
+        let ground = site.ground();
         assert_eq!(
             ground.ranked(0, NONE_ID),
             [4, NONE_ID, NONE_ID, NONE_ID, NONE_ID]
         );
         let pushed = ground.ranked(0, 1);
         assert_eq!(pushed[0], 4, "nearest its goal: its own grid");
-        assert!(
-            pushed[1..]
-                .iter()
-                .all(|&g| [1, 5, 7].contains(&g) || g == 3)
-        );
-        assert_eq!(pushed.iter().filter(|&&g| g != NONE_ID).count(), 5);
+        let mut rest = pushed[1..].to_vec();
+        rest.sort_unstable();
+        assert_eq!(rest, [1, 3, 5, 7], "then every neighbour");
     }
 
     /// Up (1, 2), here (2, 2), Right (2, 3) on the 5 x 5 map.
