@@ -36,12 +36,10 @@ pub struct DeadEnds {
     tout: Vec<u32>,
     /// AGVs not home whose goal lies strictly below each grid.
     pending_below: Vec<u32>,
-    /// The goal each AGV is counted for ([`NONE_ID`]: none).
-    counted: Vec<GridId>,
-    /// The goal each AGV was last tracked with, inside or not: the O(1)
-    /// case reads only this per-AGV entry, not the map-wide `parent`
-    /// (at 10,000 AGVs on 400 x 400 grids, a cache miss per AGV and
-    /// HR-step).
+    /// The goal each AGV was last tracked with, inside a dead end or not
+    /// ([`NONE_ID`]: none): the O(1) case reads only this per-AGV entry,
+    /// not the map-wide `parent` (at 10,000 AGVs on 400 x 400 grids, a
+    /// cache miss per AGV and HR-step).
     tracked: Vec<GridId>,
 }
 
@@ -147,7 +145,6 @@ impl DeadEnds {
             tin,
             tout,
             pending_below: vec![0; n],
-            counted: vec![NONE_ID; agents],
             tracked: vec![NONE_ID; agents],
         }
     }
@@ -173,23 +170,12 @@ impl DeadEnds {
     /// Counts `agv` as not home, heading for `goal` ([`NONE_ID`]: home or
     /// without a goal). O(depth) when it changes, O(1) otherwise.
     pub fn track(&mut self, agv: u32, goal: GridId) {
-        // Dead ends never change (built once), so neither does the goal's
-        // inside.
-        if std::mem::replace(&mut self.tracked[agv as usize], goal) == goal {
-            return;
+        let was = std::mem::replace(&mut self.tracked[agv as usize], goal);
+        if was != goal {
+            // A goal outside every dead end has no parent: nothing counts.
+            self.walk_up(was, |c| *c -= 1);
+            self.walk_up(goal, |c| *c += 1);
         }
-        let goal = if goal != NONE_ID && self.inside(goal) {
-            goal
-        } else {
-            NONE_ID
-        };
-        let was = self.counted[agv as usize];
-        if was == goal {
-            return;
-        }
-        self.walk_up(was, |c| *c -= 1);
-        self.walk_up(goal, |c| *c += 1);
-        self.counted[agv as usize] = goal;
     }
 
     fn walk_up(&mut self, goal: GridId, f: impl Fn(&mut u32)) {

@@ -130,8 +130,6 @@ impl Controller {
             self.order.push((elapsed << 32 | tie, i as u32));
         }
         radix_sort(&mut self.order, &mut self.order_scratch);
-        // Out of `self` while the workers fill it (no allocation).
-        let mut first = std::mem::take(&mut self.first_choice);
         let mut ground = Terrain {
             map: &self.map,
             claims: &self.claims,
@@ -152,23 +150,23 @@ impl Controller {
         // not change, so with helpers it is made per AGV over the workers
         // beforehand; alone, on demand (one pushed first never needs it).
         if self.workers.helpers() > 0 {
-            self.workers.for_chunks(&mut first, AGV_CHUNK, |lo, chunk| {
-                for (j, out) in chunk.iter_mut().enumerate() {
-                    let i = lo + j;
-                    *out = match participant(ground.status, ground.views, i) {
-                        true => ground.ranked(i as u32, NONE_ID),
-                        false => [NONE_ID; CANDIDATES],
-                    };
-                }
-            });
-            ground.first = &first;
+            self.workers
+                .for_chunks(&mut self.first_choice, AGV_CHUNK, |lo, chunk| {
+                    for (j, out) in chunk.iter_mut().enumerate() {
+                        let i = lo + j;
+                        *out = match participant(ground.status, ground.views, i) {
+                            true => ground.ranked(i as u32, NONE_ID),
+                            false => [NONE_ID; CANDIDATES],
+                        };
+                    }
+                });
+            ground.first = &self.first_choice;
         }
         // Highest priority first.
         for k in (0..self.order.len()).rev() {
             let agv = self.order[k].1;
             self.inheritance.solve(agv, &mut ground);
         }
-        self.first_choice = first;
         for k in 0..self.order.len() {
             let i = self.order[k].1 as usize;
             if let (Some(v), Some(d)) = (self.views[i], self.coordinated_move(i)) {
